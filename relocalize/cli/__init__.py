@@ -1,0 +1,57 @@
+"""The ``relocalize`` command line: one module per subcommand, registered below.
+
+Each subcommand module defines ``register(subparsers)``, which adds its parser and sets
+``func=<callable(args) -> int>``. Errors of the project's hierarchy become one line on stderr and
+exit code 2; logging is configured here, never in the library.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from relocalize import __version__
+from relocalize.errors import RelocalizeError
+
+# Subcommand modules, in the order `relocalize --help` lists them.
+SUBCOMMANDS: tuple[str, ...] = (
+    "relocalize.cli.info",
+    "relocalize.cli.convert",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="relocalize",
+        description="Learned relocalization fused with odometry in a factor graph.",
+    )
+    parser.add_argument("--version", action="version", version=f"relocalize {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in SUBCOMMANDS:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args))
+    except RelocalizeError as e:
+        print(f"relocalize {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"relocalize {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

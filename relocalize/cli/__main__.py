@@ -1,0 +1,5 @@
+import sys
+
+from relocalize.cli import main
+
+sys.exit(main())

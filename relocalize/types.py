@@ -1,0 +1,408 @@
+"""Columnar data types shared by every layer (numpy only).
+
+A stream is a handful of numpy arrays, never one Python object per row: a 400,000-row odometry log is
+four arrays. Time is int64 microseconds (``utime``); poses are (x, y, θ) in metres and radians with θ
+wrapped to (−π, π]; covariances are (x, y, θ)-ordered 3×3 blocks. Which axes a covariance is on is part
+of each type's contract, written in its docstring (see docs/conventions.md).
+
+The constructors validate shapes, dtypes, strictly increasing time and finiteness, and raise
+:class:`~relocalize.errors.DataError` naming the first offending row. They copy nothing they need not
+and never mutate the caller's arrays (inputs are made read-only views' copies where converted).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from relocalize.errors import DataError
+
+IntArray = NDArray[np.int64]
+FloatArray = NDArray[np.float64]
+
+WorldFrame = Literal["NED", "ENU"]
+OdometryKind = Literal["absolute", "relative"]
+MeasurementStatus = Literal["used", "down-weighted", "rejected", "kidnap", "missing"]
+MEASUREMENT_STATUSES: tuple[str, ...] = ("used", "down-weighted", "rejected", "kidnap", "missing")
+
+
+def _check_utime(name: str, utime: IntArray) -> None:
+    if utime.dtype != np.int64 or utime.ndim != 1:
+        raise DataError(f"{name}: utime must be a 1-D int64 array, got {utime.dtype} {utime.shape}")
+    if utime.size > 1:
+        steps = np.diff(utime)
+        bad = np.flatnonzero(steps <= 0)
+        if bad.size:
+            i = int(bad[0]) + 1
+            raise DataError(
+                f"{name}: utime must be strictly increasing; row {i} has {int(utime[i])} "
+                f"after {int(utime[i - 1])}"
+            )
+
+
+def _check_rows(name: str, what: str, array: FloatArray, n: int, tail: tuple[int, ...]) -> None:
+    if array.shape != (n, *tail):
+        raise DataError(f"{name}: {what} must have shape {(n, *tail)}, got {array.shape}")
+
+
+def _first_nonfinite(array: FloatArray) -> int | None:
+    rows = ~np.all(np.isfinite(array.reshape(array.shape[0], -1)), axis=1)
+    idx = np.flatnonzero(rows)
+    return int(idx[0]) if idx.size else None
+
+
+def _as_float(a: object) -> FloatArray:
+    return np.asarray(a, dtype=np.float64)
+
+
+def _as_int(a: object) -> IntArray:
+    return np.asarray(a, dtype=np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class PoseSeries:
+    """Timestamped planar poses, e.g. ground truth or an estimated trajectory.
+
+    Attributes:
+        utime: (N,) int64 µs, strictly increasing.
+        pose: (N, 3) world_T_body as (x, y, θ) in the log's world frame.
+        covariance: (N, 3, 3) in **world axes** (x, y, θ), or None.
+    """
+
+    utime: IntArray
+    pose: FloatArray
+    covariance: FloatArray | None = None
+    name: str = "poses"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "utime", _as_int(self.utime))
+        object.__setattr__(self, "pose", _as_float(self.pose))
+        _check_utime(self.name, self.utime)
+        n = self.utime.shape[0]
+        _check_rows(self.name, "pose", self.pose, n, (3,))
+        bad = _first_nonfinite(self.pose) if n else None
+        if bad is not None:
+            raise DataError(f"{self.name}: pose row {bad} is not finite: {self.pose[bad].tolist()}")
+        if self.covariance is not None:
+            object.__setattr__(self, "covariance", _as_float(self.covariance))
+            assert self.covariance is not None
+            _check_rows(self.name, "covariance", self.covariance, n, (3, 3))
+
+    def __len__(self) -> int:
+        return int(self.utime.shape[0])
+
+    def slice(self, index: slice | NDArray[np.bool_] | IntArray) -> PoseSeries:
+        """A new series holding the selected rows."""
+        cov = None if self.covariance is None else self.covariance[index]
+        return PoseSeries(self.utime[index], self.pose[index], cov, name=self.name)
+
+
+@dataclass(frozen=True, eq=False)
+class Odometry:
+    """An odometry stream, planar.
+
+    ``kind == "absolute"``: ``pose[k]`` is odom_T_body at ``utime[k]``, integrated poses in an odometry
+    frame fixed at the session start (NCLT ``odometry_mu_100hz.csv``).
+    ``kind == "relative"``: ``pose[k]`` is prev_T_curr, the motion from row k−1's time to row k's time
+    in the body frame at k−1 (NCLT ``odometry_mu.csv``); row 0's reference is before the log.
+
+    Attributes:
+        utime: (N,) int64 µs.
+        pose: (N, 3) as above.
+        step_covariance: (N, 3, 3) covariance of the increment that ends at row k, on the **end pose's
+            body axes** (the tangent space a GTSAM between factor expects); row 0 of an absolute stream is
+            zero. None when the log has none: the accumulator then uses its configured noise model.
+        covariance_source: how ``step_covariance`` was obtained: ``"per-step"`` (read as such),
+            ``"cumulative"`` (differenced from a cumulative file), ``"missing"`` or ``"zero"`` (the log's
+            covariance was absent or all zero; ``step_covariance`` is None).
+    """
+
+    utime: IntArray
+    pose: FloatArray
+    kind: OdometryKind
+    step_covariance: FloatArray | None = None
+    covariance_source: str = "missing"
+    name: str = "odometry"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "utime", _as_int(self.utime))
+        object.__setattr__(self, "pose", _as_float(self.pose))
+        if self.kind not in ("absolute", "relative"):
+            raise DataError(f"{self.name}: kind must be 'absolute' or 'relative', got {self.kind!r}")
+        _check_utime(self.name, self.utime)
+        n = self.utime.shape[0]
+        _check_rows(self.name, "pose", self.pose, n, (3,))
+        bad = _first_nonfinite(self.pose) if n else None
+        if bad is not None:
+            raise DataError(f"{self.name}: pose row {bad} is not finite: {self.pose[bad].tolist()}")
+        if self.step_covariance is not None:
+            object.__setattr__(self, "step_covariance", _as_float(self.step_covariance))
+            assert self.step_covariance is not None
+            _check_rows(self.name, "step_covariance", self.step_covariance, n, (3, 3))
+
+    def __len__(self) -> int:
+        return int(self.utime.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class Measurements:
+    """Absolute pose measurements (a regressor's outputs, GPS-like fixes).
+
+    Attributes:
+        utime: (N,) int64 µs, strictly increasing.
+        pose: (N, 3) measured world_T_body (x, y, θ); θ is NaN for a **position-only** measurement.
+        covariance: (N, 3, 3) in **world axes**; for a position-only row the θ row and column are NaN
+            and only the 2×2 position block is meaningful.
+    """
+
+    utime: IntArray
+    pose: FloatArray
+    covariance: FloatArray
+    name: str = "measurements"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "utime", _as_int(self.utime))
+        object.__setattr__(self, "pose", _as_float(self.pose))
+        object.__setattr__(self, "covariance", _as_float(self.covariance))
+        _check_utime(self.name, self.utime)
+        n = self.utime.shape[0]
+        _check_rows(self.name, "pose", self.pose, n, (3,))
+        _check_rows(self.name, "covariance", self.covariance, n, (3, 3))
+        if n == 0:
+            return
+        bad = _first_nonfinite(self.pose[:, :2])
+        if bad is not None:
+            raise DataError(f"{self.name}: position of row {bad} is not finite")
+        bad = _first_nonfinite(self.covariance[:, :2, :2])
+        if bad is not None:
+            raise DataError(f"{self.name}: position covariance of row {bad} is not finite")
+        full = self.has_heading
+        bad = _first_nonfinite(self.covariance[full]) if np.any(full) else None
+        if bad is not None:
+            row = int(np.flatnonzero(full)[bad])
+            raise DataError(f"{self.name}: row {row} has a heading but a non-finite covariance")
+
+    @property
+    def has_heading(self) -> NDArray[np.bool_]:
+        """(N,) True where the measurement is a full pose, False where it is position-only."""
+        return np.asarray(np.isfinite(self.pose[:, 2]))
+
+    def __len__(self) -> int:
+        return int(self.utime.shape[0])
+
+    def slice(self, index: slice | NDArray[np.bool_] | IntArray) -> Measurements:
+        return Measurements(self.utime[index], self.pose[index], self.covariance[index], name=self.name)
+
+
+@dataclass(frozen=True, eq=False)
+class Events:
+    """Teleports and other events of a session (``events_<date>.csv``).
+
+    Attributes:
+        utime: (K,) int64 µs, non-decreasing.
+        kind: (K,) event kinds, e.g. ``"teleport"`` or ``"teleport-featureless"``.
+        pose_from: (K, 3) true pose just before the event (world frame).
+        pose_to: (K, 3) true pose just after it.
+    """
+
+    utime: IntArray
+    kind: tuple[str, ...]
+    pose_from: FloatArray
+    pose_to: FloatArray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "utime", _as_int(self.utime))
+        object.__setattr__(self, "pose_from", _as_float(self.pose_from).reshape(-1, 3))
+        object.__setattr__(self, "pose_to", _as_float(self.pose_to).reshape(-1, 3))
+        object.__setattr__(self, "kind", tuple(self.kind))
+        n = self.utime.shape[0]
+        if len(self.kind) != n or self.pose_from.shape[0] != n or self.pose_to.shape[0] != n:
+            raise DataError("events: utime, kind, pose_from and pose_to must have the same length")
+        if n > 1 and np.any(np.diff(self.utime) < 0):
+            raise DataError("events: utime must be non-decreasing")
+
+    def __len__(self) -> int:
+        return int(self.utime.shape[0])
+
+    @staticmethod
+    def empty() -> Events:
+        return Events(np.zeros(0, np.int64), (), np.zeros((0, 3)), np.zeros((0, 3)))
+
+
+@dataclass(frozen=True, eq=False)
+class ImageStream:
+    """Lazily loaded camera frames of one camera.
+
+    Attributes:
+        utime: (N,) int64 µs of each frame.
+        camera: camera index (NCLT Ladybug3 numbering: 5 faces forward).
+        loader: ``loader(i)`` returns frame i **upright** as an (H, W, 3) uint8 array; it raises
+            :class:`~relocalize.errors.InputFormatError` naming the file when a frame is unreadable.
+        source: where the frames come from (a folder or file), for messages.
+    """
+
+    utime: IntArray
+    camera: int
+    loader: Callable[[int], NDArray[np.uint8]]
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "utime", _as_int(self.utime))
+        _check_utime(f"images (camera {self.camera})", self.utime)
+
+    def __len__(self) -> int:
+        return int(self.utime.shape[0])
+
+    def load(self, i: int) -> NDArray[np.uint8]:
+        return self.loader(i)
+
+
+@dataclass(frozen=True, eq=False)
+class Session:
+    """Everything one log holds, in the log's own world frame.
+
+    Attributes:
+        name: the session name (an NCLT date such as ``2012-01-08``).
+        world_frame: ``"NED"`` (NCLT) or ``"ENU"`` (ROS 2); the SE(2) maths is the same in both.
+        odometry: the odometry streams found, by name: ``"odometry_100hz"`` (absolute) and/or
+            ``"odometry_rel"`` (relative per image event), or a topic name for MCAP sources.
+        groundtruth: ground-truth poses (NaN rows already dropped), or None.
+        groundtruth_node_utimes: utimes of the ground truth's graph nodes (``cov_<date>.csv``), where
+            the ground truth is precise; or None.
+        groundtruth_node_covariance: (M, 3, 3) planar ground-truth covariance at those nodes, or None.
+        measurements: absolute pose measurements, or None.
+        events: teleports, or None.
+        images: camera frames by camera index.
+        notes: what the reader skipped or decided by policy (counts, detected conventions), for
+            ``relocalize info`` and reports.
+    """
+
+    name: str
+    world_frame: WorldFrame
+    odometry: Mapping[str, Odometry]
+    groundtruth: PoseSeries | None = None
+    groundtruth_node_utimes: IntArray | None = None
+    groundtruth_node_covariance: FloatArray | None = None
+    measurements: Measurements | None = None
+    events: Events | None = None
+    images: Mapping[int, ImageStream] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.world_frame not in ("NED", "ENU"):
+            raise DataError(f"session {self.name}: world_frame must be NED or ENU, got {self.world_frame!r}")
+
+    def primary_odometry(self, prefer: str | None = None) -> Odometry:
+        """The odometry stream a replay uses: ``prefer`` if given, else the 100 Hz absolute stream,
+        else the relative one, else the only one."""
+        if not self.odometry:
+            raise DataError(f"session {self.name}: no odometry stream")
+        if prefer is not None:
+            if prefer not in self.odometry:
+                raise DataError(
+                    f"session {self.name}: no odometry stream {prefer!r}; have {sorted(self.odometry)}"
+                )
+            return self.odometry[prefer]
+        for name in ("odometry_100hz", "odometry_rel"):
+            if name in self.odometry:
+                return self.odometry[name]
+        return next(iter(self.odometry.values()))
+
+
+@dataclass(frozen=True, eq=False)
+class Estimates:
+    """Online estimates, one row per measurement frame (``estimates.csv``).
+
+    Attributes:
+        utime: (N,) int64 µs.
+        pose: (N, 3) estimated world_T_body; NaN rows where no estimate exists yet (e.g. while a global
+            localization is still collecting measurements).
+        covariance: (N, 3, 3) marginal covariance in **world axes**; NaN where ``pose`` is NaN.
+        status: (N,) status of that frame's measurement, one of :data:`MEASUREMENT_STATUSES`.
+    """
+
+    utime: IntArray
+    pose: FloatArray
+    covariance: FloatArray
+    status: tuple[str, ...]
+    name: str = "estimates"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "utime", _as_int(self.utime))
+        object.__setattr__(self, "pose", _as_float(self.pose))
+        object.__setattr__(self, "covariance", _as_float(self.covariance))
+        object.__setattr__(self, "status", tuple(self.status))
+        _check_utime(self.name, self.utime)
+        n = self.utime.shape[0]
+        _check_rows(self.name, "pose", self.pose, n, (3,))
+        _check_rows(self.name, "covariance", self.covariance, n, (3, 3))
+        if len(self.status) != n:
+            raise DataError(f"{self.name}: {len(self.status)} status values for {n} rows")
+        unknown = sorted(set(self.status) - set(MEASUREMENT_STATUSES))
+        if unknown:
+            raise DataError(f"{self.name}: unknown status {unknown[0]!r}; expected {MEASUREMENT_STATUSES}")
+
+    def __len__(self) -> int:
+        return int(self.utime.shape[0])
+
+    @property
+    def valid(self) -> NDArray[np.bool_]:
+        """(N,) rows that hold an estimate."""
+        return np.asarray(np.all(np.isfinite(self.pose), axis=1))
+
+    def as_series(self) -> PoseSeries:
+        """The rows that hold an estimate, as a pose series (covariance in world axes)."""
+        v = self.valid
+        return PoseSeries(self.utime[v], self.pose[v], self.covariance[v], name=self.name)
+
+
+def interpolate_poses(series: PoseSeries, utime: IntArray, *, max_gap_us: int | None = None) -> FloatArray:
+    """Poses of ``series`` at the query times: linear position, shortest-arc heading.
+
+    Refuses to extrapolate: every query must lie inside [first, last] utime of the series, and, when
+    ``max_gap_us`` is given, the bracketing rows must be at most that far apart.
+
+    Args:
+        series: source poses, strictly increasing utime.
+        utime: (M,) int64 query times (any order).
+        max_gap_us: largest allowed gap between the two bracketing rows.
+
+    Returns:
+        (M, 3) interpolated poses.
+
+    Raises:
+        DataError: naming the first query outside coverage or inside a gap.
+    """
+    from relocalize.geometry import interpolate_linear
+
+    q = _as_int(utime)
+    t = series.utime
+    if len(series) == 0:
+        raise DataError(f"{series.name}: cannot interpolate an empty series")
+    outside = np.flatnonzero((q < t[0]) | (q > t[-1]))
+    if outside.size:
+        i = int(outside[0])
+        raise DataError(
+            f"{series.name}: query utime {int(q[i])} (query {i}) is outside the coverage "
+            f"[{int(t[0])}, {int(t[-1])}]; refusing to extrapolate"
+        )
+    hi = np.clip(np.searchsorted(t, q, side="left"), 1, max(len(t) - 1, 1))
+    lo = hi - 1
+    if len(t) == 1:
+        return np.repeat(series.pose[:1], q.shape[0], axis=0)
+    span = (t[hi] - t[lo]).astype(np.float64)
+    if max_gap_us is not None:
+        exact = t[np.minimum(np.searchsorted(t, q), len(t) - 1)] == q
+        gap = np.flatnonzero((span > max_gap_us) & ~exact)
+        if gap.size:
+            i = int(gap[0])
+            raise DataError(
+                f"{series.name}: query utime {int(q[i])} (query {i}) falls in a gap of "
+                f"{span[i] / 1e6:.3f} s > {max_gap_us / 1e6:.3f} s between rows {int(lo[i])} and {int(hi[i])}"
+            )
+    s = (q - t[lo]).astype(np.float64) / span
+    return interpolate_linear(series.pose[lo], series.pose[hi], s)
