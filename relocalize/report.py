@@ -1,0 +1,704 @@
+"""The replay report: ``report.md`` and its PNG figures, written from a replay's output folder.
+
+:func:`write_report` reads only files (the outputs of DESIGN.md "Contracts": ``estimates.csv``,
+``trajectory_online.tum``, ``trajectory_smoothed.tum``, ``groundtruth.tum`` when ground truth exists,
+``metrics.json``, ``config.toml``, and, when present, a measurements CSV, an events CSV and
+``trajectory_odometry.tum``), so a report can be made again later from any result folder. Without ground
+truth it draws no error figures and says so. ``metrics.json`` is shown as it is: its numbers are
+tabulated by series (online, smoothed, measurements, odometry) where their keys say which, the rest as
+they come.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from relocalize import plots
+from relocalize.errors import InputFormatError, MissingInputError
+from relocalize.geometry import wrap_angle
+from relocalize.io.atomic import write_text_atomic
+from relocalize.io.csvfiles import read_estimates, read_events, read_measurements
+from relocalize.io.tum import read_tum
+from relocalize.types import MEASUREMENT_STATUSES, Estimates, Events, Measurements, PoseSeries
+
+logger = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+#: Series the report knows, in table order; metrics.json keys naming them are tabulated by series.
+SERIES: tuple[str, ...] = ("online", "smoothed", "measurements", "odometry")
+_SERIES_ALIASES: Mapping[str, str] = {
+    "online": "online",
+    "smoothed": "smoothed",
+    "measurements": "measurements",
+    "measurement": "measurements",
+    "measurements_only": "measurements",
+    "regressor": "measurements",
+    "odometry": "odometry",
+    "odometry_only": "odometry",
+    "dead_reckoning": "odometry",
+}
+#: Largest gap (µs) of ground truth across which an error is still computed by interpolation.
+GROUNDTRUTH_MAX_GAP_US = 1_000_000
+#: The ellipse size drawn on the trajectory, in standard deviations.
+ELLIPSE_N_SIGMA = 3.0
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Reading the folder
+
+
+@dataclass(frozen=True)
+class ReplayFolder:
+    """What a replay's output folder holds; every part is optional except the folder itself."""
+
+    path: Path
+    estimates: Estimates | None = None
+    online: PoseSeries | None = None
+    smoothed: PoseSeries | None = None
+    groundtruth: PoseSeries | None = None
+    odometry: PoseSeries | None = None
+    measurements: Measurements | None = None
+    events: Events | None = None
+    metrics: Mapping[str, Any] = field(default_factory=dict)
+    config_text: str | None = None
+    world_frame: str = "NED"
+    notes: tuple[str, ...] = ()
+
+
+def read_replay_folder(out_dir: str | Path) -> ReplayFolder:
+    """Read whatever of a replay's outputs ``out_dir`` holds.
+
+    Raises:
+        MissingInputError: when the folder does not exist or holds none of the replay outputs.
+        InputFormatError: when a file is present but malformed (naming the file and line).
+    """
+    root = Path(out_dir)
+    if not root.is_dir():
+        raise MissingInputError(f"{root}: no such folder (expected a replay's output folder)")
+    notes: list[str] = []
+
+    def tum(name: str) -> PoseSeries | None:
+        p = root / name
+        return read_tum(p) if p.is_file() else None
+
+    estimates = read_estimates(root / "estimates.csv") if (root / "estimates.csv").is_file() else None
+    online, smoothed = tum("trajectory_online.tum"), tum("trajectory_smoothed.tum")
+    groundtruth, odometry = tum("groundtruth.tum"), tum("trajectory_odometry.tum")
+    if estimates is None and online is None and smoothed is None:
+        raise MissingInputError(
+            f"{root}: none of estimates.csv, trajectory_online.tum, trajectory_smoothed.tum found; "
+            "is this a replay's output folder?"
+        )
+    metrics: dict[str, Any] = {}
+    if (root / "metrics.json").is_file():
+        metrics = _read_metrics(root / "metrics.json")
+    else:
+        notes.append("metrics.json is absent: no metrics table from the replay.")
+    config_text = None
+    if (root / "config.toml").is_file():
+        config_text = (root / "config.toml").read_text(encoding="utf-8")
+    else:
+        notes.append("config.toml is absent: the configuration of this run is unknown.")
+    measurements = _find_measurements(root, notes)
+    events = _find_events(root, notes)
+    frame = _find_world_frame(metrics, config_text)
+    if frame is None:
+        notes.append("The world frame is recorded neither in metrics.json nor in config.toml; NED assumed.")
+        frame = "NED"
+    return ReplayFolder(
+        root,
+        estimates,
+        online,
+        smoothed,
+        groundtruth,
+        odometry,
+        measurements,
+        events,
+        metrics,
+        config_text,
+        frame,
+        tuple(notes),
+    )
+
+
+def _find_measurements(root: Path, notes: list[str]) -> Measurements | None:
+    candidates = sorted(root.glob("measurements*.csv"))
+    if not candidates:
+        return None
+    if len(candidates) > 1:
+        notes.append(f"Several measurements files; {candidates[0].name} used.")
+    return read_measurements(candidates[0]).measurements
+
+
+def _find_events(root: Path, notes: list[str]) -> Events | None:
+    candidates = sorted(root.glob("events*.csv"))
+    if not candidates:
+        return None
+    if len(candidates) > 1:
+        notes.append(f"Several events files; {candidates[0].name} used.")
+    return read_events(candidates[0])
+
+
+def _find_world_frame(metrics: Mapping[str, Any], config_text: str | None) -> str | None:
+    for path, value in _leaves(metrics):
+        if path and path[-1] == "world_frame" and value in ("NED", "ENU"):
+            return str(value)
+    if config_text:
+        import tomllib
+
+        try:
+            cfg = tomllib.loads(config_text)
+        except tomllib.TOMLDecodeError:
+            return None
+        for path, value in _leaves(cfg):
+            if path and path[-1] == "world_frame" and value in ("NED", "ENU"):
+                return str(value)
+    return None
+
+
+def _read_metrics(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise InputFormatError(path, f"not valid JSON: {e.msg}", line=e.lineno) from None
+    if not isinstance(data, dict):
+        raise InputFormatError(path, f"expected a JSON object at the top level, found {type(data).__name__}")
+    return data
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Errors against ground truth
+
+
+@dataclass(frozen=True)
+class ErrorSeries:
+    """Errors of one series against ground truth at the series' own times (world axes).
+
+    Attributes:
+        utime: (N,) µs of the frames inside the ground truth's coverage.
+        error: (N, 3) estimate − truth: dx, dy (m) and wrapped dθ (rad, NaN where the series has none).
+        covariance: (N, 3, 3) the series' world-axes covariance at those frames, or None.
+    """
+
+    utime: NDArray[np.int64]
+    error: FloatArray
+    covariance: FloatArray | None = None
+
+    @property
+    def position_error(self) -> FloatArray:
+        """(N,) Euclidean position error (m)."""
+        return np.asarray(np.hypot(self.error[:, 0], self.error[:, 1]))
+
+    def position_sigma_along_error(self) -> FloatArray | None:
+        """(N,) σ of the claimed covariance along the error direction: √(eᵀΣe)/|e| (m)."""
+        if self.covariance is None:
+            return None
+        e = self.error[:, :2]
+        n2 = np.sum(e * e, axis=1)
+        quad = np.einsum("ni,nij,nj->n", e, self.covariance[:, :2, :2], e)
+        # Along a zero error any direction is as good: use the mean position variance.
+        iso = 0.5 * (self.covariance[:, 0, 0] + self.covariance[:, 1, 1])
+        return np.sqrt(np.where(n2 > 0, quad / np.where(n2 > 0, n2, 1.0), iso))
+
+    def nees(self) -> tuple[FloatArray, int] | None:
+        """(N,) NEES eᵀΣ⁻¹e and its dimension (3, or 2 where headings are absent), or None."""
+        if self.covariance is None:
+            return None
+        has_heading = np.all(np.isfinite(self.error[:, 2]))
+        dof = 3 if has_heading else 2
+        e = self.error[:, :dof]
+        cov = self.covariance[:, :dof, :dof]
+        good = np.all(np.isfinite(cov), axis=(1, 2)) & np.all(np.isfinite(e), axis=1)
+        out = np.full(e.shape[0], np.nan)
+        if np.any(good):
+            sol = np.linalg.solve(cov[good], e[good][..., None])[..., 0]
+            out[good] = np.sum(e[good] * sol, axis=1)
+        return out, dof
+
+
+def errors_against(
+    groundtruth: PoseSeries, utime: NDArray[np.int64], pose: FloatArray, covariance: FloatArray | None = None
+) -> ErrorSeries:
+    """Errors of poses at ``utime`` against ``groundtruth`` interpolated there; frames outside its
+    coverage, in gaps longer than :data:`GROUNDTRUTH_MAX_GAP_US`, or without an estimate are dropped."""
+    t = groundtruth.utime
+    ok = np.all(np.isfinite(pose[:, :2]), axis=1) & (utime >= t[0]) & (utime <= t[-1])
+    if len(t) > 1:
+        hi = np.clip(np.searchsorted(t, utime, side="left"), 1, len(t) - 1)
+        exact = t[np.minimum(np.searchsorted(t, utime), len(t) - 1)] == utime
+        ok &= ((t[hi] - t[hi - 1]) <= GROUNDTRUTH_MAX_GAP_US) | exact
+    from relocalize.types import interpolate_poses
+
+    q = utime[ok]
+    truth = interpolate_poses(groundtruth, q) if q.size else np.zeros((0, 3))
+    err = pose[ok] - truth
+    err[:, 2] = wrap_angle(err[:, 2])
+    cov = None if covariance is None else covariance[ok]
+    return ErrorSeries(q, err, cov)
+
+
+def _statistics(values: FloatArray) -> dict[str, float]:
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return {}
+    return {
+        "rmse": float(np.sqrt(np.mean(v * v))),
+        "mean": float(np.mean(v)),
+        "median": float(np.median(v)),
+        "p95": float(np.quantile(v, 0.95)),
+        "max": float(np.max(v)),
+        "frames": float(v.size),
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------
+# metrics.json, shown as it is
+
+
+def _leaves(data: Any, prefix: tuple[str, ...] = ()) -> list[tuple[tuple[str, ...], Any]]:
+    if isinstance(data, Mapping):
+        out: list[tuple[tuple[str, ...], Any]] = []
+        for k, v in data.items():
+            out.extend(_leaves(v, (*prefix, str(k))))
+        return out
+    return [(prefix, data)]
+
+
+def metrics_by_series(metrics: Mapping[str, Any]) -> tuple[dict[str, dict[str, float]], dict[str, Any]]:
+    """Split metrics.json into {metric: {series: value}} where a key names a series, and the rest.
+
+    A numeric leaf at a path such as ``ate.online.rmse`` or ``online.ate_rmse_m`` goes to the table
+    under the metric ``ate.rmse`` / ``ate_rmse_m`` and the series ``online``; other leaves are returned
+    flat (``a.b.c`` → value).
+    """
+    table: dict[str, dict[str, float]] = {}
+    rest: dict[str, Any] = {}
+    for path, value in _leaves(metrics):
+        numeric = isinstance(value, (int, float)) and not isinstance(value, bool)
+        hits = [i for i, p in enumerate(path) if p in _SERIES_ALIASES]
+        if numeric and len(hits) == 1:
+            series = _SERIES_ALIASES[path[hits[0]]]
+            metric = ".".join(p for i, p in enumerate(path) if i != hits[0]) or "value"
+            table.setdefault(metric, {})[series] = float(value)
+        else:
+            rest[".".join(path)] = value
+    return table, rest
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The report
+
+
+def write_report(out_dir: str | Path, *, title: str | None = None) -> Path:
+    """Write ``report.md`` and its PNG figures into a replay's output folder; return the report's path.
+
+    Args:
+        out_dir: the folder written by ``relocalize.replay.write_outputs``.
+        title: the report's heading (default: the folder's name).
+
+    Raises:
+        MissingInputError, InputFormatError: from :func:`read_replay_folder`.
+    """
+    folder = read_replay_folder(out_dir)
+    errors = _all_errors(folder)
+    figures = _write_figures(folder, errors)
+    text = _markdown(folder, errors, figures, title or f"Replay report: {folder.path.resolve().name}")
+    path = folder.path / "report.md"
+    write_text_atomic(path, text)
+    logger.info("wrote %s with %d figures", path, len(figures))
+    return path
+
+
+def _all_errors(folder: ReplayFolder) -> dict[str, ErrorSeries]:
+    gt = folder.groundtruth
+    if gt is None or len(gt) == 0:
+        return {}
+    out: dict[str, ErrorSeries] = {}
+    if folder.estimates is not None:
+        est = folder.estimates
+        out["online"] = errors_against(gt, est.utime, est.pose, est.covariance)
+    elif folder.online is not None:
+        out["online"] = errors_against(gt, folder.online.utime, folder.online.pose)
+    if folder.smoothed is not None:
+        out["smoothed"] = errors_against(gt, folder.smoothed.utime, folder.smoothed.pose)
+    if folder.measurements is not None:
+        m = folder.measurements
+        out["measurements"] = errors_against(gt, m.utime, m.pose, m.covariance)
+    if folder.odometry is not None:
+        out["odometry"] = errors_against(gt, folder.odometry.utime, folder.odometry.pose)
+    return {k: v for k, v in out.items() if v.utime.size}
+
+
+def _t0(folder: ReplayFolder) -> int:
+    starts = [
+        s.utime[0] for s in (folder.groundtruth, folder.estimates, folder.online) if s is not None and len(s)
+    ]
+    return int(min(starts)) if starts else 0
+
+
+def _write_figures(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> dict[str, str]:
+    """Draw each figure the folder's content allows; returns {figure key: file name}."""
+    out: dict[str, str] = {}
+    out["trajectory"] = _figure_trajectory(folder)
+    if folder.estimates is not None:
+        out["measurements"] = _figure_status(folder)
+    if "online" in errors:
+        out["error_over_time"] = _figure_error_time(folder, errors)
+    if errors:
+        out["error_cdf"] = _figure_cdf(folder, errors)
+    if any(e.covariance is not None for e in errors.values()):
+        out["consistency"] = _figure_consistency(folder, errors)
+    if folder.events is not None and len(folder.events) and "online" in errors:
+        out["kidnap"] = _figure_kidnap(folder, errors)
+    return out
+
+
+def _figure_trajectory(folder: ReplayFolder) -> str:
+    fig, (ax,) = plots.new_figure(8.5, 7.5)
+    traj: dict[str, FloatArray] = {}
+    cov = None
+    if folder.groundtruth is not None:
+        traj["groundtruth"] = folder.groundtruth.pose
+    if folder.estimates is not None:
+        v = folder.estimates.valid
+        traj["online"] = folder.estimates.pose[v]
+        cov = folder.estimates.covariance[v]
+    elif folder.online is not None:
+        traj["online"] = folder.online.pose
+    if folder.smoothed is not None:
+        traj["smoothed"] = folder.smoothed.pose
+    if folder.odometry is not None:
+        traj["odometry"] = folder.odometry.pose
+    plots.plot_trajectories(
+        ax, traj, world_frame=folder.world_frame, covariance=cov, n_sigma=ELLIPSE_N_SIGMA, title="Trajectory"
+    )
+    return _save(fig, folder, "trajectory.png")
+
+
+def _figure_status(folder: ReplayFolder) -> str:
+    est = folder.estimates
+    assert est is not None
+    fig, (ax,) = plots.new_figure(8.5, 7.5)
+    positions = est.pose[:, :2]
+    what = "online estimate"
+    if folder.measurements is not None:
+        index = {int(u): i for i, u in enumerate(folder.measurements.utime)}
+        rows = [index.get(int(u), -1) for u in est.utime]
+        if all(r >= 0 for r in rows):
+            positions = folder.measurements.pose[rows, :2]
+            what = "measured position"
+    gt = folder.groundtruth.pose if folder.groundtruth is not None else None
+    plots.plot_measurements(
+        ax,
+        positions,
+        est.status,
+        world_frame=folder.world_frame,
+        groundtruth=gt,
+        title=f"Status of each frame, at its {what}",
+    )
+    return _save(fig, folder, "measurements.png")
+
+
+def _figure_error_time(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> str:
+    t0 = _t0(folder)
+    online = errors["online"]
+    fig, axes = plots.new_figure(10.0, 10.0, nrows=4, sharex=True)
+    t = plots.seconds_since(online.utime, t0)
+    others = {
+        k: (plots.seconds_since(e.utime, t0), e.position_error)
+        for k, e in errors.items()
+        if k in ("smoothed",)
+    }
+    plots.plot_error_over_time(
+        axes[0],
+        t,
+        online.position_error,
+        online.position_sigma_along_error(),
+        n_sigma=3.0,
+        signed=False,
+        label="online",
+        ylabel="position error [m]",
+        xlabel=None,
+        title="Position error (band: claimed σ along the error direction)",
+        others=others,
+    )
+    names = ("north (x)", "east (y)") if folder.world_frame == "NED" else ("x (east)", "y (north)")
+    sig = None if online.covariance is None else np.sqrt(np.abs(np.diagonal(online.covariance, 0, 1, 2)))
+    for k, name in enumerate(names):
+        plots.plot_error_over_time(
+            axes[k + 1],
+            t,
+            online.error[:, k],
+            None if sig is None else sig[:, k],
+            label="online",
+            ylabel=f"{name} error [m]",
+            title=f"{name} error",
+            xlabel=None,
+        )
+    heading_sig = None if sig is None else np.degrees(sig[:, 2])
+    plots.plot_error_over_time(
+        axes[3],
+        t,
+        np.degrees(online.error[:, 2]),
+        heading_sig,
+        label="online",
+        ylabel="heading error [deg]",
+        title="Heading error",
+    )
+    fig.suptitle("Online error against ground truth, with the ±3σ the estimator claims")
+    return _save(fig, folder, "error_over_time.png")
+
+
+def _figure_cdf(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> str:
+    fig, (ax,) = plots.new_figure(8.0, 5.5)
+    plots.plot_error_cdf(ax, {k: errors[k].position_error for k in SERIES if k in errors})
+    return _save(fig, folder, "error_cdf.png")
+
+
+def _figure_consistency(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> str:
+    t0 = _t0(folder)
+    keys = [k for k in ("online", "measurements") if k in errors and errors[k].covariance is not None]
+    fig, axes = plots.new_figure(10.0, 4.2 * len(keys), nrows=len(keys), sharex=True)
+    titles = {
+        "online": "NEES of the online estimate (marginal covariance vs ground truth)",
+        "measurements": "Measurement NEES (claimed measurement covariance vs ground truth)",
+    }
+    for ax, key in zip(axes, keys, strict=True):
+        nees = errors[key].nees()
+        assert nees is not None
+        values, dof = nees
+        plots.plot_consistency(
+            ax,
+            plots.seconds_since(errors[key].utime, t0),
+            values,
+            dof,
+            label="NEES",
+            title=titles[key],
+            color=plots.COLORS[key],
+        )
+    return _save(fig, folder, "consistency.png")
+
+
+def _figure_kidnap(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> str:
+    t0 = _t0(folder)
+    ev = folder.events
+    assert ev is not None
+    online = errors["online"]
+    declared = None
+    if folder.estimates is not None:
+        st = np.asarray(folder.estimates.status, dtype=object)
+        declared = plots.seconds_since(folder.estimates.utime[st == "kidnap"], t0)
+    threshold = _recovery_threshold(folder.metrics)
+    fig, (ax,) = plots.new_figure(10.0, 4.5)
+    plots.plot_kidnap_recovery(
+        ax,
+        plots.seconds_since(online.utime, t0),
+        online.position_error,
+        plots.seconds_since(ev.utime, t0),
+        threshold,
+        declared_time_s=declared,
+    )
+    return _save(fig, folder, "kidnap.png")
+
+
+def _recovery_threshold(metrics: Mapping[str, Any]) -> float:
+    for path, value in _leaves(metrics):
+        if (
+            path
+            and "threshold" in path[-1]
+            and isinstance(value, (int, float))
+            and not isinstance(value, bool)
+        ):
+            return float(value)
+    return 5.0
+
+
+def _save(fig: Any, folder: ReplayFolder, name: str) -> str:
+    plots.save_png(fig, folder.path / name)
+    return name
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Markdown
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            return str(value)
+        if value != 0 and (abs(value) >= 1e5 or abs(value) < 1e-3):
+            return f"{value:.3g}"
+        return f"{value:.3f}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    return str(value).replace("|", "\\|")
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines
+
+
+def _markdown(
+    folder: ReplayFolder, errors: Mapping[str, ErrorSeries], figures: Mapping[str, str], title: str
+) -> str:
+    lines = [f"# {title}", ""]
+    lines += _section_summary(folder)
+    lines += _section_metrics(folder)
+    lines += _section_errors(folder, errors)
+    lines += _section_status(folder)
+    lines += _section_noise(folder)
+    lines += _section_figures(folder, figures)
+    if folder.notes:
+        lines += ["## Notes", ""] + [f"- {n}" for n in folder.notes] + [""]
+    lines += ["## Configuration", ""]
+    if folder.config_text is None:
+        lines += ["config.toml is absent.", ""]
+    else:
+        lines += ["```toml", folder.config_text.rstrip(), "```", ""]
+    return "\n".join(lines)
+
+
+def _section_summary(folder: ReplayFolder) -> list[str]:
+    est = folder.estimates
+    lines = [f"- folder: `{folder.path}`", f"- world frame: {folder.world_frame}"]
+    if est is not None and len(est):
+        span = (int(est.utime[-1]) - int(est.utime[0])) / 1e6
+        lines.append(
+            f"- frames: {len(est)} measurement frames over {span:.1f} s, "
+            f"{int(np.sum(est.valid))} with an online estimate"
+        )
+    if folder.groundtruth is None:
+        lines.append(
+            "- ground truth: **absent** (groundtruth.tum not in the folder): no errors, error "
+            "figures or NEES can be computed for this run"
+        )
+    else:
+        lines.append(f"- ground truth: {len(folder.groundtruth)} poses")
+    if folder.events is not None:
+        lines.append(
+            f"- events: {len(folder.events)} ({', '.join(sorted(set(folder.events.kind))) or 'none'})"
+        )
+    return ["## Run", "", *lines, ""]
+
+
+def _section_metrics(folder: ReplayFolder) -> list[str]:
+    lines = ["## Metrics (from metrics.json)", ""]
+    if not folder.metrics:
+        return [*lines, "metrics.json is absent or empty.", ""]
+    table, rest = metrics_by_series(folder.metrics)
+    present = [s for s in SERIES if any(s in row for row in table.values())]
+    if table:
+        lines += _table(
+            ["metric", *present],
+            [[m, *(_fmt(row[s]) if s in row else "–" for s in present)] for m, row in table.items()],
+        )
+        lines.append("")
+    numeric_rest = {k: v for k, v in rest.items() if not isinstance(v, str)}
+    if numeric_rest:
+        lines += ["Other values:", ""]
+        lines += _table(["key", "value"], [[k, _fmt(v)] for k, v in numeric_rest.items()])
+        lines.append("")
+    return lines
+
+
+def _section_errors(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> list[str]:
+    lines = ["## Position error computed from the files", ""]
+    if folder.groundtruth is None:
+        return [*lines, "Not available: this folder has no ground truth (groundtruth.tum).", ""]
+    if not errors:
+        return [*lines, "No frame of any trajectory lies inside the ground truth's coverage.", ""]
+    lines += [
+        "Errors against ground truth interpolated at each series' own times, in the world frame, "
+        "without alignment (metres).",
+        "",
+    ]
+    rows = []
+    for key in SERIES:
+        if key not in errors:
+            continue
+        s = _statistics(errors[key].position_error)
+        rows.append(
+            [
+                plots.LABELS.get(key, key),
+                str(int(s["frames"])),
+                *(f"{s[k]:.3f}" for k in ("rmse", "mean", "median", "p95", "max")),
+            ]
+        )
+    lines += _table(["series", "frames", "RMSE", "mean", "median", "95 %", "max"], rows)
+    nees_rows = []
+    for key in ("online", "measurements"):
+        if key in errors and (n := errors[key].nees()) is not None:
+            values, dof = n
+            lo, hi = plots.chi2_bounds(dof)
+            v = values[np.isfinite(values)]
+            if v.size:
+                inside = 100.0 * float(np.mean((v >= lo) & (v <= hi)))
+                nees_rows.append(
+                    [plots.LABELS.get(key, key), str(dof), f"{float(np.mean(v)):.2f}", f"{inside:.1f} %"]
+                )
+    if nees_rows:
+        lines += [
+            "",
+            "Consistency (a calibrated covariance gives a mean NEES near its dimension and about "
+            "95 % of frames inside the per-frame bounds):",
+            "",
+        ]
+        lines += _table(["series", "dimension", "mean NEES", "inside 95 % χ² bounds"], nees_rows)
+    return [*lines, ""]
+
+
+def _section_status(folder: ReplayFolder) -> list[str]:
+    lines = ["## Measurement status", ""]
+    if folder.estimates is None:
+        return [*lines, "estimates.csv is absent: no per-frame status.", ""]
+    st = folder.estimates.status
+    n = max(len(st), 1)
+    rows = [
+        [name, str(st.count(name)), f"{100.0 * st.count(name) / n:.1f} %"] for name in MEASUREMENT_STATUSES
+    ]
+    return [*lines, *_table(["status", "frames", "share"], rows), ""]
+
+
+def _section_noise(folder: ReplayFolder) -> list[str]:
+    _, rest = metrics_by_series(folder.metrics)
+    keys = ("noise", "covariance_source", "model", "strategy", "kernel", "prior", "source", "fallback")
+    found = {k: v for k, v in rest.items() if isinstance(v, str) or any(w in k for w in keys)}
+    lines = ["## Noise models and settings announced by the run", ""]
+    if not found:
+        return [*lines, "metrics.json announces no noise model; see the configuration below.", ""]
+    return [*lines, *(f"- {k}: {_fmt(v)}" for k, v in found.items()), ""]
+
+
+_CAPTIONS: Mapping[str, str] = {
+    "trajectory": "Trajectory in plan view, with the online estimate's 3σ position covariance ellipses.",
+    "measurements": "What the back end did with each measurement.",
+    "error_over_time": "Online error over time with the ±3σ band the estimator claims.",
+    "error_cdf": "Cumulative distribution of the position error of each series.",
+    "consistency": "NEES over time with χ² bounds.",
+    "kidnap": "Position error around teleports, with the recovery threshold.",
+}
+
+
+def _section_figures(folder: ReplayFolder, figures: Mapping[str, str]) -> list[str]:
+    lines = ["## Figures", ""]
+    for key, name in figures.items():
+        lines += [f"### {_CAPTIONS[key]}", "", f"![{key}]({name})", ""]
+    if folder.groundtruth is None:
+        lines += ["Error over time, error CDF and NEES figures are not drawn: there is no ground truth.", ""]
+    return lines

@@ -1,0 +1,201 @@
+"""The replay report, from a folder written here in the documented formats (DESIGN.md "Contracts")."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from relocalize import report
+from relocalize.errors import InputFormatError, MissingInputError
+
+N = 300
+UTIME0 = 1_326_000_000_000_000
+
+
+def _truth(n: int = N) -> tuple[np.ndarray, np.ndarray]:
+    utime = UTIME0 + np.arange(n, dtype=np.int64) * 200_000
+    a = np.linspace(0.0, 2.0 * np.pi, n)
+    pose = np.column_stack([30.0 * np.cos(a), 15.0 * np.sin(2 * a), np.arctan2(np.cos(2 * a), -np.sin(a))])
+    return utime, pose
+
+
+def _tum(path: Path, utime: np.ndarray, pose: np.ndarray) -> None:
+    lines = [
+        f"{u / 1e6:.6f} {p[0]:.6f} {p[1]:.6f} 0 0 0 {np.sin(p[2] / 2):.9f} {np.cos(p[2] / 2):.9f}"
+        for u, p in zip(utime, pose, strict=True)
+    ]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _pose_cov_rows(utime: np.ndarray, pose: np.ndarray, cov: np.ndarray) -> list[str]:
+    rows = []
+    for u, p, c in zip(utime, pose, cov, strict=True):
+        vals = [p[0], p[1], p[2], c[0, 0], c[0, 1], c[0, 2], c[1, 1], c[1, 2], c[2, 2]]
+        rows.append(",".join([str(int(u)), *("" if not np.isfinite(v) else repr(float(v)) for v in vals)]))
+    return rows
+
+
+def _write_folder(root: Path, *, groundtruth: bool = True, events: bool = False) -> dict[str, float]:
+    """A replay output folder with consistent covariances: online errors drawn from their covariance."""
+    rng = np.random.default_rng(7)
+    root.mkdir(parents=True, exist_ok=True)
+    utime, truth = _truth()
+    cov = np.zeros((N, 3, 3))
+    cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2] = 0.8, 0.3, 0.002
+    cov[:, 0, 1] = cov[:, 1, 0] = 0.2
+    online = truth + np.array([rng.multivariate_normal(np.zeros(3), c) for c in cov])
+    online[:3] = np.nan  # no estimate yet for the first frames
+    cov_est = cov.copy()
+    cov_est[:3] = np.nan
+    status = ["used"] * N
+    status[:3] = ["missing"] * 3
+    status[100:110] = ["rejected"] * 10
+    status[150:155] = ["down-weighted"] * 5
+    if events:
+        online[200:230, :2] += 30.0  # a teleport the filter needs 30 frames to recover from
+        status[205] = "kidnap"
+    header = "utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt"
+    rows = _pose_cov_rows(utime, online, cov_est)
+    (root / "estimates.csv").write_text(
+        "\n".join([header + ",status"] + [r + "," + s for r, s in zip(rows, status, strict=True)]) + "\n",
+        encoding="utf-8",
+    )
+    meas_cov = np.tile(np.diag([16.0, 16.0, 0.05]), (N, 1, 1))
+    meas = truth + rng.normal(size=(N, 3)) * np.sqrt([16.0, 16.0, 0.05])
+    (root / "measurements.csv").write_text(
+        "\n".join([header, *_pose_cov_rows(utime, meas, meas_cov)]) + "\n", encoding="utf-8"
+    )
+    valid = np.all(np.isfinite(online), axis=1)
+    _tum(root / "trajectory_online.tum", utime[valid], online[valid])
+    _tum(root / "trajectory_smoothed.tum", utime, truth + 0.1)
+    if groundtruth:
+        _tum(root / "groundtruth.tum", utime, truth)
+    if events:
+        (root / "events.csv").write_text(
+            "utime,kind,x_from,y_from,theta_from,x_to,y_to,theta_to\n"
+            f"{int(utime[200])},teleport,1,2,0.1,31,32,0.2\n",
+            encoding="utf-8",
+        )
+    values = {"online": 0.973, "smoothed": 0.512, "measurements": 5.61, "odometry": 42.0}
+    metrics = {
+        "world_frame": "NED",
+        "ate": {k: {"rmse_m": v, "mean_m": v * 0.9} for k, v in values.items()},
+        "rpe": {"online": {"trans_rmse_m": 0.25}, "smoothed": {"trans_rmse_m": 0.125}},
+        "frames": N,
+        "measurement_noise_model": "predicted per-image covariance (world axes)",
+        "odometry": {"covariance_source": "per-step"},
+    }
+    (root / "metrics.json").write_text(json.dumps(metrics), encoding="utf-8")
+    (root / "config.toml").write_text('seed = 3\n\n[backend]\nkernel = "huber"\n', encoding="utf-8")
+    return values
+
+
+def _table_row(text: str, first_cell: str) -> list[str]:
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if cells and cells[0] == first_cell:
+            return cells
+    raise AssertionError(f"no table row starting with {first_cell!r}")
+
+
+def test_report_tabulates_metrics_json_and_draws_every_figure(tmp_path: Path) -> None:
+    values = _write_folder(tmp_path / "run")
+    path = report.write_report(tmp_path / "run", title="Test run")
+    text = path.read_text(encoding="utf-8")
+    assert path == tmp_path / "run" / "report.md"
+    assert text.startswith("# Test run\n")
+    header = _table_row(text, "metric")
+    assert header[1:] == ["online", "smoothed", "measurements", "odometry"]
+    row = _table_row(text, "ate.rmse_m")
+    assert [float(c) for c in row[1:]] == pytest.approx([values[k] for k in header[1:]], abs=5e-4)
+    rpe = _table_row(text, "rpe.trans_rmse_m")
+    assert rpe[1:] == ["0.250", "0.125", "–", "–"]
+    # Status counts from estimates.csv.
+    assert _table_row(text, "rejected")[1] == "10"
+    assert _table_row(text, "down-weighted")[1] == "5"
+    assert _table_row(text, "missing")[1] == "3"
+    assert _table_row(text, "used")[1] == str(N - 18)
+    # The noise model the run announced, and the config verbatim.
+    assert "measurement_noise_model: predicted per-image covariance (world axes)" in text
+    assert "odometry.covariance_source: per-step" in text
+    assert '[backend]\nkernel = "huber"' in text
+    for name in ("trajectory", "measurements", "error_over_time", "error_cdf", "consistency"):
+        png = tmp_path / "run" / f"{name}.png"
+        assert png.read_bytes()[:4] == b"\x89PNG", name
+        assert f"]({name}.png)" in text
+    assert not (tmp_path / "run" / "kidnap.png").exists()
+
+
+def test_errors_computed_from_the_files_are_right(tmp_path: Path) -> None:
+    _write_folder(tmp_path / "run")
+    folder = report.read_replay_folder(tmp_path / "run")
+    assert folder.world_frame == "NED"
+    errors = report._all_errors(folder)
+    # The smoothed trajectory is truth + 0.1 on every axis: its position error is 0.1·√2 everywhere.
+    assert np.allclose(errors["smoothed"].position_error, 0.1 * np.sqrt(2), atol=1e-5)
+    # Online errors were drawn from the claimed covariance: mean NEES ≈ 3.
+    nees = errors["online"].nees()
+    assert nees is not None and nees[1] == 3
+    assert errors["online"].utime.size == N - 3
+    assert 2.5 < float(np.nanmean(nees[0])) < 3.5
+    text = report.write_report(tmp_path / "run").read_text(encoding="utf-8")
+    row = _table_row(text, "fused, smoothed")
+    assert float(row[2]) == pytest.approx(0.1 * np.sqrt(2), abs=1e-3)  # RMSE column
+    assert float(_table_row(text, "measurements only")[2]) > 3 * float(_table_row(text, "fused, online")[2])
+
+
+def test_sigma_along_the_error_direction() -> None:
+    cov = np.array([[[4.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]] * 3)
+    err = np.array([[3.0, 0.0, 0.0], [0.0, -2.0, 0.0], [0.0, 0.0, 0.0]])
+    e = report.ErrorSeries(np.arange(3, dtype=np.int64), err, cov)
+    sigma = e.position_sigma_along_error()
+    assert sigma is not None
+    assert np.allclose(sigma, [2.0, 1.0, np.sqrt(2.5)])
+
+
+def test_absent_ground_truth_is_said_and_no_error_figure_is_drawn(tmp_path: Path) -> None:
+    _write_folder(tmp_path / "run", groundtruth=False)
+    text = report.write_report(tmp_path / "run").read_text(encoding="utf-8")
+    assert "ground truth: **absent**" in text
+    assert "Not available: this folder has no ground truth" in text
+    assert (tmp_path / "run" / "trajectory.png").is_file()
+    for name in ("error_over_time", "error_cdf", "consistency"):
+        assert not (tmp_path / "run" / f"{name}.png").exists()
+    # metrics.json is still tabulated.
+    assert _table_row(text, "ate.rmse_m")[1] == "0.973"
+
+
+def test_kidnap_figure_when_events_are_present(tmp_path: Path) -> None:
+    _write_folder(tmp_path / "run", events=True)
+    text = report.write_report(tmp_path / "run").read_text(encoding="utf-8")
+    assert (tmp_path / "run" / "kidnap.png").is_file()
+    assert "events: 1 (teleport)" in text
+
+
+def test_a_minimal_folder_and_bad_inputs(tmp_path: Path) -> None:
+    with pytest.raises(MissingInputError, match="no such folder"):
+        report.write_report(tmp_path / "nowhere")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(MissingInputError, match=r"estimates\.csv"):
+        report.write_report(tmp_path / "empty")
+    only = tmp_path / "only"
+    only.mkdir()
+    utime, truth = _truth(50)
+    _tum(only / "trajectory_smoothed.tum", utime, truth)
+    text = report.write_report(only).read_text(encoding="utf-8")
+    assert "metrics.json is absent" in text and "config.toml is absent" in text
+    assert "NED assumed" in text
+    (only / "trajectory_online.tum").write_text("1.0 2.0 3.0\n", encoding="utf-8")
+    with pytest.raises(InputFormatError, match=r"trajectory_online\.tum, line 1: expected 8 fields"):
+        report.write_report(only)
+
+
+def test_metrics_by_series_splits_known_series_and_keeps_the_rest() -> None:
+    table, rest = report.metrics_by_series(
+        {"online": {"ate_rmse_m": 1.0}, "ate": {"smoothed": 0.5}, "speed": {"fps": 900}, "name": "x"}
+    )
+    assert table == {"ate_rmse_m": {"online": 1.0}, "ate": {"smoothed": 0.5}}
+    assert rest == {"speed.fps": 900, "name": "x"}
