@@ -199,3 +199,19 @@ def test_metrics_by_series_splits_known_series_and_keeps_the_rest() -> None:
     )
     assert table == {"ate_rmse_m": {"online": 1.0}, "ate": {"smoothed": 0.5}}
     assert rest == {"speed.fps": 900, "name": "x"}
+
+
+def test_cli_subcommand_writes_the_report_and_prints_its_path(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import argparse
+
+    from relocalize.cli import report as cli_report
+
+    _write_folder(tmp_path / "run", groundtruth=False)
+    parser = argparse.ArgumentParser()
+    cli_report.register(parser.add_subparsers())
+    args = parser.parse_args(["report", str(tmp_path / "run"), "--title", "From the CLI"])
+    assert args.func(args) == 0
+    assert capsys.readouterr().out.strip() == str(tmp_path / "run" / "report.md")
+    assert (tmp_path / "run" / "report.md").read_text(encoding="utf-8").startswith("# From the CLI\n")

@@ -20,6 +20,7 @@ from relocalize.errors import RelocalizeError
 SUBCOMMANDS: tuple[str, ...] = (
     "relocalize.cli.info",
     "relocalize.cli.convert",
+    "relocalize.cli.report",
 )
 
 
