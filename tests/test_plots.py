@@ -181,3 +181,10 @@ def test_the_report_and_plots_never_load_pyplot() -> None:
 
     code = "import sys, relocalize.report; assert 'matplotlib.pyplot' not in sys.modules, 'pyplot loaded'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_heatmap_log_scale_colours_by_decade() -> None:
+    _fig, (ax,) = plots.new_figure()
+    plots.plot_heatmap(ax, [[1.0, 10.0, 100.0]], ["a"], ["x", "y", "z"], log_scale=True)
+    image = ax.get_images()[0]
+    assert float(image.norm(10.0)) == pytest.approx(0.5)
