@@ -21,6 +21,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "relocalize.cli.info",
     "relocalize.cli.convert",
     "relocalize.cli.report",
+    "relocalize.cli.sweep",
 )
 
 
