@@ -1,0 +1,717 @@
+"""The back end: an online incremental smoother fed one measurement frame at a time, and a final
+whole-session smoothing.
+
+One ``gtsam.Pose2`` key ``X(k)`` per measurement frame k. Each frame brings the relative pose from the
+previous frame (a between factor, covariance on the end pose's axes) and optionally an absolute
+measurement (a full-pose prior with its world-axes covariance rotated into the measured pose's axes, or
+a world-axes position-only prior). Before a measurement becomes a factor its innovation is computed
+against the predicted pose (previous estimate ∘ relative pose, covariance propagated with GTSAM's
+composition Jacobian); χ² gating rejects it when its Mahalanobis distance exceeds the gate, with the
+measurement's own dimension (3 or 2). The innovation's squared Mahalanobis distance is the NIS.
+
+Online: ``gtsam.IncrementalFixedLagSmoother`` (or plain iSAM2), fed only the new factors and the new
+value each update, each pose's between factor in the same update as the pose; after each update the
+newest pose's estimate and marginal covariance (read on body axes, rotated to world axes). Work per
+update is bounded by the lag.
+
+Offline: every factor that entered the online smoother is also kept in one whole-session graph; at the
+end a Levenberg–Marquardt solve of that graph, started from the online estimates, gives the smoothed
+trajectory at every frame.
+
+GTSAM failures: inputs are checked first (finite, PSD covariances); an update that still fails with a
+GTSAM error is retried once on a fresh smoother re-anchored at the previous estimate and marginal
+(counted as a recovery); if that fails too, :class:`~relocalize.errors.SolverError` names the frame and
+utime.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import X
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from relocalize.backend.factors import (
+    between_factor,
+    checked_covariance,
+    checked_pose,
+    gaussian,
+    kernel_weight,
+    make_kernel,
+    pose2,
+    pose_array,
+    pose_prior_factor,
+    position_prior_factor,
+)
+from relocalize.backend.strategies import BackendConfig
+from relocalize.errors import ConfigError, DataError, SolverError
+from relocalize.geometry import (
+    compose,
+    compose_jacobians,
+    covariance_body_to_world,
+    covariance_world_to_body,
+    local_coordinates,
+    wrap_angle,
+)
+
+FloatArray = NDArray[np.float64]
+logger = logging.getLogger(__name__)
+
+_NAN3 = np.full(3, np.nan)
+_NAN33 = np.full((3, 3), np.nan)
+
+
+@dataclass(frozen=True)
+class InitialPrior:
+    """The prior on the first frame's pose.
+
+    Attributes:
+        pose: (3,) world_T_body (x, y, θ); θ is ignored when ``heading_known`` is False.
+        covariance: (3, 3) in **world axes**.
+        heading_known: False: the heading is uninformative — the prior is a world-axes position prior plus
+            a heading prior of standard deviation ``sqrt(covariance[2, 2])`` around ``pose[2]``, never a
+            Pose2 prior (whose Logmap error would couple a wrong heading into the position).
+        consumes_first_measurement: the prior *is* the first frame's measurement (``--prior first``); that
+            measurement then adds no factor of its own (no double counting).
+    """
+
+    pose: FloatArray
+    covariance: FloatArray
+    heading_known: bool = True
+    consumes_first_measurement: bool = False
+
+
+@dataclass
+class BackendCounts:
+    """What happened to the measurements and the solver, counted."""
+
+    frames: int = 0
+    measurements: int = 0
+    used: int = 0
+    down_weighted: int = 0
+    rejected: int = 0
+    missing: int = 0
+    rejected_before_initialization: int = 0
+    recoveries: int = 0
+    initialized_at_frame: int | None = None
+
+    def as_dict(self) -> dict[str, int | None]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class _Pending:
+    """A frame buffered while a global localization (``--prior none``) collects measurements."""
+
+    utime: int
+    delta: FloatArray | None
+    delta_covariance: FloatArray | None
+    measurement: FloatArray | None
+    measurement_covariance: FloatArray | None
+
+
+@dataclass
+class _Frames:
+    """Per-frame results, appended as frames arrive."""
+
+    utime: list[int] = field(default_factory=list)
+    pose: list[FloatArray] = field(default_factory=list)
+    covariance: list[FloatArray] = field(default_factory=list)
+    status: list[str] = field(default_factory=list)
+    nis: list[float] = field(default_factory=list)
+    dimension: list[int] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class BackendResult:
+    """Everything the back end produced, one row per frame.
+
+    Attributes:
+        utime: (N,) int64 µs.
+        online_pose: (N, 3) online estimate of each frame right after its update; NaN before the first
+            estimate (global localization still collecting).
+        online_covariance: (N, 3, 3) its marginal covariance, **world axes**; NaN where the pose is NaN.
+        status: (N,) measurement status of each frame (types.MEASUREMENT_STATUSES).
+        nis: (N,) squared Mahalanobis distance of each measurement's innovation; NaN without one.
+        nis_dimension: (N,) its dimension (3 full pose, 2 position-only, 0 without a measurement).
+        smoothed_pose: (N, 3) whole-session smoothing; NaN where no smoothing was run.
+        counts: what happened, counted.
+    """
+
+    utime: NDArray[np.int64]
+    online_pose: FloatArray
+    online_covariance: FloatArray
+    status: tuple[str, ...]
+    nis: FloatArray
+    nis_dimension: NDArray[np.int64]
+    smoothed_pose: FloatArray
+    counts: dict[str, int | None]
+
+
+class _Online:
+    """The incremental smoother behind one interface: fixed-lag or plain iSAM2."""
+
+    def __init__(self, config: BackendConfig) -> None:
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(config.relinearize_threshold)
+        params.relinearizeSkip = config.relinearize_skip
+        self.fixed_lag: gtsam.IncrementalFixedLagSmoother | None = None
+        self.isam2: gtsam.ISAM2 | None = None
+        if config.smoother == "fixed-lag":
+            self.fixed_lag = gtsam.IncrementalFixedLagSmoother(float(config.lag_frames), params)
+            self.smoother: gtsam.IncrementalFixedLagSmoother | gtsam.ISAM2 = self.fixed_lag
+        else:
+            self.isam2 = gtsam.ISAM2(params)
+            self.smoother = self.isam2
+
+    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, frames: list[int]) -> None:
+        if self.fixed_lag is not None:
+            stamps = gtsam.FixedLagSmootherKeyTimestampMap()
+            for k in frames:
+                stamps.insert((X(k), float(k)))  # type: ignore[no-untyped-call]
+            self.fixed_lag.update(graph, values, stamps)
+        else:
+            assert self.isam2 is not None
+            self.isam2.update(graph, values)
+
+    def estimate(self, k: int) -> tuple[FloatArray, FloatArray]:
+        """(3,) pose and (3, 3) marginal covariance on the pose's own (body) axes."""
+        pose = pose_array(self.smoother.calculateEstimatePose2(X(k)))
+        return pose, np.asarray(self.smoother.marginalCovariance(X(k)), dtype=np.float64)
+
+
+class Backend:
+    """The online smoother plus the whole-session graph, fed one frame at a time.
+
+    Args:
+        config: a resolved config (:func:`~relocalize.backend.strategies.resolve_backend`).
+        prior: the prior on the first frame, or None for a global localization from the first
+            ``config.init_window`` mutually consistent measurements.
+    """
+
+    def __init__(self, config: BackendConfig, prior: InitialPrior | None) -> None:
+        if config.kernel is None or config.gate is None or config.gate_probability is None:
+            raise ConfigError("Backend needs a resolved BackendConfig (see resolve_backend)")
+        self.config = config
+        self.prior = prior
+        self.kernel = make_kernel(config.kernel, config.kernel_threshold or 1.0)
+        self._gate = {d: float(chi2.ppf(config.gate_probability, d)) for d in (2, 3)}
+        self._online = _Online(config)
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._initial = gtsam.Values()
+        self._frames = _Frames()
+        self._pending: list[_Pending] = []
+        self.counts = BackendCounts()
+        self._last_pose: FloatArray | None = None
+        self._last_covariance_body: FloatArray | None = None
+
+    # ------------------------------------------------------------------ public
+
+    @property
+    def initialized(self) -> bool:
+        return self._last_pose is not None
+
+    def add_frame(
+        self,
+        utime: int,
+        delta: FloatArray | None,
+        delta_covariance: FloatArray | None,
+        measurement: FloatArray | None,
+        measurement_covariance: FloatArray | None,
+    ) -> int:
+        """Add frame k (the next index) and update the online estimate.
+
+        Args:
+            utime: the frame's time, µs.
+            delta: (3,) relative pose from the previous frame (prev_T_curr); None only for frame 0.
+            delta_covariance: (3, 3) its covariance on the end pose's (current frame's) axes.
+            measurement: (3,) measured world_T_body, θ NaN for a position-only one; None when missing.
+            measurement_covariance: (3, 3) in world axes (only the 2×2 block read for position-only).
+
+        Returns:
+            k, the frame's index; its results are in :meth:`result` (and :meth:`latest`).
+
+        Raises:
+            DataError: a non-finite input or a covariance that is not PSD, naming the frame and utime.
+            SolverError: GTSAM failed even after a re-anchoring retry.
+        """
+        k = self.counts.frames
+        self._check_inputs(k, utime, delta, delta_covariance, measurement, measurement_covariance)
+        if delta is not None:
+            delta = np.asarray(delta, dtype=np.float64)
+            assert delta_covariance is not None
+            delta_covariance = checked_covariance(
+                delta_covariance, "odometry", min_variance=self.config.min_variance, frame=k, utime=utime
+            )
+        if measurement is not None:
+            measurement = np.asarray(measurement, dtype=np.float64)
+            assert measurement_covariance is not None
+            measurement_covariance = self._checked_measurement_covariance(
+                k, utime, measurement, measurement_covariance
+            )
+        # Only now, with every input checked, does the frame exist.
+        self.counts.frames += 1
+        if measurement is not None:
+            self.counts.measurements += 1
+        self._frames.utime.append(int(utime))
+        self._frames.pose.append(_NAN3)
+        self._frames.covariance.append(_NAN33)
+        self._frames.status.append("missing" if measurement is None else "used")
+        self._frames.nis.append(math.nan)
+        self._frames.dimension.append(0)
+        if not self.initialized:
+            self._pending.append(
+                _Pending(int(utime), delta, delta_covariance, measurement, measurement_covariance)
+            )
+            if self.prior is not None:
+                self._initialize_from_prior()
+            else:
+                self._try_global_initialization()
+        else:
+            assert delta is not None and delta_covariance is not None
+            self._step(k, int(utime), delta, delta_covariance, measurement, measurement_covariance)
+        return k
+
+    def latest(self) -> tuple[FloatArray, FloatArray, str]:
+        """The newest frame's online pose (3,), world-axes covariance (3, 3) and status."""
+        return self._frames.pose[-1], self._frames.covariance[-1], self._frames.status[-1]
+
+    def smooth(self) -> FloatArray:
+        """Whole-session smoothing: LM on every factor kept; (N, 3) poses (NaN if never initialized)."""
+        n = self.counts.frames
+        if not self.initialized or self.config.final_smoothing == "none":
+            return np.full((n, 3), np.nan)
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(self.config.final_max_iterations)
+        params.setRelativeErrorTol(self.config.final_relative_error_tol)
+        params.setAbsoluteErrorTol(0.0)
+        initial = gtsam.Values()
+        for k in range(n):
+            pose = self._frames.pose[k]
+            initial.insert(X(k), pose2(pose) if np.all(np.isfinite(pose)) else self._initial.atPose2(X(k)))
+        try:
+            values = gtsam.LevenbergMarquardtOptimizer(self._graph, initial, params).optimize()
+        except RuntimeError as e:
+            raise SolverError(f"final smoothing of {n} frames failed: {e}") from None
+        out = np.empty((n, 3))
+        for k in range(n):
+            out[k] = pose_array(values.atPose2(X(k)))
+        return out
+
+    def graph(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+        """The whole-session graph and the initial values of the final smoothing (copies)."""
+        return gtsam.NonlinearFactorGraph(self._graph), gtsam.Values(self._initial)
+
+    def result(self, smoothed: FloatArray | None = None) -> BackendResult:
+        """All per-frame results so far; ``smoothed`` from :meth:`smooth` (NaN when not given)."""
+        n = self.counts.frames
+        f = self._frames
+        return BackendResult(
+            utime=np.asarray(f.utime, dtype=np.int64),
+            online_pose=np.asarray(f.pose, dtype=np.float64).reshape(n, 3),
+            online_covariance=np.asarray(f.covariance, dtype=np.float64).reshape(n, 3, 3),
+            status=tuple(f.status),
+            nis=np.asarray(f.nis, dtype=np.float64),
+            nis_dimension=np.asarray(f.dimension, dtype=np.int64),
+            smoothed_pose=np.full((n, 3), np.nan) if smoothed is None else smoothed,
+            counts=self.counts.as_dict(),
+        )
+
+    # ------------------------------------------------------------------ checks
+
+    def _check_inputs(
+        self,
+        k: int,
+        utime: int,
+        delta: FloatArray | None,
+        delta_covariance: FloatArray | None,
+        measurement: FloatArray | None,
+        measurement_covariance: FloatArray | None,
+    ) -> None:
+        if self._frames.utime and int(utime) <= self._frames.utime[-1]:
+            raise DataError(
+                f"frame {k}: utime {utime} is not after the previous frame's {self._frames.utime[-1]}"
+            )
+        if k > 0 and (delta is None or delta_covariance is None):
+            raise DataError(f"frame {k} (utime {utime}): a relative pose and its covariance are required")
+        if delta is not None:
+            checked_pose(delta, "relative pose", frame=k, utime=utime)
+        if measurement is not None:
+            if measurement_covariance is None:
+                raise DataError(f"frame {k} (utime {utime}): a measurement needs a covariance")
+            checked_pose(measurement[:2], "measured position", frame=k, utime=utime)
+
+    def _checked_measurement_covariance(
+        self, k: int, utime: int, measurement: FloatArray, covariance: FloatArray
+    ) -> FloatArray:
+        c = np.asarray(covariance, dtype=np.float64)
+        if np.isfinite(measurement[2]):
+            return checked_covariance(
+                c, "measurement", min_variance=self.config.min_variance, frame=k, utime=utime
+            )
+        out = np.full((3, 3), np.nan)
+        out[:2, :2] = checked_covariance(
+            c[:2, :2], "measurement (position)", min_variance=self.config.min_variance, frame=k, utime=utime
+        )
+        return out
+
+    # ------------------------------------------------------------------ online steps
+
+    def _measurement_factor(self, k: int, m: FloatArray, cov: FloatArray) -> gtsam.NonlinearFactor:
+        if np.isfinite(m[2]):
+            return pose_prior_factor(X(k), m, cov, self.kernel)
+        return position_prior_factor(X(k), m[:2], cov[:2, :2], self.kernel)
+
+    def _innovation(
+        self, pred: FloatArray, pred_cov_body: FloatArray, m: FloatArray, m_cov: FloatArray
+    ) -> tuple[float, int]:
+        """(NIS, dimension) of a measurement against a predicted pose and its body-axes covariance."""
+        p_world = covariance_body_to_world(pred_cov_body, pred[2])
+        if np.isfinite(m[2]):
+            nu = np.array([m[0] - pred[0], m[1] - pred[1], float(wrap_angle(m[2] - pred[2]))])
+            s = p_world + m_cov
+            dim = 3
+        else:
+            nu = m[:2] - pred[:2]
+            s = p_world[:2, :2] + m_cov[:2, :2]
+            dim = 2
+        return float(nu @ np.linalg.solve(s, nu)), dim
+
+    def _weight_at(self, pose: FloatArray, m: FloatArray, m_cov: FloatArray) -> float:
+        """The kernel's weight of a measurement factor evaluated at ``pose``."""
+        if self.kernel is None:
+            return 1.0
+        if np.isfinite(m[2]):
+            e = local_coordinates(m, pose)
+            s = covariance_world_to_body(m_cov, m[2])
+        else:
+            e = pose[:2] - m[:2]
+            s = m_cov[:2, :2]
+        return kernel_weight(self.kernel, math.sqrt(max(float(e @ np.linalg.solve(s, e)), 0.0)))
+
+    def _step(
+        self,
+        k: int,
+        utime: int,
+        delta: FloatArray,
+        delta_cov: FloatArray,
+        m: FloatArray | None,
+        m_cov: FloatArray | None,
+    ) -> None:
+        assert self._last_pose is not None and self._last_covariance_body is not None
+        prev = self._last_pose
+        pred = compose(prev, delta)
+        j1, _ = compose_jacobians(prev, delta)
+        pred_cov = j1 @ self._last_covariance_body @ j1.T + delta_cov
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(between_factor(X(k - 1), X(k), delta, delta_cov))
+        use = False
+        if m is not None:
+            assert m_cov is not None
+            nis, dim = self._innovation(pred, pred_cov, m, m_cov)
+            self._frames.nis[k], self._frames.dimension[k] = nis, dim
+            use = not (self.config.gate and nis > self._gate[dim])
+            if use:
+                graph.add(self._measurement_factor(k, m, m_cov))
+        values = gtsam.Values()
+        values.insert(X(k), pose2(pred))
+        self._update(k, utime, graph, values, [k])
+        self._store(k)
+        self._classify(k, m, m_cov, use)
+
+    def _classify(self, k: int, m: FloatArray | None, m_cov: FloatArray | None, used: bool) -> None:
+        if m is None:
+            self.counts.missing += 1
+            self._frames.status[k] = "missing"
+            return
+        assert m_cov is not None
+        if not used:
+            self.counts.rejected += 1
+            self._frames.status[k] = "rejected"
+            return
+        if self._weight_at(self._frames.pose[k], m, m_cov) < self.config.down_weight_below:
+            self.counts.down_weighted += 1
+            self._frames.status[k] = "down-weighted"
+        else:
+            self.counts.used += 1
+            self._frames.status[k] = "used"
+
+    def _update(
+        self, k: int, utime: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int]
+    ) -> None:
+        """Feed new factors and values to the online smoother; keep them for the final smoothing."""
+        try:
+            self._online.update(graph, values, keys)
+        except RuntimeError as e:
+            self._recover(k, utime, graph, values, keys, e)
+        self._graph.push_back(graph)
+        self._initial.insert(values)
+
+    def _recover(
+        self,
+        k: int,
+        utime: int,
+        graph: gtsam.NonlinearFactorGraph,
+        values: gtsam.Values,
+        keys: list[int],
+        error: RuntimeError,
+    ) -> None:
+        """Retry a failed update on a fresh smoother anchored at the previous estimate and marginal."""
+        if self._last_pose is None or self._last_covariance_body is None or k == 0:
+            raise SolverError(f"GTSAM update failed: {error}", frame=k, utime=utime) from None
+        logger.warning(
+            "frame %d (utime %d): GTSAM update failed (%s); re-anchoring the online smoother", k, utime, error
+        )
+        self.counts.recoveries += 1
+        anchor = k - 1
+        online = _Online(self.config)
+        seed = gtsam.NonlinearFactorGraph()
+        cov = checked_covariance(
+            self._last_covariance_body, "marginal", min_variance=self.config.min_variance
+        )
+        seed.add(gtsam.PriorFactorPose2(X(anchor), pose2(self._last_pose), gaussian(cov)))
+        seed.push_back(graph)
+        seed_values = gtsam.Values()
+        seed_values.insert(X(anchor), pose2(self._last_pose))
+        seed_values.insert(values)
+        try:
+            online.update(seed, seed_values, [anchor, *keys])
+        except RuntimeError as e:
+            raise SolverError(
+                f"GTSAM update failed and re-anchoring did not help: {e}", frame=k, utime=utime
+            ) from None
+        self._online = online
+
+    def _store(self, k: int) -> None:
+        """Read the newest estimate and marginal; keep body axes for the next prediction."""
+        pose, cov_body = self._online.estimate(k)
+        if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov_body))):
+            raise SolverError(
+                f"the online estimate is not finite: {pose.tolist()}", frame=k, utime=self._frames.utime[k]
+            )
+        self._last_pose, self._last_covariance_body = pose, cov_body
+        self._frames.pose[k] = pose
+        self._frames.covariance[k] = covariance_body_to_world(cov_body, pose[2])
+
+    # ------------------------------------------------------------------ initialization
+
+    def _prior_factors(self, key: int, prior: InitialPrior) -> gtsam.NonlinearFactorGraph:
+        graph = gtsam.NonlinearFactorGraph()
+        cov = checked_covariance(prior.covariance, "initial prior", min_variance=self.config.min_variance)
+        pose = np.asarray(prior.pose, dtype=np.float64)
+        if prior.heading_known:
+            graph.add(pose_prior_factor(key, pose, cov, None))
+        else:
+            graph.add(position_prior_factor(key, pose[:2], cov[:2, :2], None))
+            heading_noise = gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(float(cov[2, 2])))
+            graph.add(gtsam.PoseRotationPrior2D(key, pose2(pose), heading_noise))
+        return graph
+
+    def _initialize_from_prior(self) -> None:
+        assert self.prior is not None and len(self._pending) == 1
+        first = self._pending.pop()
+        prior = self.prior
+        graph = self._prior_factors(X(0), prior)
+        m, m_cov = first.measurement, first.measurement_covariance
+        used = False
+        if m is not None and not prior.consumes_first_measurement:
+            assert m_cov is not None
+            prior_body = covariance_world_to_body(prior.covariance, prior.pose[2])
+            nis, dim = self._innovation(np.asarray(prior.pose), prior_body, m, m_cov)
+            self._frames.nis[0], self._frames.dimension[0] = nis, dim
+            used = not (self.config.gate and nis > self._gate[dim])
+            if used:
+                graph.add(self._measurement_factor(0, m, m_cov))
+        values = gtsam.Values()
+        start = np.array(prior.pose, dtype=np.float64)
+        if not prior.heading_known and m is not None and np.isfinite(m[2]):
+            start[2] = m[2]
+        values.insert(X(0), pose2(start))
+        self._update(0, first.utime, graph, values, [0])
+        self._store(0)
+        self.counts.initialized_at_frame = 0
+        if m is not None and prior.consumes_first_measurement:
+            self.counts.used += 1
+        else:
+            self._classify(0, m, m_cov, used)
+
+    def _try_global_initialization(self) -> None:
+        """``--prior none``: initialize once the latest measurements agree with odometry.
+
+        The window is the newest ``init_window`` measurements, extended backwards (for position-only
+        ones) until the odometry between its ends spans ``init_min_travel_m``: the heading of a
+        position-only window is unobservable without motion.
+        """
+        measured = [i for i, p in enumerate(self._pending) if p.measurement is not None]
+        if len(measured) < self.config.init_window:
+            return
+        odo = _chain([p.delta for p in self._pending])
+        window = measured[-self.config.init_window :]
+        full = any(np.isfinite(self._pending[i].measurement[2]) for i in window)  # type: ignore[index]
+        if not full:
+            start = len(measured) - self.config.init_window
+            while start > 0 and _travel(odo, measured[start:]) < self.config.init_min_travel_m:
+                start -= 1
+            window = measured[start:]
+            if _travel(odo, window) < self.config.init_min_travel_m:
+                return
+        odo_cov = _chain_covariance(self._pending, window[0])
+        meas = np.array([self._pending[i].measurement for i in window])
+        meas_cov = np.array([self._pending[i].measurement_covariance for i in window])
+        world_T_odo = _refine_alignment(
+            _align(odo[window], meas, meas_cov), odo[window], odo_cov[window], meas, meas_cov
+        )
+        chi2_value, dof = _alignment_chi2(world_T_odo, odo[window], odo_cov[window], meas, meas_cov)
+        if dof <= 0 or chi2_value > float(chi2.ppf(self.config.init_probability, dof)):
+            return
+        self._insert_pending(world_T_odo, odo, window)
+
+    def _insert_pending(self, world_T_odo: FloatArray, odo: FloatArray, window: list[int]) -> None:
+        """Insert every buffered frame at once: window measurements used, earlier ones rejected."""
+        pending, self._pending = self._pending, []
+        first_key = self.counts.frames - len(pending)
+        poses = compose(world_T_odo, odo)
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        w0 = window[0]
+        mean_pos_cov = np.mean([pending[i].measurement_covariance[:2, :2] for i in window], axis=0)  # type: ignore[index]
+        anchor_cov = np.zeros((3, 3))
+        # A weak anchor: the window's measurements carry the information; this only keeps the first
+        # update determined (e.g. the heading of a short, straight position-only window).
+        anchor_cov[:2, :2] = 100.0 * mean_pos_cov
+        anchor_cov[2, 2] = (math.pi / 2) ** 2
+        graph.push_back(self._prior_factors(X(first_key + w0), InitialPrior(poses[w0], anchor_cov)))
+        for i, p in enumerate(pending):
+            k = first_key + i
+            if i > 0:
+                assert p.delta is not None and p.delta_covariance is not None
+                graph.add(between_factor(X(k - 1), X(k), p.delta, p.delta_covariance))
+            values.insert(X(k), pose2(poses[i]))
+            if p.measurement is not None and i in window:
+                assert p.measurement_covariance is not None
+                graph.add(self._measurement_factor(k, p.measurement, p.measurement_covariance))
+        last = first_key + len(pending) - 1
+        self._update(last, pending[-1].utime, graph, values, list(range(first_key, last + 1)))
+        self._store(last)
+        self.counts.initialized_at_frame = last
+        for i, p in enumerate(pending):
+            k = first_key + i
+            if p.measurement is None:
+                self.counts.missing += 1
+                self._frames.status[k] = "missing"
+            elif i in window:
+                self.counts.used += 1
+                self._frames.status[k] = "used"
+            else:
+                self.counts.rejected += 1
+                self.counts.rejected_before_initialization += 1
+                self._frames.status[k] = "rejected"
+
+
+def _chain(deltas: list[FloatArray | None]) -> FloatArray:
+    """(N, 3) poses of the buffered frames in the frame of the first one (its delta ignored)."""
+    out = np.zeros((len(deltas), 3))
+    for i in range(1, len(deltas)):
+        d = deltas[i]
+        assert d is not None
+        out[i] = compose(out[i - 1], d)
+    return out
+
+
+def _travel(odo: FloatArray, window: list[int]) -> float:
+    """Largest odometry distance (m) of a window's frames from its first frame."""
+    return float(np.max(np.linalg.norm(odo[window, :2] - odo[window[0], :2], axis=1)))
+
+
+def _chain_covariance(pending: list[_Pending], start: int) -> FloatArray:
+    """(N, 3, 3) covariance of each buffered pose relative to frame ``start``, on that pose's axes."""
+    n = len(pending)
+    out = np.zeros((n, 3, 3))
+    for i in range(start + 1, n):
+        d, c = pending[i].delta, pending[i].delta_covariance
+        assert d is not None and c is not None
+        j1, _ = compose_jacobians(np.zeros(3), d)
+        out[i] = j1 @ out[i - 1] @ j1.T + c
+    return out
+
+
+def _align(odo: FloatArray, meas: FloatArray, meas_cov: FloatArray) -> FloatArray:
+    """world_T_odo (3,) that best maps odometry poses onto the measurements (weighted SE(2) fit).
+
+    The rotation comes from the measured headings when any are present (circular mean weighted by
+    1/σθ²), else from a weighted 2-D Procrustes fit of the positions.
+    """
+    w = 1.0 / np.trace(meas_cov[:, :2, :2], axis1=1, axis2=2)
+    full = np.isfinite(meas[:, 2])
+    if np.any(full):
+        dth = wrap_angle(meas[full, 2] - odo[full, 2])
+        wt = 1.0 / meas_cov[full, 2, 2]
+        phi = float(np.arctan2(np.sum(wt * np.sin(dth)), np.sum(wt * np.cos(dth))))
+    else:
+        o_c = odo[:, :2] - np.average(odo[:, :2], axis=0, weights=w)
+        m_c = meas[:, :2] - np.average(meas[:, :2], axis=0, weights=w)
+        cross = np.sum(w * (o_c[:, 0] * m_c[:, 1] - o_c[:, 1] * m_c[:, 0]))
+        dot = np.sum(w * (o_c[:, 0] * m_c[:, 0] + o_c[:, 1] * m_c[:, 1]))
+        phi = float(np.arctan2(cross, dot))
+    c, s = math.cos(phi), math.sin(phi)
+    rotated = odo[:, :2] @ np.array([[c, s], [-s, c]])
+    t = np.average(meas[:, :2] - rotated, axis=0, weights=w)
+    return np.array([t[0], t[1], phi])
+
+
+def _residuals(
+    world_T_odo: FloatArray, odo: FloatArray, odo_cov: FloatArray, meas: FloatArray, meas_cov: FloatArray
+) -> list[tuple[FloatArray, FloatArray, FloatArray]]:
+    """Per measurement: innovation ν, its covariance S and ∂ν/∂(tx, ty, φ), for a world_T_odo guess."""
+    pred = compose(world_T_odo, odo)
+    c, s = math.cos(world_T_odo[2]), math.sin(world_T_odo[2])
+    out = []
+    for i in range(len(meas)):
+        p_world = covariance_body_to_world(odo_cov[i], pred[i, 2])
+        ox, oy = odo[i, 0], odo[i, 1]
+        jac = np.array([[1.0, 0.0, -s * ox - c * oy], [0.0, 1.0, c * ox - s * oy], [0.0, 0.0, 1.0]])
+        if np.isfinite(meas[i, 2]):
+            nu = np.array([*(meas[i, :2] - pred[i, :2]), float(wrap_angle(meas[i, 2] - pred[i, 2]))])
+            out.append((nu, meas_cov[i] + p_world, -jac))
+        else:
+            out.append((meas[i, :2] - pred[i, :2], meas_cov[i, :2, :2] + p_world[:2, :2], -jac[:2]))
+    return out
+
+
+def _refine_alignment(
+    guess: FloatArray, odo: FloatArray, odo_cov: FloatArray, meas: FloatArray, meas_cov: FloatArray
+) -> FloatArray:
+    """Gauss–Newton on world_T_odo with each measurement's full innovation covariance (a few steps)."""
+    x = guess.copy()
+    for _ in range(5):
+        h = np.zeros((3, 3))
+        b = np.zeros(3)
+        for nu, cov, jac in _residuals(x, odo, odo_cov, meas, meas_cov):
+            w = np.linalg.inv(cov)
+            h += jac.T @ w @ jac
+            b += jac.T @ w @ nu
+        try:
+            step = np.linalg.solve(h, -b)
+        except np.linalg.LinAlgError:
+            break
+        x = x + step
+        x[2] = float(wrap_angle(x[2]))
+        if np.max(np.abs(step)) < 1e-9:
+            break
+    return x
+
+
+def _alignment_chi2(
+    world_T_odo: FloatArray, odo: FloatArray, odo_cov: FloatArray, meas: FloatArray, meas_cov: FloatArray
+) -> tuple[float, int]:
+    """χ² of the measurements against the aligned odometry, and its degrees of freedom (Σ dims − 3)."""
+    total, dims = 0.0, 0
+    for nu, cov, _ in _residuals(world_T_odo, odo, odo_cov, meas, meas_cov):
+        total += float(nu @ np.linalg.solve(cov, nu))
+        dims += nu.shape[0]
+    return total, dims - 3

@@ -1,0 +1,130 @@
+"""Back-end settings and the named strategy presets.
+
+A strategy is a preset of the outlier-handling keys (robust kernel, its threshold, χ² gating); any of
+those keys given explicitly in :class:`BackendConfig` overrides the preset (``None`` means "take it from
+the strategy"). :func:`resolve_backend` turns the pair into a fully explicit config, the one saved
+beside every result.
+
+Presets:
+
+- ``none``: plain Gaussian factors, no gating (PoseNet++).
+- ``robust``: Cauchy kernel on every measurement factor (threshold 2.3849 on the Mahalanobis norm) *and*
+  χ² gating at p = 0.9999 of each measurement's innovation; the default. Gating removes the gross
+  outliers before they reach the graph; the kernel softens the moderate ones that pass the gate.
+- ``gate``: χ² gating at p = 0.999, Gaussian factors for what passes.
+- ``kernel``: the Cauchy kernel alone, no gating.
+
+The kidnap work adds ``detect``. Why ``robust`` is the default is measured in docs/results.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from relocalize.backend.factors import DEFAULT_KERNEL_THRESHOLDS, KERNELS
+from relocalize.errors import ConfigError
+
+SmootherKind = Literal["fixed-lag", "isam2"]
+FinalSmoothing = Literal["batch", "none"]
+
+
+@dataclass(frozen=True)
+class BackendConfig:
+    """Settings of the factor-graph back end.
+
+    Attributes:
+        kernel: robust kernel on measurement factors: none, huber, cauchy, geman-mcclure, dcs
+            (None: the strategy's).
+        kernel_threshold: the kernel's tuning constant on the whitened error norm (Mahalanobis distance
+            under the measurement's own covariance); None: the strategy's, else the kernel's default.
+        gate: χ²-gate each measurement's innovation against its innovation covariance (None: strategy's).
+        gate_probability: χ² probability of the gate, with the measurement's own dimension (3 or 2).
+        down_weight_below: a measurement whose kernel weight at the updated estimate is below this is
+            reported as ``down-weighted`` rather than ``used``.
+        smoother: ``fixed-lag`` (gtsam.IncrementalFixedLagSmoother, bounded work per update) or ``isam2``
+            (plain iSAM2 over the whole session; work grows with the session).
+        lag_frames: the fixed-lag smoother's window, in measurement frames.
+        relinearize_threshold: iSAM2 relinearization threshold (tangent-space units).
+        relinearize_skip: iSAM2 checks for relinearization every this many updates.
+        final_smoothing: ``batch`` (Levenberg–Marquardt on the whole graph, all factors kept) or ``none``.
+        final_max_iterations: LM iteration limit of the final smoothing.
+        final_relative_error_tol: LM relative error decrease at which the final smoothing stops.
+        min_variance: eigenvalue floor applied to every covariance before it becomes a noise model.
+        init_window: ``--prior none``: number of consecutive mutually consistent measurements that start
+            the global localization.
+        init_probability: χ² probability of that consistency test.
+        init_min_travel_m: ``--prior none`` with position-only measurements: the window must span at least
+            this distance (the heading is unobservable without motion).
+    """
+
+    kernel: str | None = None
+    kernel_threshold: float | None = None
+    gate: bool | None = None
+    gate_probability: float | None = None
+    down_weight_below: float = 0.5
+    smoother: SmootherKind = "fixed-lag"
+    lag_frames: int = 50
+    relinearize_threshold: float = 0.1
+    relinearize_skip: int = 1
+    final_smoothing: FinalSmoothing = "batch"
+    final_max_iterations: int = 100
+    final_relative_error_tol: float = 1e-10
+    min_variance: float = 1e-12
+    init_window: int = 3
+    init_probability: float = 0.99
+    init_min_travel_m: float = 5.0
+
+
+#: The presets: outlier-handling keys per strategy name.
+STRATEGIES: dict[str, dict[str, Any]] = {
+    "none": {"kernel": "none", "gate": False, "gate_probability": 0.999},
+    "robust": {"kernel": "cauchy", "gate": True, "gate_probability": 0.9999},
+    "gate": {"kernel": "none", "gate": True, "gate_probability": 0.999},
+    "kernel": {"kernel": "cauchy", "gate": False, "gate_probability": 0.999},
+}
+DEFAULT_STRATEGY = "robust"
+
+
+def resolve_backend(strategy: str, config: BackendConfig) -> BackendConfig:
+    """``config`` with every ``None`` key filled from the preset ``strategy``; values checked.
+
+    Raises:
+        ConfigError: unknown strategy or kernel, or a value out of range.
+    """
+    if strategy not in STRATEGIES:
+        raise ConfigError(f"unknown strategy {strategy!r}; expected one of {sorted(STRATEGIES)}")
+    preset = STRATEGIES[strategy]
+    changes: dict[str, Any] = {}
+    for key, value in preset.items():
+        if getattr(config, key) is None:
+            changes[key] = value
+    out = dataclasses.replace(config, **changes)
+    if out.kernel not in KERNELS:
+        raise ConfigError(f"backend.kernel: unknown kernel {out.kernel!r}; expected one of {list(KERNELS)}")
+    if out.kernel_threshold is None and out.kernel != "none":
+        out = dataclasses.replace(out, kernel_threshold=DEFAULT_KERNEL_THRESHOLDS[str(out.kernel)])
+    _check(out)
+    return out
+
+
+def _check(c: BackendConfig) -> None:
+    if c.kernel_threshold is not None and not c.kernel_threshold > 0:
+        raise ConfigError(f"backend.kernel_threshold must be > 0, got {c.kernel_threshold}")
+    if c.gate_probability is None or not 0.0 < c.gate_probability < 1.0:
+        raise ConfigError(f"backend.gate_probability must be in (0, 1), got {c.gate_probability}")
+    if not 0.0 < c.init_probability < 1.0:
+        raise ConfigError(f"backend.init_probability must be in (0, 1), got {c.init_probability}")
+    if c.lag_frames < 2:
+        raise ConfigError(f"backend.lag_frames must be >= 2, got {c.lag_frames}")
+    if c.relinearize_skip < 1:
+        raise ConfigError(f"backend.relinearize_skip must be >= 1, got {c.relinearize_skip}")
+    if c.init_window < 2:
+        raise ConfigError(f"backend.init_window must be >= 2, got {c.init_window}")
+    if c.smoother not in ("fixed-lag", "isam2"):
+        raise ConfigError(f"backend.smoother must be fixed-lag or isam2, got {c.smoother!r}")
+    if c.final_smoothing not in ("batch", "none"):
+        raise ConfigError(f"backend.final_smoothing must be batch or none, got {c.final_smoothing!r}")
+    if not c.min_variance > 0:
+        raise ConfigError(f"backend.min_variance must be > 0, got {c.min_variance}")
