@@ -1,0 +1,171 @@
+"""Backbones split at the first dropout: ``stem`` (run once) and ``tail`` (from the first dropout on).
+
+MC dropout's "efficient" mode runs the stem once and the tail N times; every other use runs both. The
+dropout layers are :class:`SwitchDropout`, which can be forced on at test time.
+
+The small CNN is the CPU default. torchvision architectures (ResNet-18/34/50, VGG-16, GoogLeNet) need
+the ``vision`` extra; their pretrained weights come only from a local file the user names.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from relocalize.errors import ModelError
+from relocalize.regressor.config import ModelConfig
+
+logger = logging.getLogger(__name__)
+
+
+class SwitchDropout(nn.Module):
+    """Element-wise dropout that is active in training or when ``force`` is set (MC dropout at test)."""
+
+    def __init__(self, p: float) -> None:
+        super().__init__()
+        self.p = float(p)
+        self.force = False
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.p <= 0.0:
+            return x
+        return nn.functional.dropout(x, self.p, training=self.training or self.force)
+
+
+def set_mc_dropout(module: nn.Module, active: bool) -> None:
+    """Force every :class:`SwitchDropout` inside ``module`` on (or back to following train/eval)."""
+    for m in module.modules():
+        if isinstance(m, SwitchDropout):
+            m.force = active
+
+
+class Backbone(nn.Module):
+    """image (B, 3, h, w) → features (B, feature_dim) = tail(stem(image))."""
+
+    def __init__(self, stem: nn.Module, tail: nn.Module, feature_dim: int) -> None:
+        super().__init__()
+        self.stem = stem
+        self.tail = tail
+        self.feature_dim = feature_dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.tail(self.stem(x))
+
+
+def _conv_block(cin: int, cout: int, stride: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    )
+
+
+def small_cnn(config: ModelConfig) -> Backbone:
+    """Five strided 3×3 conv blocks; dropout before the last conv block and after the FC layer.
+
+    A 64×256 input is reduced to 4×16×(8·width), pooled to 2×8 so the FC layer keeps the coarse layout
+    (where things are in the image is what encodes the pose).
+    """
+    w = config.width
+    stem = nn.Sequential(
+        _conv_block(3, w // 2, 2),
+        _conv_block(w // 2, w, 2),
+        _conv_block(w, 2 * w, 2),
+        _conv_block(2 * w, 4 * w, 2),
+    )
+    tail = nn.Sequential(
+        SwitchDropout(config.dropout),
+        _conv_block(4 * w, 4 * w, 1),
+        nn.AdaptiveAvgPool2d((2, 8)),
+        nn.Flatten(),
+        nn.Linear(4 * w * 16, config.feature_dim),
+        nn.ReLU(inplace=True),
+        SwitchDropout(config.dropout),
+    )
+    return Backbone(stem, tail, config.feature_dim)
+
+
+def _torchvision_models() -> Any:
+    try:
+        return importlib.import_module("torchvision.models")
+    except ImportError as e:
+        raise ModelError(
+            "this backbone needs torchvision, which is not installed: pip install 'relocalize[vision]' "
+            f"(a torchvision build that matches torch {torch.__version__}); the 'small' backbone needs "
+            f"nothing extra ({e})"
+        ) from None
+
+
+def _load_pretrained(net: nn.Module, path: str, name: str) -> None:
+    p = Path(path)
+    if not p.is_file():
+        raise ModelError(f"{p}: pretrained weights for {name} not found (nothing is downloaded)")
+    try:
+        state = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise ModelError(f"{p}: not a loadable state dict ({e})") from None
+    if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
+        state = state["state_dict"]
+    own = net.state_dict()
+    usable = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    missing = sorted(k for k in own if k not in usable and not k.startswith(("fc.", "classifier.", "aux")))
+    if missing:
+        raise ModelError(
+            f"{p}: not {name} weights; {len(missing)} backbone tensors missing, e.g. {missing[0]}"
+        )
+    net.load_state_dict(usable, strict=False)
+    logger.info("loaded %d pretrained tensors for %s from %s", len(usable), name, p)
+
+
+def torchvision_backbone(config: ModelConfig) -> Backbone:
+    """A torchvision architecture cut before its last block (where the first dropout goes)."""
+    models = _torchvision_models()
+    name = config.backbone
+    kwargs: dict[str, Any] = {"weights": None}
+    if name == "googlenet":
+        kwargs.update(aux_logits=False, init_weights=True)
+    net = getattr(models, name)(**kwargs)
+    if config.pretrained_weights:
+        _load_pretrained(net, config.pretrained_weights, name)
+    drop = config.dropout
+    if name.startswith("resnet"):
+        stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool, net.layer1, net.layer2, net.layer3)
+        last, channels = net.layer4, net.fc.in_features
+    elif name == "vgg16":
+        stem = net.features[:24]
+        last, channels = net.features[24:], 512
+    elif name == "googlenet":
+        stem = nn.Sequential(
+            net.conv1, net.maxpool1, net.conv2, net.conv3, net.maxpool2, net.inception3a, net.inception3b,
+            net.maxpool3, net.inception4a, net.inception4b, net.inception4c, net.inception4d, net.inception4e,
+            net.maxpool4,
+        )
+        if getattr(net, "transform_input", False):
+            net.transform_input = False
+        last, channels = nn.Sequential(net.inception5a, net.inception5b), 1024
+    else:
+        raise ModelError(f"unknown torchvision backbone {name!r}")
+    tail = nn.Sequential(
+        SwitchDropout(drop),
+        last,
+        nn.AdaptiveAvgPool2d(1),
+        nn.Flatten(),
+        nn.Linear(channels, config.feature_dim),
+        nn.ReLU(inplace=True),
+        SwitchDropout(drop),
+    )
+    return Backbone(stem, tail, config.feature_dim)
+
+
+def build_backbone(config: ModelConfig) -> Backbone:
+    """The configured backbone (``small`` or a torchvision architecture)."""
+    if config.backbone == "small":
+        if config.pretrained_weights:
+            raise ModelError("model.pretrained_weights applies to torchvision backbones, not 'small'")
+        return small_cnn(config)
+    return torchvision_backbone(config)

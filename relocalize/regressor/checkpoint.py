@@ -1,0 +1,109 @@
+"""Checkpoints: plain dicts of tensors, strings and numbers, loadable with ``weights_only=True``.
+
+Layout (``format == "relocalize-regressor"``, ``version == 1``):
+    config_json     the resolved :class:`RegressorConfig` as JSON
+    num_inducing    inducing points of the GP head (0 for the other heads)
+    model_state     the best model so far: weights plus buffers (normalisation, fixed covariance,
+                    calibration scales)
+    complete        True once training finished and the calibration is stored
+    epoch, best_epoch, best_score, bad_epochs, history_json
+    last_state, optimizer   the latest weights and optimiser state, for ``--resume``
+
+Writes are atomic (temporary file + rename).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from relocalize.config import from_dict, to_dict
+from relocalize.errors import ConfigError, ModelError
+from relocalize.io.atomic import write_bytes_atomic
+from relocalize.regressor.config import RegressorConfig
+from relocalize.regressor.heads import PoseRegressor
+
+FORMAT = "relocalize-regressor"
+VERSION = 1
+
+
+def config_to_json(config: RegressorConfig) -> str:
+    return json.dumps(to_dict(config), sort_keys=True)
+
+
+def config_from_json(text: str, where: str = "checkpoint") -> RegressorConfig:
+    try:
+        return from_dict(RegressorConfig, json.loads(text))
+    except (ValueError, ConfigError) as e:
+        raise ModelError(f"{where}: stored configuration is unusable: {e}") from None
+
+
+def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
+    """Serialise ``payload`` with torch.save and write it atomically to ``path``."""
+    buffer = io.BytesIO()
+    torch.save({"format": FORMAT, "version": VERSION, **payload}, buffer)
+    write_bytes_atomic(path, buffer.getvalue())
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read a checkpoint without unpickling arbitrary objects; ModelError if it is not one of ours."""
+    p = Path(path)
+    if not p.is_file():
+        raise ModelError(f"{p}: checkpoint not found")
+    try:
+        data = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise ModelError(f"{p}: not a readable checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ModelError(f"{p}: not a relocalize regressor checkpoint")
+    if data.get("version") != VERSION:
+        raise ModelError(f"{p}: checkpoint version {data.get('version')!r}, this code reads {VERSION}")
+    for key in ("config_json", "model_state", "num_inducing"):
+        if key not in data:
+            raise ModelError(f"{p}: checkpoint lacks {key!r}")
+    return data
+
+
+def check_compatible(stored: RegressorConfig, wanted: RegressorConfig, where: str) -> None:
+    """Refuse a checkpoint made for another head, backbone or input size."""
+    checks = [
+        ("head", stored.model.head, wanted.model.head),
+        ("backbone", stored.model.backbone, wanted.model.backbone),
+        ("input size", (stored.input.crop_height, stored.input.crop_width),
+         (wanted.input.crop_height, wanted.input.crop_width)),
+        ("resize_short", stored.input.resize_short, wanted.input.resize_short),
+    ]
+    for what, have, want in checks:
+        if have != want:
+            raise ModelError(f"{where}: checkpoint was made for {what} {have!r}, not {want!r}")
+
+
+def model_from_checkpoint(
+    data: dict[str, Any], *, where: str = "checkpoint", state_key: str = "model_state"
+) -> tuple[PoseRegressor, RegressorConfig]:
+    """Rebuild the network of a loaded checkpoint (on the CPU, eval mode)."""
+    config = config_from_json(data["config_json"], where)
+    model = PoseRegressor(config, num_inducing=max(1, int(data["num_inducing"])))
+    try:
+        model.load_state_dict(data[state_key])
+    except (RuntimeError, KeyError) as e:
+        raise ModelError(f"{where}: weights do not fit the stored configuration ({e})") from None
+    model.eval()
+    return model, config
+
+
+def load_model(
+    path: str | Path, *, expect: RegressorConfig | None = None, require_complete: bool = True
+) -> tuple[PoseRegressor, RegressorConfig]:
+    """A trained regressor from ``path``; ``expect`` refuses a different head or input size."""
+    data = load_checkpoint(path)
+    if require_complete and not data.get("complete", False):
+        raise ModelError(f"{path}: training did not finish (no calibration stored); resume it first")
+    model, config = model_from_checkpoint(data, where=str(path))
+    if expect is not None:
+        check_compatible(config, expect, str(path))
+    return model, config

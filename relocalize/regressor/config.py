@@ -1,0 +1,109 @@
+"""The regressor's configuration schema: one frozen dataclass per component, defaults with units."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+BackboneName = Literal["small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet"]
+HeadName = Literal["fixed", "mc-dropout", "svgp", "heteroscedastic"]
+LossName = Literal["posenet", "kendall"]
+McMode = Literal["full", "efficient"]
+DeviceName = Literal["auto", "cpu", "cuda"]
+
+HEADS: tuple[str, ...] = ("fixed", "mc-dropout", "svgp", "heteroscedastic")
+BACKBONES: tuple[str, ...] = ("small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet")
+
+
+@dataclass(frozen=True)
+class InputConfig:
+    """PoseNet preprocessing: resize so the short side is ``resize_short`` pixels, then crop
+    ``crop_height`` × ``crop_width`` (random in training, centred at test), then normalise with the
+    per-channel mean/std of the training images (stored in the checkpoint).
+
+    The default is the synthetic world's native 64×256 upright frame with a few pixels of crop jitter.
+    For torchvision backbones on NCLT / Cambridge / 7-Scenes use e.g. resize_short=256, 224×224.
+    """
+
+    resize_short: int = 68
+    crop_height: int = 64
+    crop_width: int = 256
+    camera: int = 5
+    frame_stride: int = 1
+    max_frames: int | None = None
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Backbone, head and head-specific sizes.
+
+    Attributes:
+        backbone: ``small`` (the CPU default) or a torchvision architecture (needs the ``vision`` extra).
+        pretrained_weights: a local ``.pth`` state dict for a torchvision backbone; nothing is downloaded.
+        feature_dim: width of the feature vector the heads see.
+        dropout: dropout probability before the last conv block and after the FC layer; active in
+            training for every head (as in PoseNet) and kept on at test time by ``mc-dropout``.
+        mc_samples: MC-dropout samples per image at test time.
+        mc_mode: ``full`` (every sample a full forward pass, as Bayesian PoseNet ran it) or ``efficient``
+            (trunk once, only the layers from the first dropout on repeated).
+        gp_latents: rank R of the coregionalization matrix B = W Wᵀ + diag(κ).
+        gp_inducing_fraction: inducing points as a fraction of the training images.
+        gp_max_inducing: upper bound on the number of inducing points.
+        gp_feature_dim: the CNN features are projected to this many dimensions before the GP.
+    """
+
+    backbone: BackboneName = "small"
+    head: HeadName = "fixed"
+    pretrained_weights: str | None = None
+    width: int = 32
+    feature_dim: int = 256
+    dropout: float = 0.2
+    mc_samples: int = 40
+    mc_mode: McMode = "full"
+    gp_latents: int = 2
+    gp_inducing_fraction: float = 0.1
+    gp_min_inducing: int = 16
+    gp_max_inducing: int = 512
+    gp_feature_dim: int = 32
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation settings.
+
+    Attributes:
+        beta: PoseNet's weight of the (cos θ, sin θ) L2 term against the normalised-position L2 term.
+        loss: ``posenet`` (β-weighted L2) or ``kendall`` (learned homoscedastic weights, Kendall & Cipolla
+            2017).
+        lr: Adam learning rate of the CNN; ``lr_gp``: of the GP's parameters (``svgp``).
+        holdout_fraction: fraction of the training frames held out (as contiguous blocks) for early
+            stopping, the ``fixed`` covariance and calibration when no validation sessions are given.
+        patience: epochs without validation improvement before stopping early.
+        device: ``auto`` picks CUDA when available.
+        amp: mixed precision (autocast + gradient scaling) on CUDA; ignored on CPU.
+    """
+
+    epochs: int = 30
+    batch_size: int = 64
+    lr: float = 2e-3
+    lr_gp: float = 1e-2
+    weight_decay: float = 1e-4
+    beta: float = 1.0
+    loss: LossName = "posenet"
+    seed: int = 0
+    holdout_fraction: float = 0.15
+    patience: int = 6
+    device: DeviceName = "auto"
+    amp: bool = True
+    num_workers: int = 0
+    heteroscedastic_warmup_epochs: int = 3
+    gp_l2_weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class RegressorConfig:
+    """Everything a regressor run needs; saved (as JSON) in every checkpoint."""
+
+    input: InputConfig = field(default_factory=InputConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)

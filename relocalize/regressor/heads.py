@@ -1,0 +1,281 @@
+"""The pose network (backbone + head) and its four uncertainty heads.
+
+The network regresses the normalised target t = ((x − μₓ)/s, (y − μ_y)/s, cos θ, sin θ): one isotropic
+position scale ``s`` (metres), heading as a wrap-safe unit vector. Every head turns its output into a
+mean (x, y, θ) and a covariance in **world axes** (x, y, θ order, m² / m·rad / rad²):
+
+- ``fixed``: one covariance for every image, from residuals on a held-out split (PoseNet++);
+- ``mc-dropout``: N dropout samples, sample mean (circular for θ) and sample covariance (Bayesian PoseNet);
+- ``svgp``: sparse variational GPs on the CNN features with a coregionalization kernel
+  B = W Wᵀ + diag(κ) ⊗ RBF (GPoseNet), whose mean function is the CNN's linear regression; the 4-D
+  predictive covariance is carried to θ by the Jacobian of θ = atan2(sin, cos);
+- ``heteroscedastic``: the network predicts a full 3×3 Cholesky factor (Gaussian NLL).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gpytorch
+import torch
+from torch import nn
+
+from relocalize.regressor.backbones import build_backbone, set_mc_dropout
+from relocalize.regressor.config import McMode, RegressorConfig
+
+# MC-dropout replicas are processed in chunks of at most this many images, to bound memory.
+MC_CHUNK_IMAGES = 640
+
+
+def wrap(theta: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped to (−π, π]."""
+    return torch.atan2(torch.sin(theta), torch.cos(theta))
+
+
+def outputs_to_pose(out: torch.Tensor, pos_mean: torch.Tensor, pos_scale: torch.Tensor) -> torch.Tensor:
+    """(..., 4) normalised outputs → (..., 3) world poses (x, y, θ), metres and radians."""
+    xy = out[..., :2] * pos_scale + pos_mean
+    theta = torch.atan2(out[..., 3], out[..., 2])
+    return torch.cat([xy, theta.unsqueeze(-1)], dim=-1)
+
+
+def output_jacobian(out: torch.Tensor, pos_scale: torch.Tensor) -> torch.Tensor:
+    """(B, 4) outputs → (B, 3, 4) Jacobian of (x, y, θ) with respect to the normalised outputs.
+
+    θ = atan2(s, c): ∂θ/∂c = −s/(c² + s²), ∂θ/∂s = c/(c² + s²).
+    """
+    b = out.shape[0]
+    c, s = out[:, 2], out[:, 3]
+    r2 = (c * c + s * s).clamp_min(1e-6)
+    J = torch.zeros(b, 3, 4, dtype=out.dtype, device=out.device)
+    J[:, 0, 0] = pos_scale
+    J[:, 1, 1] = pos_scale
+    J[:, 2, 2] = -s / r2
+    J[:, 2, 3] = c / r2
+    return J
+
+
+def sample_distribution(poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(S, B, 3) pose samples → mean (B, 3) (circular mean for θ) and covariance (B, 3, 3)."""
+    s = poses.shape[0]
+    theta = poses[..., 2]
+    mean_theta = torch.atan2(torch.sin(theta).mean(0), torch.cos(theta).mean(0))
+    mean_xy = poses[..., :2].mean(0)
+    mean = torch.cat([mean_xy, mean_theta.unsqueeze(-1)], dim=-1)
+    d = torch.cat([poses[..., :2] - mean_xy, wrap(theta - mean_theta).unsqueeze(-1)], dim=-1)
+    cov = torch.einsum("sbi,sbj->bij", d, d) / max(s - 1, 1)
+    return mean, cov
+
+
+def _softplus_inv(y: float) -> float:
+    return math.log(math.expm1(y))
+
+
+class _LatentGPs(gpytorch.models.ApproximateGP):  # type: ignore[misc]
+    """A batch of L independent SVGPs sharing one RBF kernel (the coregionalization's base kernel)."""
+
+    def __init__(self, inducing: torch.Tensor) -> None:
+        latents, m, _ = inducing.shape
+        dist = gpytorch.variational.CholeskyVariationalDistribution(m, batch_shape=torch.Size([latents]))
+        strategy = gpytorch.variational.VariationalStrategy(
+            self, inducing, dist, learn_inducing_locations=True
+        )
+        super().__init__(strategy)
+        self.mean_module = gpytorch.means.ZeroMean()
+        self.covar_module = gpytorch.kernels.RBFKernel()
+
+    def forward(self, x: torch.Tensor) -> Any:
+        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+class CoregionalizedSVGP(nn.Module):
+    """T correlated outputs f = M g from L = R + T latent SVGPs g, with M = [W | diag(√κ)].
+
+    The prior covariance of f is (W Wᵀ + diag(κ)) ⊗ k_RBF: the rank-R part correlates the outputs,
+    the per-task part keeps each one free. Observation noise is a learned per-task variance.
+    """
+
+    def __init__(self, input_dim: int, num_tasks: int, rank: int, num_inducing: int) -> None:
+        super().__init__()
+        self.num_tasks = num_tasks
+        self.rank = rank
+        latents = rank + num_tasks
+        gen = torch.Generator().manual_seed(0)
+        self.latent = _LatentGPs(torch.randn(latents, num_inducing, input_dim, generator=gen))
+        self.W = nn.Parameter(0.3 * torch.randn(num_tasks, rank, generator=gen))
+        self.raw_kappa = nn.Parameter(torch.full((num_tasks,), _softplus_inv(1.0)))
+        self.raw_noise = nn.Parameter(torch.full((num_tasks,), _softplus_inv(0.05)))
+        self.bias = nn.Parameter(torch.zeros(num_tasks))
+
+    @torch.no_grad()
+    def init_inducing(self, features: torch.Tensor) -> None:
+        """Set every latent's inducing points to ``features`` (M, D) of training images, and the RBF
+        lengthscale to their median pairwise distance (at least √D / 4: the inputs are layer-normalised,
+        so their norm is √D, and a lengthscale far below that would switch the GP off)."""
+        strategy = self.latent.variational_strategy
+        target = strategy.inducing_points
+        if features.shape != target.shape[1:]:
+            raise ValueError(f"expected {tuple(target.shape[1:])} features, got {tuple(features.shape)}")
+        target.copy_(features.unsqueeze(0).expand_as(target))
+        d = torch.cdist(features, features)
+        med = d[d > 0].median() if bool((d > 0).any()) else torch.tensor(1.0)
+        floor = math.sqrt(features.shape[1]) / 4
+        self.latent.covar_module.lengthscale = med.clamp_min(floor)
+
+    def mixing(self) -> torch.Tensor:
+        """(T, L) mixing matrix M = [W | diag(√κ)]."""
+        kappa = nn.functional.softplus(self.raw_kappa)
+        return torch.cat([self.W, torch.diag(kappa.sqrt())], dim=1)
+
+    def noise(self) -> torch.Tensor:
+        """(T,) observation noise variances."""
+        return nn.functional.softplus(self.raw_noise) + 1e-5
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N, D) features → mean (N, T) and latent-function covariance (N, T, T) (noise excluded)."""
+        dist = self.latent(x)
+        mean_l = dist.mean  # (L, N)
+        var_l = dist.variance.clamp_min(1e-8)  # (L, N)
+        M = self.mixing()
+        mean = mean_l.transpose(0, 1) @ M.T + self.bias
+        cov = torch.einsum("tl,ln,sl->nts", M, var_l, M)
+        return mean, cov
+
+    def kl(self) -> torch.Tensor:
+        """KL(q(u) ‖ p(u)) summed over the latents."""
+        return self.latent.variational_strategy.kl_divergence().sum()
+
+
+class PoseRegressor(nn.Module):
+    """Backbone + head; buffers hold the normalisation, the fixed covariance and the calibration.
+
+    Buffers: ``pos_mean`` (2,) m, ``pos_scale`` () m, ``image_mean``/``image_std`` (3,) in [0, 1] units,
+    ``fixed_covariance`` (3, 3) world axes, ``calibration`` (2,) position and heading scales.
+    """
+
+    pos_mean: torch.Tensor
+    pos_scale: torch.Tensor
+    image_mean: torch.Tensor
+    image_std: torch.Tensor
+    fixed_covariance: torch.Tensor
+    calibration: torch.Tensor
+
+    def __init__(self, config: RegressorConfig, num_inducing: int = 16) -> None:
+        super().__init__()
+        m = config.model
+        self.head = m.head
+        self.mc_samples = m.mc_samples
+        self.mc_mode: McMode = m.mc_mode
+        self.backbone = build_backbone(m)
+        f = self.backbone.feature_dim
+        self.out = nn.Linear(f, 10 if m.head == "heteroscedastic" else 4)
+        self.gp: CoregionalizedSVGP | None = None
+        if m.head == "svgp":
+            self.project = nn.Sequential(nn.Linear(f, m.gp_feature_dim), nn.LayerNorm(m.gp_feature_dim,
+                                                                                     elementwise_affine=False))
+            self.gp = CoregionalizedSVGP(m.gp_feature_dim, 4, m.gp_latents, num_inducing)
+        # Kendall & Cipolla's learned log-variances (position, heading); unused by the β loss.
+        self.log_task_variance = nn.Parameter(torch.tensor([0.0, -3.0]))
+        self.register_buffer("pos_mean", torch.zeros(2))
+        self.register_buffer("pos_scale", torch.tensor(1.0))
+        self.register_buffer("image_mean", torch.full((3,), 0.5))
+        self.register_buffer("image_std", torch.full((3,), 0.25))
+        self.register_buffer("fixed_covariance", torch.eye(3))
+        self.register_buffer("calibration", torch.ones(2))
+
+    # ------------------------------------------------------------------ training-time outputs
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 3, h, w) normalised images → (B, F) features."""
+        return self.backbone(x)
+
+    def gp_input(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, F) features → (B, D) GP inputs (projected, layer-normalised)."""
+        return self.project(features)
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Raw outputs for the losses: ``out4`` (B, 4) always; ``chol`` (B, 3, 3) for the
+        heteroscedastic head; ``gp_mean`` (B, 4) and ``gp_cov`` (B, 4, 4) for the GP head."""
+        feat = self.features(x)
+        raw = self.out(feat)
+        result = {"out4": raw[:, :4]}
+        if self.head == "heteroscedastic":
+            result["chol"] = self.cholesky(raw[:, 4:])
+        if self.gp is not None:
+            with torch.autocast(device_type=x.device.type, enabled=False):
+                mean, cov = self.gp(self.gp_input(feat.float()))
+            # The CNN's linear regression is the GP's mean function; the GP models what it misses.
+            result["gp_mean"] = raw[:, :4].float() + mean
+            result["gp_cov"] = cov
+        return result
+
+    @staticmethod
+    def cholesky(raw6: torch.Tensor) -> torch.Tensor:
+        """(B, 6) → (B, 3, 3) lower-triangular factor with a positive diagonal (normalised units)."""
+        b = raw6.shape[0]
+        L = torch.zeros(b, 3, 3, dtype=raw6.dtype, device=raw6.device)
+        idx = torch.arange(3)
+        L[:, idx, idx] = nn.functional.softplus(raw6[:, :3]) + 1e-3
+        L[:, 1, 0] = raw6[:, 3]
+        L[:, 2, 0] = raw6[:, 4]
+        L[:, 2, 1] = raw6[:, 5]
+        return L
+
+    def targets(self, pose: torch.Tensor) -> torch.Tensor:
+        """(B, 3) world poses → (B, 4) normalised targets."""
+        xy = (pose[:, :2] - self.pos_mean) / self.pos_scale
+        return torch.cat([xy, torch.cos(pose[:, 2:3]), torch.sin(pose[:, 2:3])], dim=1)
+
+    # ------------------------------------------------------------------ predictive distribution
+    @torch.no_grad()
+    def distribution(
+        self, x: torch.Tensor, mc_mode: McMode | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 3, h, w) → mean (B, 3) world (x, y, θ) and **uncalibrated** covariance (B, 3, 3) world axes.
+
+        Call in eval mode. ``mc_mode`` overrides the configured MC-dropout mode.
+        """
+        if self.head == "mc-dropout":
+            return self._mc_distribution(x, mc_mode or self.mc_mode)
+        out = self(x)
+        if self.head == "fixed":
+            mean = outputs_to_pose(out["out4"], self.pos_mean, self.pos_scale)
+            return mean, self.fixed_covariance.expand(x.shape[0], 3, 3).clone()
+        if self.head == "heteroscedastic":
+            mean = outputs_to_pose(out["out4"], self.pos_mean, self.pos_scale)
+            L = out["chol"]
+            S = torch.diag(torch.stack([self.pos_scale, self.pos_scale, torch.ones_like(self.pos_scale)]))
+            return mean, S @ L @ L.transpose(1, 2) @ S
+        assert self.gp is not None
+        mean4 = out["gp_mean"]
+        cov4 = out["gp_cov"] + torch.diag(self.gp.noise())
+        J = output_jacobian(mean4, self.pos_scale)
+        return outputs_to_pose(mean4, self.pos_mean, self.pos_scale), J @ cov4 @ J.transpose(1, 2)
+
+    def _mc_distribution(self, x: torch.Tensor, mode: McMode) -> tuple[torch.Tensor, torch.Tensor]:
+        s = self.mc_samples
+        chunk = max(1, MC_CHUNK_IMAGES // s)
+        means, covs = [], []
+        set_mc_dropout(self, True)
+        try:
+            for start in range(0, x.shape[0], chunk):
+                xb = x[start : start + chunk]
+                b = xb.shape[0]
+                if mode == "full":
+                    feat = self.backbone(xb.repeat(s, 1, 1, 1))
+                else:
+                    z = self.backbone.stem(xb)
+                    feat = self.backbone.tail(z.repeat(s, 1, 1, 1))
+                out = self.out(feat)[:, :4].reshape(s, b, 4)
+                mean, cov = sample_distribution(outputs_to_pose(out, self.pos_mean, self.pos_scale))
+                means.append(mean)
+                covs.append(cov)
+        finally:
+            set_mc_dropout(self, False)
+        return torch.cat(means), torch.cat(covs)
+
+    def calibrate_covariance(self, cov: torch.Tensor) -> torch.Tensor:
+        """Apply the stored scales: position block × a, heading × b, cross terms × √(ab)."""
+        a, b = self.calibration[0], self.calibration[1]
+        scale = torch.stack([a.sqrt(), a.sqrt(), b.sqrt()])
+        return cov * scale.view(1, 3, 1) * scale.view(1, 1, 3)

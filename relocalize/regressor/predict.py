@@ -1,0 +1,121 @@
+"""Prediction: frames → mean (x, y, θ) and calibrated world-axes covariance; sessions → Measurements."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from relocalize.errors import MissingInputError
+from relocalize.regressor.checkpoint import load_model
+from relocalize.regressor.config import InputConfig, McMode
+from relocalize.regressor.device import select_device, use_amp
+from relocalize.regressor.heads import PoseRegressor
+from relocalize.regressor.preprocess import load_resized, to_network_input
+from relocalize.types import FloatArray, Measurements, Session
+
+logger = logging.getLogger(__name__)
+
+
+def predict_resized(
+    model: PoseRegressor,
+    images: NDArray[np.uint8],
+    input_config: InputConfig,
+    *,
+    device: torch.device,
+    batch_size: int = 128,
+    calibrated: bool = True,
+    mc_mode: McMode | None = None,
+    amp: bool = True,
+) -> tuple[FloatArray, FloatArray]:
+    """Distribution for frames already resized to the configured short side.
+
+    Args:
+        images: (N, H', W', 3) uint8, upright.
+
+    Returns:
+        mean (N, 3) world (x, y, θ) and covariance (N, 3, 3) world axes (calibrated unless told not to).
+    """
+    model.eval()
+    model.to(device)
+    crop = (input_config.crop_height, input_config.crop_width)
+    means, covs = [], []
+    mean_c = model.image_mean.to(device)
+    std_c = model.image_std.to(device)
+    with torch.no_grad():
+        for start in range(0, images.shape[0], batch_size):
+            batch = torch.from_numpy(images[start : start + batch_size]).to(device)
+            x = to_network_input(batch, mean_c, std_c, crop)
+            with torch.autocast(device_type=device.type, enabled=use_amp(device, amp)):
+                mean, cov = model.distribution(x, mc_mode)
+            mean, cov = mean.float(), cov.float()
+            if calibrated:
+                cov = model.calibrate_covariance(cov)
+            means.append(mean.cpu().numpy().astype(np.float64))
+            covs.append(cov.cpu().numpy().astype(np.float64))
+    cov_all = np.concatenate(covs)
+    cov_all = 0.5 * (cov_all + np.transpose(cov_all, (0, 2, 1)))
+    return np.concatenate(means), cov_all
+
+
+def predict_frames(
+    model: PoseRegressor,
+    loader: Callable[[int], NDArray[np.uint8]],
+    n: int,
+    input_config: InputConfig,
+    *,
+    device: torch.device,
+    batch_size: int = 128,
+    calibrated: bool = True,
+    chunk: int = 1024,
+) -> tuple[FloatArray, FloatArray]:
+    """Like :func:`predict_resized` for a lazy loader of n upright frames, loaded ``chunk`` at a time."""
+    means, covs = [], []
+    for start in range(0, n, chunk):
+        count = min(chunk, n - start)
+        images = load_resized(lambda i, s=start: loader(s + i), count, input_config)  # type: ignore[misc]
+        m, c = predict_resized(model, images, input_config, device=device, batch_size=batch_size,
+                               calibrated=calibrated)
+        means.append(m)
+        covs.append(c)
+    if not means:
+        return np.zeros((0, 3)), np.zeros((0, 3, 3))
+    return np.concatenate(means), np.concatenate(covs)
+
+
+def predict_session(
+    session: Session,
+    checkpoint_path: str | Path,
+    *,
+    batch_size: int = 128,
+    device: str = "auto",
+    camera: int | None = None,
+    calibrated: bool = True,
+) -> Measurements:
+    """Regressor measurements for every frame of one camera of ``session``.
+
+    Args:
+        session: an NCLT-layout session (ground truth not needed).
+        checkpoint_path: a finished checkpoint of :func:`relocalize.regressor.train.train_model`.
+        camera: the camera to use; default the one the model was trained on.
+
+    Returns:
+        Measurements (utime of each frame, pose (x, y, θ) in the session's world frame, covariance in
+        world axes, calibrated).
+    """
+    dev = select_device(device)
+    model, config = load_model(checkpoint_path)
+    cam = config.input.camera if camera is None else camera
+    if cam not in session.images:
+        raise MissingInputError(
+            f"session {session.name}: no images of camera {cam}; have {sorted(session.images)}"
+        )
+    stream = session.images[cam]
+    mean, cov = predict_frames(model, stream.load, len(stream), config.input, device=dev,
+                               batch_size=batch_size, calibrated=calibrated)
+    logger.info("predicted %d frames of session %s camera %d", len(stream), session.name, cam)
+    return Measurements(stream.utime.copy(), mean, cov, name=f"regressor {config.model.head}")

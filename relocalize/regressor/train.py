@@ -1,0 +1,363 @@
+"""Training: seeded, resumable, early-stopped on a validation split, checkpointed each epoch.
+
+:func:`train_model` is the whole chain: load and resize frames → normalisation statistics → network
+(GP inducing points from training features) → epochs of Adam (separate learning rates for CNN and GP)
+with a checkpoint after each → best weights → fixed covariance (``fixed`` head) and calibration fitted
+on the validation split → final checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from relocalize.errors import DataError, ModelError
+from relocalize.regressor.calibrate import fit_calibration, pose_errors
+from relocalize.regressor.checkpoint import (
+    check_compatible,
+    config_to_json,
+    load_checkpoint,
+    model_from_checkpoint,
+    save_checkpoint,
+)
+from relocalize.regressor.config import RegressorConfig
+from relocalize.regressor.datasets import PoseImageSet
+from relocalize.regressor.device import select_device, use_amp
+from relocalize.regressor.heads import PoseRegressor
+from relocalize.regressor.losses import (
+    gaussian_nll,
+    kendall_loss,
+    pose_residual,
+    posenet_loss,
+    svgp_negative_elbo,
+)
+from relocalize.regressor.predict import predict_resized
+from relocalize.regressor.preprocess import channel_stats, crop_offsets, load_resized, to_network_input
+from relocalize.types import FloatArray
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a training run produced.
+
+    Attributes:
+        checkpoint: the final checkpoint file.
+        epochs_run: epochs trained in total (including those before a resume).
+        best_epoch: 0-based epoch whose weights were kept.
+        history: per-epoch training loss, validation median errors (m, deg) and seconds.
+        calibration: (position, heading) covariance scales fitted on the validation split.
+        seconds: wall time of this call.
+    """
+
+    checkpoint: Path
+    epochs_run: int
+    best_epoch: int
+    history: list[dict[str, float]] = field(default_factory=list)
+    calibration: tuple[float, float] = (1.0, 1.0)
+    seconds: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class LoadedSplit:
+    """Resized frames and poses held in memory: images (N, H', W', 3) uint8, pose (N, 3)."""
+
+    images: NDArray[np.uint8]
+    pose: FloatArray
+
+
+def holdout_split(
+    n: int, fraction: float, *, block: int = 25, seed: int = 0
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Split 0..n−1 into (train, held-out) indices by whole blocks of consecutive frames, so neighbouring
+    (nearly identical) frames do not straddle the split."""
+    blocks = np.arange(n) // block
+    nb = int(blocks[-1]) + 1 if n else 0
+    k = max(1, round(fraction * nb)) if nb > 1 else 0
+    rng = np.random.default_rng(seed)
+    held_blocks = rng.choice(nb, size=k, replace=False) if k else np.zeros(0, np.int64)
+    held = np.isin(blocks, held_blocks)
+    return np.flatnonzero(~held), np.flatnonzero(held)
+
+
+def load_split(data: PoseImageSet, config: RegressorConfig) -> LoadedSplit:
+    """All frames of ``data`` resized to the configured short side."""
+    if len(data) == 0:
+        raise DataError(f"{data.name}: no frames")
+    return LoadedSplit(load_resized(data.loader, len(data), config.input), data.pose.copy())
+
+
+def num_inducing_points(n_train: int, config: RegressorConfig) -> int:
+    m = config.model
+    if m.head != "svgp":
+        return 0
+    wanted = round(m.gp_inducing_fraction * n_train)
+    return int(np.clip(wanted, m.gp_min_inducing, min(m.gp_max_inducing, n_train)))
+
+
+def _init_model(
+    train: LoadedSplit, config: RegressorConfig, num_inducing: int, device: torch.device
+) -> PoseRegressor:
+    model = PoseRegressor(config, num_inducing=max(1, num_inducing))
+    mean, std = channel_stats(train.images)
+    model.image_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+    model.image_std.copy_(torch.as_tensor(std, dtype=torch.float32))
+    xy = train.pose[:, :2]
+    model.pos_mean.copy_(torch.as_tensor(xy.mean(axis=0), dtype=torch.float32))
+    model.pos_scale.fill_(float(max(xy.std(axis=0).max(), 1e-3)))
+    model.to(device)
+    _init_inducing(model, train, config, num_inducing, device)
+    return model
+
+
+def _init_inducing(model: PoseRegressor, train: LoadedSplit, config: RegressorConfig, num_inducing: int,
+                   device: torch.device) -> None:
+    """GP inducing points = the features of a random ``num_inducing`` training frames (GPoseNet)."""
+    if model.gp is None:
+        return
+    rng = np.random.default_rng(config.train.seed)
+    idx = np.sort(rng.choice(train.images.shape[0], size=num_inducing, replace=False))
+    crop = (config.input.crop_height, config.input.crop_width)
+    model.eval()
+    with torch.no_grad():
+        x = to_network_input(torch.from_numpy(train.images[idx]).to(device), model.image_mean,
+                             model.image_std, crop)
+        z = model.gp_input(model.features(x)).float()
+    model.gp.init_inducing(z)
+
+
+def _optimizer(model: PoseRegressor, config: RegressorConfig) -> torch.optim.Optimizer:
+    t = config.train
+    gp_params = list(model.gp.parameters()) if model.gp is not None else []
+    gp_ids = {id(p) for p in gp_params}
+    cnn = [p for p in model.parameters() if id(p) not in gp_ids]
+    groups: list[dict[str, Any]] = [{"params": cnn, "lr": t.lr, "weight_decay": t.weight_decay}]
+    if gp_params:
+        groups.append({"params": gp_params, "lr": t.lr_gp, "weight_decay": 0.0})
+    return torch.optim.Adam(groups)
+
+
+def _loss(model: PoseRegressor, out: dict[str, torch.Tensor], target: torch.Tensor, config: RegressorConfig,
+          epoch: int, num_train: int) -> torch.Tensor:
+    t = config.train
+    out4 = out["out4"].float()
+    if t.loss == "kendall":
+        base = kendall_loss(out4, target, model.log_task_variance)
+    else:
+        base = posenet_loss(out4, target, t.beta)
+    head = config.model.head
+    if head == "heteroscedastic":
+        if epoch < t.heteroscedastic_warmup_epochs:
+            return base
+        return gaussian_nll(pose_residual(out4, target), out["chol"].float()) + 0.1 * base
+    if head == "svgp":
+        assert model.gp is not None
+        elbo = svgp_negative_elbo(out["gp_mean"], out["gp_cov"], model.gp.noise(), target, model.gp.kl(),
+                                  num_train)
+        return elbo + t.gp_l2_weight * base
+    return base
+
+
+def _train_epoch(model: PoseRegressor, data: LoadedSplit, optimizer: torch.optim.Optimizer,
+                 scaler: torch.amp.GradScaler, config: RegressorConfig, epoch: int, device: torch.device,
+                 progress: bool) -> float:
+    t = config.train
+    rng = np.random.default_rng([t.seed, epoch])
+    torch.manual_seed(t.seed * 100_003 + epoch)
+    n = data.images.shape[0]
+    order = rng.permutation(n)
+    crop = (config.input.crop_height, config.input.crop_width)
+    size = data.images.shape[1:3]
+    amp = use_amp(device, t.amp)
+    model.train()
+    total, count = 0.0, 0
+    batches = range(0, n, t.batch_size)
+    bar = tqdm(batches, desc=f"epoch {epoch + 1}/{t.epochs}", leave=False, disable=not progress or None)
+    for start in bar:
+        idx = np.sort(order[start : start + t.batch_size])
+        if idx.size < 2:
+            continue
+        offsets = crop_offsets(idx.size, (size[0], size[1]), crop, random=True, generator=rng)
+        images = torch.from_numpy(data.images[idx]).to(device)
+        x = to_network_input(images, model.image_mean, model.image_std, crop, offsets)
+        target = model.targets(torch.as_tensor(data.pose[idx], dtype=torch.float32, device=device))
+        with torch.autocast(device_type=device.type, enabled=amp):
+            out = model(x)
+        loss = _loss(model, out, target, config, epoch, n)
+        if not torch.isfinite(loss):
+            raise ModelError(f"training diverged at epoch {epoch + 1} (loss {float(loss)}); lower train.lr")
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()  # type: ignore[no-untyped-call]
+        scaler.step(optimizer)
+        scaler.update()
+        total += float(loss.detach()) * idx.size
+        count += idx.size
+        bar.set_postfix(loss=f"{total / max(count, 1):.4f}")
+    return total / max(count, 1)
+
+
+def _validate(model: PoseRegressor, val: LoadedSplit, config: RegressorConfig,
+              device: torch.device) -> tuple[float, float, float]:
+    """Validation score and median errors (m, deg) of the deterministic mean (dropout off)."""
+    mc_mode = config.model.mc_mode
+    mean, _ = predict_resized(model, val.images, config.input, device=device, calibrated=False,
+                              mc_mode=mc_mode) if config.model.head != "mc-dropout" else _deterministic(
+        model, val, config, device)
+    err = pose_errors(mean, val.pose)
+    pos = float(np.median(np.linalg.norm(err[:, :2], axis=1)))
+    head = float(np.median(np.abs(err[:, 2])))
+    score = pos / float(model.pos_scale) + head
+    return score, pos, float(np.degrees(head))
+
+
+def _deterministic(model: PoseRegressor, val: LoadedSplit, config: RegressorConfig,
+                   device: torch.device) -> tuple[FloatArray, FloatArray]:
+    """Means with dropout off, as the ``fixed`` head computes them (cheap MC-dropout validation)."""
+    head = model.head
+    model.head = "fixed"
+    try:
+        return predict_resized(model, val.images, config.input, device=device, calibrated=False)
+    finally:
+        model.head = head
+
+
+def _finish(model: PoseRegressor, val: LoadedSplit, config: RegressorConfig,
+            device: torch.device) -> tuple[float, float]:
+    """Fixed covariance (``fixed`` head) and calibration scales from the validation split."""
+    if config.model.head == "fixed":
+        mean, _ = predict_resized(model, val.images, config.input, device=device, calibrated=False)
+        err = pose_errors(mean, val.pose)
+        cov = np.cov(err.T) + np.diag([1e-6, 1e-6, 1e-8])
+        model.fixed_covariance.copy_(torch.as_tensor(cov, dtype=torch.float32))
+    model.calibration.fill_(1.0)
+    mean, cov = predict_resized(model, val.images, config.input, device=device, calibrated=False)
+    scales = fit_calibration(pose_errors(mean, val.pose), cov)
+    model.calibration.copy_(torch.as_tensor(scales, dtype=torch.float32))
+    return scales
+
+
+def _state(model: PoseRegressor) -> dict[str, torch.Tensor]:
+    return {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+
+
+def train_model(
+    train_data: PoseImageSet,
+    val_data: PoseImageSet | None,
+    config: RegressorConfig,
+    out_path: str | Path,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+) -> TrainResult:
+    """Train a regressor and write its checkpoint to ``out_path`` (rewritten atomically each epoch).
+
+    Args:
+        train_data: training frames with ground-truth poses.
+        val_data: validation frames (other sessions); None holds out ``train.holdout_fraction`` of the
+            training frames in blocks.
+        config: the resolved configuration (saved in the checkpoint).
+        resume: continue from ``out_path`` if it exists (it must be for the same head and input size).
+    """
+    started = time.perf_counter()
+    out = Path(out_path)
+    t = config.train
+    device = select_device(t.device)
+    torch.manual_seed(t.seed)
+    train = load_split(train_data, config)
+    if val_data is None:
+        tr_idx, va_idx = holdout_split(len(train_data), t.holdout_fraction, seed=t.seed)
+        if va_idx.size < 2:
+            raise DataError(
+                f"{train_data.name}: too few frames ({len(train_data)}) to hold out a validation split"
+            )
+        val = LoadedSplit(train.images[va_idx], train.pose[va_idx])
+        train = LoadedSplit(train.images[tr_idx], train.pose[tr_idx])
+    else:
+        val = load_split(val_data, config)
+    n_ind = num_inducing_points(train.images.shape[0], config)
+    history: list[dict[str, float]] = []
+    start_epoch, best_epoch, best_score, bad = 0, -1, float("inf"), 0
+    best_state: dict[str, torch.Tensor] | None = None
+    model = _init_model(train, config, n_ind, device)
+    optimizer = _optimizer(model, config)
+    if resume and out.is_file():
+        data = load_checkpoint(out)
+        stored, _ = model_from_checkpoint(data, where=str(out))
+        check_compatible(_config_of(data, out), config, str(out))
+        if int(data["num_inducing"]) != n_ind:
+            raise ModelError(
+                f"{out}: checkpoint has {data['num_inducing']} inducing points, this data needs {n_ind}"
+            )
+        model.load_state_dict(data.get("last_state", data["model_state"]))
+        if "optimizer" in data:
+            optimizer.load_state_dict(data["optimizer"])
+        best_state = data["model_state"]
+        start_epoch = int(data.get("epoch", -1)) + 1
+        best_epoch, best_score = int(data.get("best_epoch", -1)), float(data.get("best_score", float("inf")))
+        bad = int(data.get("bad_epochs", 0))
+        history = json.loads(data.get("history_json", "[]"))
+        logger.info("resuming %s at epoch %d", out, start_epoch + 1)
+        del stored
+    scaler = torch.amp.GradScaler(device.type, enabled=use_amp(device, t.amp))
+    for epoch in range(start_epoch, t.epochs):
+        if bad >= t.patience:
+            break
+        t0 = time.perf_counter()
+        loss = _train_epoch(model, train, optimizer, scaler, config, epoch, device, progress)
+        if epoch == 0 and model.gp is not None:
+            # The features of an untrained CNN are nearly constant; re-seat the inducing points on the
+            # features after one epoch, when they already separate the training images.
+            _init_inducing(model, train, config, n_ind, device)
+        score, pos, head = _validate(model, val, config, device)
+        if score < best_score:
+            best_score, best_epoch, bad, best_state = score, epoch, 0, _state(model)
+        else:
+            bad += 1
+        history.append({"epoch": epoch, "loss": loss, "val_median_position_m": pos,
+                        "val_median_heading_deg": head, "seconds": time.perf_counter() - t0})
+        logger.info("epoch %d: loss %.4f, validation median %.2f m %.2f°", epoch + 1, loss, pos, head)
+        save_checkpoint(out, _payload(config, n_ind, best_state or _state(model), model, optimizer, epoch,
+                                      best_epoch, best_score, bad, history, complete=False))
+    if best_state is None:
+        best_state = _state(model)
+    model.load_state_dict(best_state)
+    scales = _finish(model, val, config, device)
+    final = _state(model)
+    save_checkpoint(out, _payload(config, n_ind, final, model, optimizer, len(history) - 1, best_epoch,
+                                  best_score, bad, history, complete=True))
+    logger.info("wrote %s (best epoch %d, calibration %.3g / %.3g)", out, best_epoch + 1, *scales)
+    return TrainResult(out, len(history), best_epoch, history, scales, time.perf_counter() - started)
+
+
+def _config_of(data: dict[str, Any], where: Path) -> RegressorConfig:
+    from relocalize.regressor.checkpoint import config_from_json
+
+    return config_from_json(data["config_json"], str(where))
+
+
+def _payload(config: RegressorConfig, n_ind: int, best: dict[str, torch.Tensor], model: PoseRegressor,
+             optimizer: torch.optim.Optimizer, epoch: int, best_epoch: int, best_score: float, bad: int,
+             history: list[dict[str, float]], *, complete: bool) -> dict[str, Any]:
+    return {
+        "config_json": config_to_json(config),
+        "num_inducing": n_ind,
+        "model_state": best,
+        "last_state": _state(model),
+        "optimizer": optimizer.state_dict(),
+        "epoch": epoch,
+        "best_epoch": best_epoch,
+        "best_score": best_score,
+        "bad_epochs": bad,
+        "history_json": json.dumps(history),
+        "complete": complete,
+    }
