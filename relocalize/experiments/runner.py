@@ -40,6 +40,7 @@ import numpy as np
 
 from relocalize.config import dumps_toml
 from relocalize.errors import ConfigError, InputFormatError, RelocalizeError
+from relocalize.evaluation.statistics import compute_statistics
 from relocalize.experiments.sweep import RunFunction, RunTask, SweepSpec, expand, value_to_cell
 from relocalize.geometry import wrap_angle
 from relocalize.io.atomic import write_text_atomic
@@ -316,14 +317,11 @@ def _errors_at(
 
 
 def _stats(prefix: str, err: FloatArray) -> dict[str, float]:
+    """ATE statistics with evo's definitions (no alignment), or nothing for no frames."""
     if err.size == 0:
         return {}
-    return {
-        f"{prefix}_ate_rmse_m": float(np.sqrt(np.mean(err**2))),
-        f"{prefix}_ate_mean_m": float(np.mean(err)),
-        f"{prefix}_ate_median_m": float(np.median(err)),
-        f"{prefix}_ate_max_m": float(np.max(err)),
-    }
+    st = compute_statistics(err, what=f"{prefix} position errors")
+    return {f"{prefix}_ate_{k}_m": float(st[k]) for k in ("rmse", "mean", "median", "max")}
 
 
 def replay_run(task: RunTask) -> dict[str, Any]:
@@ -404,24 +402,37 @@ class LocalExecutor:
         pending: dict[cf.Future[dict[str, str]], RunTask] = {}
         exhausted = False
         while True:
+            broken: list[RunTask] = []
             while not exhausted and len(pending) < self._in_flight:
                 task = next(it, None)
                 if task is None:
                     exhausted = True
                     break
-                pending[self._pool.submit(execute_task, run_fn, task)] = task
-            if not pending:
-                return
-            done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
-            broken: list[RunTask] = []
-            for fut in done:
-                task = pending.pop(fut)
                 try:
-                    yield fut.result()
+                    pending[self._pool.submit(execute_task, run_fn, task)] = task
                 except cf.process.BrokenProcessPool:
                     broken.append(task)
+                    break
+            if not pending and not broken:
+                return
+            if not broken:
+                done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+                for fut in done:
+                    task = pending.pop(fut)
+                    try:
+                        yield fut.result()
+                    except cf.process.BrokenProcessPool:
+                        broken.append(task)
             if broken:
-                broken.extend(pending.values())
+                # The pool is unusable: keep what finished, re-run the rest one at a time.
+                cf.wait(pending)
+                for fut, task in pending.items():
+                    if fut.exception() is None:
+                        yield fut.result()
+                    elif isinstance(fut.exception(), cf.process.BrokenProcessPool):
+                        broken.append(task)
+                    else:
+                        fut.result()  # re-raise (KeyboardInterrupt from a run function)
                 pending.clear()
                 yield from self._isolate(run_fn, broken)
 
