@@ -24,7 +24,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from relocalize.errors import DataError, InputFormatError, MissingInputError
+from relocalize.errors import ConfigError, DataError, InputFormatError, MissingInputError
 from relocalize.geometry import between, nearest_psd, wrap_angle, yaw_from_rpy
 from relocalize.io.atomic import atomic_write, write_bytes_atomic
 from relocalize.io.csvfiles import read_events, read_measurements, write_events, write_measurements
@@ -350,6 +350,8 @@ def floor_covariances(
     Returns:
         (covariance, not_psd (N,) rows that had a negative eigenvalue, changed (N,) rows modified).
     """
+    if not (floor_m2 > 0 and floor_rad2 > 0 and np.isfinite(floor_m2) and np.isfinite(floor_rad2)):
+        raise ConfigError(f"variance floors must be positive, got {floor_m2!r} m², {floor_rad2!r} rad²")
     d = _floor_matrix(floor_m2, floor_rad2)
     scaled = covariance / d[:, None] / d[None, :]
     sym = 0.5 * (scaled + np.swapaxes(scaled, -1, -2))
@@ -463,6 +465,9 @@ def read_odometry_100hz(
     )
     if decided == "cumulative":
         step = step_noise_from_cumulative(pose, planar)
+        bad = np.flatnonzero(~np.isfinite(step).all(axis=(1, 2)))
+        if bad.size:
+            raise InputFormatError(cp, "covariance too large to difference", line=int(bad[0]) + 1)
         notes.append(f"{label}: per-step noise Qk = Σk − Fk Σk−1 Fkᵀ, rotated to each step's end axes")
     else:
         step = planar.copy()

@@ -1,0 +1,49 @@
+"""``relocalize convert SOURCE OUT.mcap``: a log (NCLT folder or MCAP) as an MCAP file for Foxglove."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from relocalize.cli.info import add_source_arguments, open_from_args
+from relocalize.errors import ConfigError
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser(
+        "convert",
+        help="convert a log to MCAP (project JSON + Foxglove schemas)",
+        description="Read a log (NCLT root folder or MCAP file) and write every stream it holds to an MCAP "
+        "file, once in the project's JSON schemas (exact round trip) and once in Foxglove's.",
+    )
+    add_source_arguments(parser)
+    parser.add_argument("output", metavar="OUT.mcap", help="the MCAP file to write (atomically)")
+    parser.add_argument(
+        "--image-format",
+        choices=("png", "jpeg"),
+        default="png",
+        help="encoding of camera frames (default png)",
+    )
+    parser.add_argument("--no-images", action="store_true", help="leave camera frames out")
+    parser.add_argument("--progress", action="store_true", help="show a progress bar")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.output)
+    if out.suffix.lower() != ".mcap":
+        raise ConfigError(f"{out}: the output must be a .mcap file")
+    if out.resolve() == Path(args.source).resolve():
+        raise ConfigError(f"{out}: the output would overwrite the source")
+    session = open_from_args(args)
+    from relocalize.io.mcap_io import write_mcap
+
+    write_mcap(
+        out,
+        session,
+        image_format=args.image_format,
+        include_images=not args.no_images,
+        progress=args.progress,
+    )
+    print(out)
+    return 0

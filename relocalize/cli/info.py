@@ -1,0 +1,124 @@
+"""``relocalize info SOURCE``: what a log holds, stream by stream."""
+
+from __future__ import annotations
+
+import argparse
+from collections import Counter
+
+import numpy as np
+from numpy.typing import NDArray
+
+from relocalize.io.nclt import NcltReadConfig
+from relocalize.io.source import open_source
+from relocalize.types import Session
+
+
+def add_source_arguments(parser: argparse.ArgumentParser) -> None:
+    """SOURCE, --session and the MCAP topic options shared by ``info`` and ``convert``."""
+    parser.add_argument("source", metavar="SOURCE", help="an NCLT root folder or a .mcap file")
+    parser.add_argument("--session", metavar="DATE", help="the NCLT session, when the folder holds several")
+    parser.add_argument("--odometry-topic", metavar="TOPIC", help="MCAP: the odometry topic to read")
+    parser.add_argument("--measurement-topic", metavar="TOPIC", help="MCAP: the measurement topic to read")
+    parser.add_argument("--groundtruth-topic", metavar="TOPIC", help="MCAP: the ground-truth topic to read")
+
+
+def open_from_args(args: argparse.Namespace, config: NcltReadConfig | None = None) -> Session:
+    """The session named by :func:`add_source_arguments`' options."""
+    return open_source(
+        args.source,
+        args.session,
+        config=config if config is not None else NcltReadConfig(),
+        odometry_topic=args.odometry_topic,
+        measurement_topic=args.measurement_topic,
+        groundtruth_topic=args.groundtruth_topic,
+    )
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser(
+        "info",
+        help="print what a log holds",
+        description="Print what a log holds: world frame; per stream rows, rate, time span, largest gaps; "
+        "odometry covariance kind; ground-truth coverage; images per camera; measurements; events; and "
+        "everything the reader skipped or decided.",
+    )
+    add_source_arguments(parser)
+    parser.add_argument("--all-cameras", action="store_true", help="NCLT: count the frames of every camera")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = NcltReadConfig(cameras=()) if args.all_cameras else NcltReadConfig()
+    session = open_from_args(args, config)
+    print(describe(session, config.max_gt_gap_s))
+    return 0
+
+
+def stream_line(utime: NDArray[np.int64], n_gaps: int = 3) -> str:
+    """Rows, mean rate, time span and the largest gaps of a stream of (N,) µs times."""
+    n = int(utime.size)
+    if n == 0:
+        return "0 rows"
+    if n == 1:
+        return f"1 row at utime {int(utime[0])}"
+    span_s = (int(utime[-1]) - int(utime[0])) / 1e6
+    rate = (n - 1) / span_s if span_s > 0 else float("inf")
+    gaps = np.sort(np.diff(utime))[::-1][:n_gaps] / 1e6
+    return (
+        f"{n} rows, {rate:.3g} Hz, utime {int(utime[0])} .. {int(utime[-1])} ({span_s:.3f} s), "
+        f"largest gaps {', '.join(f'{g:.3f}' for g in gaps)} s"
+    )
+
+
+def coverage(gt_utime: NDArray[np.int64], start: int, end: int, max_gap_s: float) -> float:
+    """Fraction of [start, end] (µs) covered by ground-truth intervals no longer than ``max_gap_s``."""
+    if end <= start or gt_utime.size < 2:
+        return 0.0
+    lo = np.maximum(gt_utime[:-1], start)
+    hi = np.minimum(gt_utime[1:], end)
+    ok = (np.diff(gt_utime) <= max_gap_s * 1e6) & (hi > lo)
+    return float(np.sum((hi - lo)[ok]) / (end - start))
+
+
+def describe(session: Session, max_gt_gap_s: float = 1.0) -> str:
+    """The text ``relocalize info`` prints for ``session``."""
+    out = [f"session {session.name}", f"world frame: {session.world_frame}", "odometry:"]
+    for name, odo in session.odometry.items():
+        out.append(f"  {name} ({odo.kind}): {stream_line(odo.utime)}")
+        out.append(f"    covariance: {odo.covariance_source}")
+    gt = session.groundtruth
+    if gt is None:
+        out.append("ground truth: none")
+    else:
+        out.append(f"ground truth: {stream_line(gt.utime)}")
+        odo = session.primary_odometry()
+        if len(odo) > 1:
+            frac = coverage(gt.utime, int(odo.utime[0]), int(odo.utime[-1]), max_gt_gap_s)
+            out.append(
+                f"  coverage of {odo.name}'s span: {100 * frac:.1f}% (gaps > {max_gt_gap_s:g} s not covered)"
+            )
+    if session.groundtruth_node_utimes is not None:
+        out.append(f"ground-truth nodes: {session.groundtruth_node_utimes.size}")
+    if session.images:
+        out.append("images:")
+        for k, stream in sorted(session.images.items()):
+            out.append(f"  camera {k}: {stream_line(stream.utime)}")
+    else:
+        out.append("images: none")
+    m = session.measurements
+    if m is None:
+        out.append("measurements: none")
+    else:
+        po = int((~m.has_heading).sum())
+        out.append(f"measurements: {stream_line(m.utime)}")
+        out.append(f"  {po} position-only, {len(m) - po} full pose")
+    ev = session.events
+    if ev is None or len(ev) == 0:
+        out.append("events: none")
+    else:
+        kinds = ", ".join(f"{k} {c}" for k, c in sorted(Counter(ev.kind).items()))
+        out.append(f"events: {len(ev)} ({kinds})")
+    if session.notes:
+        out.append("notes:")
+        out.extend(f"  - {note}" for note in session.notes)
+    return "\n".join(out)

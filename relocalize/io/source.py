@@ -1,0 +1,81 @@
+"""Open a log, whatever it is: an NCLT root folder or an MCAP file (project JSON or ROS 2 CDR)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from relocalize.errors import ConfigError, InputFormatError, MissingInputError
+from relocalize.io.nclt import NcltReadConfig, read_session
+from relocalize.types import Session
+
+if TYPE_CHECKING:
+    from relocalize.io.mcap_io import McapReadConfig
+
+
+def source_kind(path: str | Path) -> str:
+    """``"nclt"`` for a folder, ``"mcap"`` for a ``.mcap`` file.
+
+    Raises:
+        MissingInputError: the path does not exist.
+        InputFormatError: it is a file of another kind.
+    """
+    p = Path(path)
+    if p.is_dir():
+        return "nclt"
+    if not p.exists():
+        raise MissingInputError(f"{p}: no such file or folder (expected an NCLT root folder or a .mcap file)")
+    if p.suffix.lower() == ".mcap":
+        return "mcap"
+    raise InputFormatError(p, "expected an NCLT root folder or a .mcap file")
+
+
+def open_source(
+    path: str | Path,
+    session: str | None = None,
+    *,
+    config: NcltReadConfig = NcltReadConfig(),  # noqa: B008 - a frozen dataclass
+    mcap_config: McapReadConfig | None = None,
+    odometry_topic: str | None = None,
+    measurement_topic: str | None = None,
+    groundtruth_topic: str | None = None,
+) -> Session:
+    """Read the session a log holds.
+
+    Args:
+        path: an NCLT root folder (any downloader's layout) or a ``.mcap`` file.
+        session: the NCLT session date, when the folder holds several; not used for MCAP.
+        config: how an NCLT folder is read.
+        mcap_config: how an MCAP file is read (None: its defaults).
+        odometry_topic, measurement_topic, groundtruth_topic: MCAP topics to use instead of the
+            ones found automatically; not used for NCLT.
+
+    Raises:
+        MissingInputError / InputFormatError: from the readers, naming file and line or record.
+        ConfigError: an option that does not apply to this kind of source.
+    """
+    kind = source_kind(path)
+    if kind == "nclt":
+        given = [
+            n
+            for n, v in (
+                ("odometry_topic", odometry_topic),
+                ("measurement_topic", measurement_topic),
+                ("groundtruth_topic", groundtruth_topic),
+            )
+            if v is not None
+        ]
+        if given:
+            raise ConfigError(f"{path}: {', '.join(given)} apply to MCAP files, not to an NCLT folder")
+        return read_session(path, session, config=config)
+    if session is not None:
+        raise ConfigError(f"{path}: a session date applies to NCLT folders; an MCAP file holds one session")
+    from relocalize.io.mcap_io import McapReadConfig, read_mcap
+
+    return read_mcap(
+        path,
+        odometry_topic=odometry_topic,
+        measurement_topic=measurement_topic,
+        groundtruth_topic=groundtruth_topic,
+        config=mcap_config if mcap_config is not None else McapReadConfig(),
+    )
