@@ -12,13 +12,15 @@ A sweep spec is a TOML file (read with :func:`relocalize.config.load_toml`)::
     convergence_threshold_m = 5.0    # online error below this, and staying, counts as converged
 
     [base]                           # ReplayConfig keys, as in a replay --config file
-    strategy = "robust"
+    prior.mode = "truth"
 
     [axes]                           # each: a list, or a range {start, stop, num|step[, log]}
     prior_offset_m = {start = 0.0, stop = 1000.0, num = 6}
     prior_bearing_deg = [0, 90, 180, 270]
     prior_sigma_m = [1.0, 10.0, 100.0]
     strategy = ["none", "robust", "gate"]
+    "measurements.covariance_scale" = [0.5, 1.0, 2.0]
+    backend.kernel = ["huber", "cauchy"]
 
     [outputs]                        # optional: files for chosen runs, besides their result row
     runs = ["3f9c2a1b7d40"]
@@ -26,7 +28,7 @@ A sweep spec is a TOML file (read with :func:`relocalize.config.load_toml`)::
 
 An axis is any ReplayConfig key (dotted for nested tables, or written as a nested table under
 ``[axes]``), or one of the **derived axes** of :data:`DERIVED_AXES`, which are turned into ReplayConfig
-keys per run (e.g. a prior offset distance and bearing become ``prior_offset``). Degrees appear only in
+keys per run (e.g. a prior offset distance and bearing become ``prior.offset``). Degrees appear only in
 derived axis names that say so; everything handed to the replay is in metres and radians.
 
 A ``range`` has ``start`` and ``stop`` (both included) and either ``num`` (evenly spaced, or
@@ -67,18 +69,20 @@ SweepMode = Literal["grid", "random"]
 #: Derived axes and what each sets. Their values are turned into ReplayConfig keys per run by
 #: :func:`resolve_overrides`; the keys they set cannot be axes of the same sweep.
 DERIVED_AXES: Mapping[str, str] = {
-    "prior_offset_m": "distance of the prior from the start pose, metres (sets prior_offset x, y)",
+    "prior_offset_m": "distance of the prior from its pose, metres (sets prior.offset x, y)",
     "prior_bearing_deg": "direction of that offset in world axes, degrees from x towards y (default 0)",
-    "prior_heading_offset_deg": "heading error of the prior, degrees (sets prior_offset θ)",
-    "prior_sigma_m": "prior position sigma, metres, for x and y (sets prior_sigmas x, y)",
-    "prior_sigma_heading_deg": "prior heading sigma, degrees (sets prior_sigmas θ)",
+    "prior_heading_offset_deg": "heading error of the prior, degrees (sets prior.offset θ)",
+    "prior_sigma_m": "prior position sigma, metres, for x and y (sets prior.sigmas x, y)",
+    "prior_sigma_heading_deg": "prior heading sigma, degrees (sets prior.sigmas θ)",
 }
 #: The ReplayConfig keys written by the derived axes.
-PRIOR_OFFSET_KEY = "prior_offset"
-PRIOR_SIGMAS_KEY = "prior_sigmas"
+PRIOR_OFFSET_KEY = "prior.offset"
+PRIOR_SIGMAS_KEY = "prior.sigmas"
+#: Where the heading sigma comes from when only ``prior_sigma_m`` is varied and the base has no sigmas.
+PRIOR_DEFAULT_SIGMAS_KEY = "prior.default_sigmas"
 _OFFSET_AXES = ("prior_offset_m", "prior_bearing_deg", "prior_heading_offset_deg")
 _SIGMA_AXES = ("prior_sigma_m", "prior_sigma_heading_deg")
-#: Prior heading sigma used with ``prior_sigma_m`` when neither the base nor an axis gives one.
+#: Prior heading sigma used with ``prior_sigma_m`` when neither an axis nor the base gives one.
 DEFAULT_PRIOR_SIGMA_HEADING_RAD = math.pi
 
 _SWEEP_KEYS = (
@@ -247,7 +251,7 @@ ConfigClass = type[Any]
 def default_config_class() -> ConfigClass:
     """The replay's configuration schema (imported lazily: the replay is a sibling of this layer)."""
     try:
-        from relocalize.replay import ReplayConfig
+        from relocalize.replay.config import ReplayConfig
     except ImportError as e:  # pragma: no cover - depends on the installation state
         raise ConfigError(f"relocalize.replay is not available to validate the sweep spec: {e}") from None
     return ReplayConfig
@@ -429,6 +433,7 @@ def validate_spec(spec: SweepSpec, cls: ConfigClass, *, where: str = "sweep spec
     """
     try:
         base_cfg = from_dict(cls, spec.base)
+        _check_config(base_cfg)
     except ConfigError as e:
         raise ConfigError(f"{where}: [base]: {e}") from None
     keys = config_keys(cls)
@@ -452,12 +457,19 @@ def validate_spec(spec: SweepSpec, cls: ConfigClass, *, where: str = "sweep spec
         for value in axis.checked_values():
             point = tuple((n, value if n == axis.name else v) for n, v in first.items())
             try:
-                from_dict(cls, deep_merge(spec.base, resolve_overrides(point, base_cfg)))
+                _check_config(from_dict(cls, deep_merge(spec.base, resolve_overrides(point, base_cfg))))
             except ConfigError as e:
                 raise ConfigError(f"{where}: axis {axis.name} value {value!r}: {e}") from None
     for kind in spec.output_kinds:
         if not isinstance(kind, str) or not kind:
             raise ConfigError(f"{where}: outputs.kinds holds {kind!r}")
+
+
+def _check_config(config: Any) -> None:
+    """The schema's own value checks, where it has them (``ReplayConfig.resolved()``)."""
+    check = getattr(config, "resolved", None)
+    if callable(check):
+        check()
 
 
 # ---------------------------------------------------------------------------------- derived axes
@@ -468,8 +480,8 @@ def resolve_overrides(varied: Sequence[tuple[str, Value]], base_config: Any) -> 
 
     Args:
         varied: (axis name, value) pairs.
-        base_config: the base ReplayConfig instance; supplies the parts of ``prior_offset`` and
-            ``prior_sigmas`` that no axis sets.
+        base_config: the base ReplayConfig instance; supplies the parts of ``prior.offset`` and
+            ``prior.sigmas`` that no axis sets.
 
     Returns:
         nested overrides to merge over the base table.
@@ -481,10 +493,23 @@ def resolve_overrides(varied: Sequence[tuple[str, Value]], base_config: Any) -> 
             v = list(value) if isinstance(value, tuple) else value
             out = deep_merge(out, nest(name.split("."), v))
     if any(n in values for n in _OFFSET_AXES):
-        out[PRIOR_OFFSET_KEY] = list(_prior_offset(values, getattr(base_config, PRIOR_OFFSET_KEY, None)))
+        offset = _prior_offset(values, _lookup(base_config, PRIOR_OFFSET_KEY))
+        out = deep_merge(out, nest(PRIOR_OFFSET_KEY.split("."), list(offset)))
     if any(n in values for n in _SIGMA_AXES):
-        out[PRIOR_SIGMAS_KEY] = list(_prior_sigmas(values, getattr(base_config, PRIOR_SIGMAS_KEY, None)))
+        sigmas = _prior_sigmas(
+            values, _lookup(base_config, PRIOR_SIGMAS_KEY), _lookup(base_config, PRIOR_DEFAULT_SIGMAS_KEY)
+        )
+        out = deep_merge(out, nest(PRIOR_SIGMAS_KEY.split("."), list(sigmas)))
     return out
+
+
+def _lookup(config: Any, dotted: str) -> Any:
+    """``config.a.b`` for ``"a.b"``, or None where a part is missing."""
+    for part in dotted.split("."):
+        config = getattr(config, part, None)
+        if config is None:
+            return None
+    return config
 
 
 def _number(values: Mapping[str, Value], key: str) -> float | None:
@@ -511,13 +536,17 @@ def _prior_offset(values: Mapping[str, Value], base: Any) -> tuple[float, float,
     return (bx, by, bt)
 
 
-def _prior_sigmas(values: Mapping[str, Value], base: Any) -> tuple[float, float, float]:
-    """(SX, SY, STHETA) from a position sigma and a heading sigma."""
+def _prior_sigmas(values: Mapping[str, Value], base: Any, default: Any) -> tuple[float, float, float]:
+    """(SX, SY, STHETA) from a position sigma and a heading sigma.
+
+    What no axis sets comes from the base's sigmas, else (heading only) the base's default sigmas,
+    else :data:`DEFAULT_PRIOR_SIGMA_HEADING_RAD`.
+    """
     if base is not None:
         sx, sy, st = (float(v) for v in base)
     else:
         sx = sy = math.nan
-        st = DEFAULT_PRIOR_SIGMA_HEADING_RAD
+        st = float(default[2]) if default is not None else DEFAULT_PRIOR_SIGMA_HEADING_RAD
     s = _number(values, "prior_sigma_m")
     h = _number(values, "prior_sigma_heading_deg")
     if s is not None:
@@ -525,7 +554,7 @@ def _prior_sigmas(values: Mapping[str, Value], base: Any) -> tuple[float, float,
     if h is not None:
         st = math.radians(h)
     if not (math.isfinite(sx) and math.isfinite(sy)):
-        raise ConfigError("prior_sigma_heading_deg needs prior_sigma_m or base prior_sigmas")
+        raise ConfigError("prior_sigma_heading_deg needs prior_sigma_m or base prior.sigmas")
     return (sx, sy, st)
 
 

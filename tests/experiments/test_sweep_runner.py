@@ -39,7 +39,7 @@ def fake_run(task: RunTask) -> dict[str, Any]:
     cfg = task.config
     if cfg.get("strategy") == "broken":
         raise DataError("the broken strategy cannot run")
-    dx, dy, _ = cfg.get("prior_offset", (0.0, 0.0, 0.0))
+    dx, dy, _ = cfg.get("prior", {}).get("offset", (0.0, 0.0, 0.0))
     err = math.hypot(dx, dy) / 100.0 + float(cfg.get("seed", 0))
     return {"frames": 10, "online_ate_rmse_m": err, "final_error_m": err / 3, "converged": err < 5}
 

@@ -20,12 +20,18 @@ class FakeBackend:
 
 
 @dataclass(frozen=True)
-class FakeReplayConfig:
-    """The shape of a replay config: prior keys, scales, strategy, a nested table."""
+class FakePrior:
+    mode: str = "first"
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    sigmas: tuple[float, float, float] | None = None
+    default_sigmas: tuple[float, float, float] = (1.0, 1.0, 0.1)
 
-    prior: str = "first"
-    prior_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    prior_sigmas: tuple[float, float, float] | None = None
+
+@dataclass(frozen=True)
+class FakeReplayConfig:
+    """The shape of the replay config: a nested prior table, scales, strategy, a backend table."""
+
+    prior: FakePrior = field(default_factory=FakePrior)
     strategy: str = "robust"
     measurement_covariance_scale: float = 1.0
     odometry_covariance_scale: float = 1.0
@@ -92,23 +98,27 @@ def test_derived_prior_offset_distance_bearing_heading() -> None:
         }
     )
     ts = tasks(doc)
-    offsets = [t.config["prior_offset"] for t in ts]
+    offsets = [t.config["prior"]["offset"] for t in ts]
     assert offsets[0] == pytest.approx([100.0, 0.0, math.pi])
     assert offsets[1] == pytest.approx([0.0, 100.0, math.pi], abs=1e-12)
     assert offsets[2] == pytest.approx([-100 / math.sqrt(2), -100 / math.sqrt(2), math.pi])
     # A derived axis leaves the parts it does not set as the base gives them.
     doc = spec({"prior_offset_m": [10.0]})
-    doc["base"] = {"prior_offset": [0.0, 0.0, 0.5]}
-    assert tasks(doc)[0].config["prior_offset"] == pytest.approx([10.0, 0.0, 0.5])
+    doc["base"] = {"prior": {"offset": [0.0, 0.0, 0.5]}}
+    assert tasks(doc)[0].config["prior"]["offset"] == pytest.approx([10.0, 0.0, 0.5])
 
 
 def test_derived_prior_sigmas() -> None:
     ts = tasks(spec({"prior_sigma_m": [1.0, 100.0], "prior_sigma_heading_deg": [10.0]}))
-    assert ts[0].config["prior_sigmas"] == pytest.approx([1.0, 1.0, math.radians(10)])
-    assert ts[1].config["prior_sigmas"] == pytest.approx([100.0, 100.0, math.radians(10)])
+    assert ts[0].config["prior"]["sigmas"] == pytest.approx([1.0, 1.0, math.radians(10)])
+    assert ts[1].config["prior"]["sigmas"] == pytest.approx([100.0, 100.0, math.radians(10)])
+    # Without a heading axis or base sigmas, the heading sigma is the schema's default one.
+    assert tasks(spec({"prior_sigma_m": [3.0]}))[0].config["prior"]["sigmas"] == pytest.approx(
+        [3.0, 3.0, 0.1]
+    )
     doc = spec({"prior_sigma_m": [2.0]})
-    doc["base"] = {"prior_sigmas": [5.0, 5.0, 0.2]}
-    assert tasks(doc)[0].config["prior_sigmas"] == pytest.approx([2.0, 2.0, 0.2])
+    doc["base"] = {"prior": {"sigmas": [5.0, 5.0, 0.2]}}
+    assert tasks(doc)[0].config["prior"]["sigmas"] == pytest.approx([2.0, 2.0, 0.2])
 
 
 def test_random_sampling_is_seeded_and_in_range() -> None:
@@ -152,7 +162,7 @@ def test_run_id_is_stable_and_depends_on_values_and_session() -> None:
         ({"backend.kernl": ["huber"]}, {}, "unknown axis backend.kernl"),
         ({"strategy": ["none"]}, {"stratgy": "x"}, "stratgy"),
         ({"seed": [1, 2.5]}, {}, "axis seed value 2.5"),
-        ({"prior_offset_m": [1.0], "prior_offset": [[1.0, 2.0, 3.0]]}, {}, "conflicts"),
+        ({"prior_offset_m": [1.0], "prior.offset": [[1.0, 2.0, 3.0]]}, {}, "conflicts"),
         ({"measurement_covariance_scale": {"start": 0, "stop": 1}}, {}, "needs num or step"),
         ({"measurement_covariance_scale": {"start": 0, "stop": 1, "num": 2, "step": 1}}, {}, "not both"),
         ({"prior_offset_m": ["far"]}, {}, "needs a number"),
@@ -188,3 +198,30 @@ def test_load_spec_resolves_paths_from_the_file(tmp_path: Path) -> None:
     assert s.measurements == str((tmp_path / "m.csv").resolve())
     assert s.total_runs() == 6
     assert s.document["axes"]["prior_offset_m"] == {"start": 0.0, "stop": 10.0, "num": 3, "log": False}
+
+
+def test_the_real_replay_config_validates_keys_and_values_up_front() -> None:
+    replay_config = pytest.importorskip("relocalize.replay.config")
+    cls = replay_config.ReplayConfig
+    doc = {
+        "sweep": {"root": "r"},
+        "base": {"prior": {"mode": "truth"}},
+        "axes": {
+            "prior_offset_m": [0.0, 1000.0],
+            "prior_heading_offset_deg": [180.0],
+            "prior_sigma_m": [1.0],
+            "strategy": ["none", "robust", "gate"],
+            "measurements.covariance_scale": [0.5, 2.0],
+            "backend": {"kernel": ["huber", "cauchy"]},
+        },
+    }
+    s = parse_spec(doc, config_cls=cls)
+    assert s.total_runs() == 24
+    t = next(iter(expand(s, config_cls=cls)))
+    assert t.config["prior"]["offset"] == pytest.approx([0.0, 0.0, math.pi])
+    assert t.config["prior"]["mode"] == "truth"
+    bad = {**doc, "axes": {"strategy": ["robust", "nope"]}}
+    with pytest.raises(ConfigError, match=r"axis strategy value 'nope'.*unknown strategy"):
+        parse_spec(bad, config_cls=cls)
+    with pytest.raises(ConfigError, match=r"unknown axis measurements\.scale"):
+        parse_spec({**doc, "axes": {"measurements.scale": [1.0]}}, config_cls=cls)
