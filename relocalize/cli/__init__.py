@@ -22,6 +22,9 @@ SUBCOMMANDS: tuple[str, ...] = (
     "relocalize.cli.convert",
     "relocalize.cli.report",
     "relocalize.cli.sweep",
+    "relocalize.cli.train",
+    "relocalize.cli.predict",
+    "relocalize.cli.evaluate_regressor",
 )
 
 

@@ -68,6 +68,11 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     return data
 
 
+def read_config(path: str | Path) -> RegressorConfig:
+    """The configuration stored in a checkpoint."""
+    return config_from_json(load_checkpoint(path)["config_json"], str(path))
+
+
 def check_compatible(stored: RegressorConfig, wanted: RegressorConfig, where: str) -> None:
     """Refuse a checkpoint made for another head, backbone or input size."""
     checks = [

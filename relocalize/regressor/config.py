@@ -21,16 +21,19 @@ class InputConfig:
     ``crop_height`` × ``crop_width`` (random in training, centred at test), then normalise with the
     per-channel mean/std of the training images (stored in the checkpoint).
 
-    The default is the synthetic world's native 64×256 upright frame with a few pixels of crop jitter.
-    For torchvision backbones on NCLT / Cambridge / 7-Scenes use e.g. resize_short=256, 224×224.
+    The default is the synthetic world's native 64×256 upright frame, uncropped: a horizontal crop shift
+    is a heading change (0.4° per pixel there), so jitter is photometric (``brightness_jitter``: random
+    gain 1 ± j and offset ± j/2 per training image, in [0, 1] units). For torchvision backbones on NCLT /
+    Cambridge / 7-Scenes use e.g. resize_short=256 with 224×224 crops.
     """
 
-    resize_short: int = 68
+    resize_short: int = 64
     crop_height: int = 64
     crop_width: int = 256
     camera: int = 5
     frame_stride: int = 1
     max_frames: int | None = None
+    brightness_jitter: float = 0.2
 
 
 @dataclass(frozen=True)

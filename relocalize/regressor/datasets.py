@@ -391,3 +391,48 @@ def six_dof_errors(
     qb = true_quaternion / np.linalg.norm(true_quaternion, axis=1, keepdims=True)
     d = np.clip(np.abs(np.sum(qa * qb, axis=1)), 0.0, 1.0)
     return p, np.degrees(2.0 * np.arccos(d))
+
+
+DatasetKind = str
+DATASET_KINDS: tuple[str, ...] = ("nclt", "cambridge", "7scenes")
+
+
+def open_dataset(
+    kind: DatasetKind,
+    root: str | Path,
+    sessions: Sequence[str] = (),
+    *,
+    split: str = "train",
+    camera: int = 5,
+    frame_stride: int = 1,
+    max_frames: int | None = None,
+) -> PoseImageSet:
+    """Frames with ground truth from a dataset on disk.
+
+    Args:
+        kind: ``nclt`` (NCLT layout, real or synthetic: one or more ``sessions``), ``cambridge`` or
+            ``7scenes`` (``root`` is one scene; ``split`` is ``train`` or ``test``).
+        frame_stride, max_frames: subsampling (applied per session).
+    """
+    if kind == "nclt":
+        from relocalize.io.nclt import NcltReadConfig, read_session
+
+        if not sessions:
+            raise DataError("an NCLT-layout dataset needs at least one session date")
+        config = NcltReadConfig(cameras=(camera,))
+        sets = [
+            from_session(read_session(root, d, config=config), camera=camera, frame_stride=frame_stride,
+                         max_frames=max_frames)
+            for d in sessions
+        ]
+        return concatenate(sets)
+    if kind == "cambridge":
+        data = read_cambridge(root, split)
+    elif kind == "7scenes":
+        data = read_seven_scenes(root, split)
+    else:
+        raise DataError(f"dataset kind must be one of {DATASET_KINDS}, got {kind!r}")
+    idx = np.arange(0, len(data), max(1, frame_stride))
+    if max_frames is not None and idx.size > max_frames:
+        idx = idx[np.linspace(0, idx.size - 1, max_frames).round().astype(np.int64)]
+    return data if idx.size == len(data) else data.subset(idx)

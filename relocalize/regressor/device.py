@@ -21,6 +21,12 @@ def select_device(name: str = "auto") -> torch.device:
     raise ConfigError(f"device must be auto, cpu or cuda, got {name!r}")
 
 
+def set_threads(n: int | None) -> None:
+    """Use ``n`` intra-op CPU threads (None: leave torch's default). Called by the CLI and pipelines only."""
+    if n is not None:
+        torch.set_num_threads(max(1, int(n)))
+
+
 def use_amp(device: torch.device, enabled: bool) -> bool:
     """Mixed precision is used only on CUDA."""
     return enabled and device.type == "cuda"

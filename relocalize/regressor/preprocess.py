@@ -89,6 +89,7 @@ def to_network_input(
     std: torch.Tensor,
     crop: tuple[int, int],
     offsets: NDArray[np.int64] | None = None,
+    photometric: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """uint8 (B, H, W, 3) frames → float32 (B, 3, h, w) normalised network input.
 
@@ -97,6 +98,7 @@ def to_network_input(
         mean, std: (3,) per-channel statistics in [0, 1] units.
         crop: (h, w) output size.
         offsets: (B, 2) top-left crop corners; centred when None.
+        photometric: per-image (gain, offset), each (B,), applied in [0, 1] units before normalising.
     """
     _, h, w, _ = images.shape
     ch, cw = crop
@@ -109,4 +111,19 @@ def to_network_input(
     else:
         x = torch.stack([images[i, r : r + ch, c : c + cw] for i, (r, c) in enumerate(offsets.tolist())])
     x = x.permute(0, 3, 1, 2).to(torch.float32).div_(255.0)
+    if photometric is not None:
+        gain, offset = photometric
+        x = (x * gain.view(-1, 1, 1, 1) + offset.view(-1, 1, 1, 1)).clamp_(0.0, 1.0)
     return (x - mean.view(1, 3, 1, 1)) / std.view(1, 3, 1, 1)
+
+
+def photometric_jitter(
+    n: int, amount: float, generator: np.random.Generator, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """Per-image gain 1 ± amount and offset ± amount/2 ((n,) each), or None when amount is 0."""
+    if amount <= 0:
+        return None
+    gain = 1.0 + amount * (2 * generator.random(n) - 1)
+    offset = 0.5 * amount * (2 * generator.random(n) - 1)
+    return (torch.as_tensor(gain, dtype=torch.float32, device=device),
+            torch.as_tensor(offset, dtype=torch.float32, device=device))

@@ -41,7 +41,13 @@ from relocalize.regressor.losses import (
     svgp_negative_elbo,
 )
 from relocalize.regressor.predict import predict_resized
-from relocalize.regressor.preprocess import channel_stats, crop_offsets, load_resized, to_network_input
+from relocalize.regressor.preprocess import (
+    channel_stats,
+    crop_offsets,
+    load_resized,
+    photometric_jitter,
+    to_network_input,
+)
 from relocalize.types import FloatArray
 
 logger = logging.getLogger(__name__)
@@ -189,7 +195,8 @@ def _train_epoch(model: PoseRegressor, data: LoadedSplit, optimizer: torch.optim
             continue
         offsets = crop_offsets(idx.size, (size[0], size[1]), crop, random=True, generator=rng)
         images = torch.from_numpy(data.images[idx]).to(device)
-        x = to_network_input(images, model.image_mean, model.image_std, crop, offsets)
+        jitter = photometric_jitter(idx.size, config.input.brightness_jitter, rng, device)
+        x = to_network_input(images, model.image_mean, model.image_std, crop, offsets, jitter)
         target = model.targets(torch.as_tensor(data.pose[idx], dtype=torch.float32, device=device))
         with torch.autocast(device_type=device.type, enabled=amp):
             out = model(x)

@@ -1,0 +1,43 @@
+"""``relocalize predict``: run a trained regressor over a session's images, write a measurements CSV."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser(
+        "predict",
+        help="predict measurements from a session's images",
+        description="Run a trained regressor over every frame of a session's camera and write the "
+        "measurements CSV (utime, x, y, theta and the calibrated world-axes covariance), ready for "
+        "`relocalize replay --measurements`.",
+    )
+    parser.add_argument("source", metavar="SOURCE", help="an NCLT-layout root folder or a .mcap file")
+    parser.add_argument("--session", metavar="DATE", help="the session, when SOURCE holds several")
+    parser.add_argument("--model", required=True, metavar="CKPT", help="a checkpoint of `relocalize train`")
+    parser.add_argument("--out", required=True, metavar="FILE", help="the measurements CSV to write")
+    parser.add_argument("--camera", type=int, default=None, help="camera index (default: the model's)")
+    parser.add_argument("--batch-size", type=int, default=128)
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    parser.add_argument("--threads", type=int, default=None, metavar="N", help="CPU threads for torch")
+    parser.add_argument("--uncalibrated", action="store_true", help="write the raw, uncalibrated covariances")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from relocalize.io.csvfiles import write_measurements
+    from relocalize.io.nclt import NcltReadConfig
+    from relocalize.io.source import open_source
+    from relocalize.regressor.checkpoint import read_config
+    from relocalize.regressor.device import set_threads
+    from relocalize.regressor.predict import predict_session
+
+    set_threads(args.threads)
+    camera = read_config(args.model).input.camera if args.camera is None else args.camera
+    session = open_source(args.source, args.session, config=NcltReadConfig(cameras=(camera,)))
+    measurements = predict_session(session, args.model, batch_size=args.batch_size, device=args.device,
+                                   camera=camera, calibrated=not args.uncalibrated)
+    write_measurements(args.out, measurements)
+    print(f"wrote {args.out}: {len(measurements)} measurements from session {session.name} camera {camera}")
+    return 0

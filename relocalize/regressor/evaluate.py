@@ -1,0 +1,151 @@
+"""Evaluation of a trained regressor on frames with ground truth.
+
+Reports GPoseNet Table 1's form (median and mean position / heading error), NEES/ANEES and χ²-region
+coverage before and after calibration, the per-image uncertainty (trace of the position covariance, m²)
+with a Gamma fit and each image's percentile in it (Bayesian PoseNet's "Z-score"), the rank correlation
+between uncertainty and error, and the time per image of the head's predictive distribution.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from scipy import stats
+
+from relocalize.regressor.calibrate import apply_calibration, consistency, pose_errors
+from relocalize.regressor.checkpoint import load_model
+from relocalize.regressor.config import InputConfig, McMode
+from relocalize.regressor.datasets import PoseImageSet
+from relocalize.regressor.device import select_device
+from relocalize.regressor.heads import PoseRegressor
+from relocalize.regressor.predict import predict_resized
+from relocalize.regressor.preprocess import load_resized
+from relocalize.types import FloatArray
+
+logger = logging.getLogger(__name__)
+
+
+def error_summary(error: FloatArray) -> dict[str, float]:
+    """Median and mean position error (m) and absolute heading error (deg) of (N, 3) errors."""
+    pos = np.linalg.norm(error[:, :2], axis=1)
+    head = np.degrees(np.abs(error[:, 2]))
+    return {
+        "position_error_median_m": float(np.median(pos)),
+        "position_error_mean_m": float(np.mean(pos)),
+        "heading_error_median_deg": float(np.median(head)),
+        "heading_error_mean_deg": float(np.mean(head)),
+    }
+
+
+def uncertainty_summary(error: FloatArray, covariance: FloatArray) -> dict[str, float]:
+    """Uncertainty = trace of the position covariance (m²); Gamma fit (shape k, scale) with its per-image
+    percentiles, and Spearman correlations between predicted σ and actual error."""
+    trace = np.trace(covariance[:, :2, :2], axis1=1, axis2=2)
+    pos_err = np.linalg.norm(error[:, :2], axis=1)
+    out: dict[str, float] = {
+        "uncertainty_trace_median_m2": float(np.median(trace)),
+        "uncertainty_trace_mean_m2": float(np.mean(trace)),
+    }
+    if np.ptp(trace) > 1e-12 * max(float(np.max(trace)), 1e-30):
+        k, _, scale = stats.gamma.fit(trace, floc=0.0)
+        percentile = stats.gamma.cdf(trace, k, loc=0.0, scale=scale)
+        out.update(gamma_shape=float(k), gamma_scale=float(scale),
+                   zscore_percentile_median=float(np.median(percentile)),
+                   zscore_percentile_p95=float(np.quantile(percentile, 0.95)))
+        out["spearman_position_sigma_vs_error"] = float(stats.spearmanr(np.sqrt(trace), pos_err).statistic)
+        out["spearman_heading_sigma_vs_error"] = float(
+            stats.spearmanr(np.sqrt(covariance[:, 2, 2]), np.abs(error[:, 2])).statistic
+        )
+    else:
+        out["gamma_shape"] = float("nan")
+    return out
+
+
+def time_distribution(
+    model: PoseRegressor, images: NDArray[np.uint8], input_config: InputConfig, device: torch.device,
+    *, batch_size: int = 64, mc_mode: McMode | None = None, repeats: int = 1,
+) -> float:
+    """Seconds per image of the head's predictive distribution on preloaded frames (best of ``repeats``)."""
+    predict_resized(model, images[: min(8, len(images))], input_config, device=device, batch_size=batch_size,
+                    mc_mode=mc_mode)
+    best = float("inf")
+    for _ in range(repeats):
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        predict_resized(model, images, input_config, device=device, batch_size=batch_size, mc_mode=mc_mode)
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        best = min(best, (time.perf_counter() - t0) / images.shape[0])
+    return best
+
+
+def evaluate_model(
+    checkpoint_path: str | Path,
+    data: PoseImageSet,
+    *,
+    batch_size: int = 64,
+    device: str = "auto",
+    timing_frames: int = 256,
+) -> dict[str, Any]:
+    """Errors, consistency before/after calibration, uncertainty statistics and timing on ``data``.
+
+    Returns:
+        A JSON-serialisable dict (keys documented in docs/regressor.md).
+    """
+    dev = select_device(device)
+    model, config = load_model(checkpoint_path)
+    images = load_resized(data.loader, len(data), config.input)
+    mean, raw_cov = predict_resized(model, images, config.input, device=dev, batch_size=batch_size,
+                                    calibrated=False)
+    scales = (float(model.calibration[0]), float(model.calibration[1]))
+    cov = apply_calibration(raw_cov, scales)
+    err = pose_errors(mean, data.pose)
+    report: dict[str, Any] = {
+        "checkpoint": str(checkpoint_path),
+        "data": data.name,
+        "frames": len(data),
+        "head": config.model.head,
+        "backbone": config.model.backbone,
+        "calibration_scales": {"position": scales[0], "heading": scales[1]},
+        **error_summary(err),
+        "uncalibrated": consistency(err, raw_cov),
+        "calibrated": consistency(err, cov),
+        **uncertainty_summary(err, cov),
+    }
+    timing = images[:timing_frames]
+    if config.model.head == "mc-dropout":
+        for mode in ("full", "efficient"):
+            report[f"seconds_per_image_{mode}"] = time_distribution(model, timing, config.input, dev,
+                                                                     batch_size=batch_size, mc_mode=mode)
+    report["seconds_per_image"] = time_distribution(model, timing, config.input, dev, batch_size=batch_size)
+    logger.info("evaluated %s on %s: median %.2f m, %.2f°", checkpoint_path, data.name,
+                report["position_error_median_m"], report["heading_error_median_deg"])
+    return report
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """A few readable lines of an :func:`evaluate_model` report."""
+    cal, unc = report["calibrated"], report["uncalibrated"]
+    lines = [
+        f"{report['head']} / {report['backbone']} on {report['data']} ({report['frames']} frames)",
+        f"  position error median {report['position_error_median_m']:.2f} m, "
+        f"mean {report['position_error_mean_m']:.2f} m",
+        f"  heading error  median {report['heading_error_median_deg']:.2f} deg, "
+        f"mean {report['heading_error_mean_deg']:.2f} deg",
+        f"  ANEES (3 dof) uncalibrated {unc['pose_nees_mean']:.2f}, calibrated {cal['pose_nees_mean']:.2f} "
+        f"(median {cal['pose_nees_median']:.2f}; chi2 median 2.37)",
+        f"  coverage 68/95/99 %: {cal['pose_coverage_68']:.2f} / {cal['pose_coverage_95']:.2f} / "
+        f"{cal['pose_coverage_99']:.2f}",
+        f"  time per image {report['seconds_per_image'] * 1e3:.2f} ms",
+    ]
+    if "spearman_position_sigma_vs_error" in report:
+        lines.append(f"  Spearman(sigma, error) position {report['spearman_position_sigma_vs_error']:.2f}, "
+                     f"heading {report['spearman_heading_sigma_vs_error']:.2f}")
+    return "\n".join(lines)
