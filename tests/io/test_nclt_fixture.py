@@ -34,8 +34,8 @@ def test_relative_odometry_matches_the_readme(nclt_root: Path) -> None:
     # Its covariance file is not part of the fixture: reported, not invented.
     assert odo.step_covariance is None and odo.covariance_source == "missing"
     assert any("odometry_cov.csv missing" in n for n in s.notes)
-    # Per-event increments are small (a robot at walking speed between two 5 Hz frames).
-    assert np.max(np.hypot(odo.pose[:, 0], odo.pose[:, 1])) < 1.0
+    # Per-event increments, not integrated poses: about 0.27 m per 0.2 s (a Segway at ~1.4 m/s).
+    assert 0.2 < np.median(np.hypot(odo.pose[:, 0], odo.pose[:, 1])) < 0.35
 
 
 def test_groundtruth_matches_the_readme(nclt_root: Path) -> None:
@@ -49,7 +49,7 @@ def test_groundtruth_matches_the_readme(nclt_root: Path) -> None:
 
 
 def test_dsacstar_predictions_are_position_only_measurements(nclt_root: Path) -> None:
-    """fixtures/README.md: utime,x,y predictions of the same 1,500 images, 12.32 m mean / 8.08 m median off."""
+    """fixtures/README.md: utime,x,y predictions for those 1,500 images, 12.32 m mean, 8.08 m median off."""
     m = read_predictions_csv(nclt_root / f"dsacstar_predictions_{DATE}.csv", position_sigma_m=10.0)
     assert len(m) == 1_500 and not np.any(m.has_heading)
     np.testing.assert_array_equal(m.covariance[:, :2, :2], np.broadcast_to(np.eye(2) * 100.0, (1_500, 2, 2)))
