@@ -501,10 +501,20 @@ def read_ros2_session(
     odometry = _odometry(scan, odo_topic, config, notes)
     notes.append(_time_note(scan, odo_topic, read_pose_rows(scan, odo_topic).stamp_utime))
     measurements = _measurements(scan, meas_topic, config, notes) if meas_topic else None
+    if measurements is not None and len(measurements) and len(odometry):
+        early = int(np.sum(measurements.utime < odometry.utime[0]))
+        late = int(np.sum(measurements.utime > odometry.utime[-1]))
+        if early or late:
+            notes.append(
+                f"{meas_topic}: {early} measurement(s) before the first and {late} after the last odometry "
+                "stamp; kept here, a replay cannot place them on the odometry chain"
+            )
     groundtruth = _groundtruth(scan, groundtruth_topic, config, notes) if groundtruth_topic else None
     for topic in (t for t, s in have.items() if s == TF):
         pairs = tf_pairs(scan, topic)
-        listing = ", ".join(f"{p}->{c} {n}" for (p, c), n in sorted(pairs.items()))
+        listing = ", ".join(f"{p}->{c} {n}" for (p, c), n in sorted(pairs.items())[:12])
+        if len(pairs) > 12:
+            listing += f", and {len(pairs) - 12} more pairs"
         notes.append(
             f"{topic}: {len(scan.data[_channel(scan, topic)].log_time)} messages; transforms {listing}"
         )
