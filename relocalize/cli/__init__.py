@@ -25,6 +25,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "relocalize.cli.train",
     "relocalize.cli.predict",
     "relocalize.cli.evaluate_regressor",
+    "relocalize.cli.synth",
 )
 
 
