@@ -316,10 +316,10 @@ def _pieces(odometry: Odometry, q: IntArray, config: AccumulatorConfig) -> _Piec
         mean[part] = geometry.expmap(frac[part, None] * geometry.logmap(inc[idx[part]]))
     if source == "log":
         assert log_cov is not None
-        base = log_cov[idx]
+        cov = log_cov[idx]  # a gathered copy, safe to scale in place
     else:
-        base = model_step_covariance(inc[idx], span.astype(np.float64) * 1e-6, config.noise)
-    cov = base * np.where(whole, 1.0, frac)[:, None, None]
+        cov = model_step_covariance(inc[idx], span.astype(np.float64) * 1e-6, config.noise)
+    cov[part] *= frac[part, None, None]
     starts = np.searchsorted(ends_all, q[:-1]).astype(np.int64)
     return _Pieces(mean, cov, starts, ends_all, source, detail)
 

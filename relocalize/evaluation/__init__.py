@@ -1,0 +1,71 @@
+"""Evaluation: ATE/RPE with evo's definitions, planar Umeyama, NEES/NIS with χ² bounds, kidnap recovery.
+
+numpy and scipy only. The main entry points are re-exported here.
+"""
+
+from __future__ import annotations
+
+from relocalize.evaluation.alignment import Alignment, UmeyamaResult, align_se2, is_plane_flip, umeyama
+from relocalize.evaluation.association import DEFAULT_MAX_TIME_DIFF_US, Association, associate
+from relocalize.evaluation.consistency import (
+    ConsistencyResult,
+    chi2_mean_bounds,
+    measurement_nis,
+    nees,
+    nis,
+    pose_error_world,
+)
+from relocalize.evaluation.metrics import (
+    EvaluationConfig,
+    MetricResult,
+    RpeDelta,
+    TrajectoryEvaluation,
+    ape,
+    ape_errors,
+    evaluate_trajectory,
+    pair_indices,
+    rpe,
+    rpe_errors,
+)
+from relocalize.evaluation.recovery import (
+    DetectionResult,
+    EventRecovery,
+    RecoveryResult,
+    kidnap_detections,
+    recovery_after_events,
+)
+from relocalize.evaluation.statistics import Statistics, compute_statistics
+
+__all__ = [
+    "DEFAULT_MAX_TIME_DIFF_US",
+    "Alignment",
+    "Association",
+    "ConsistencyResult",
+    "DetectionResult",
+    "EvaluationConfig",
+    "EventRecovery",
+    "MetricResult",
+    "RecoveryResult",
+    "RpeDelta",
+    "Statistics",
+    "TrajectoryEvaluation",
+    "UmeyamaResult",
+    "align_se2",
+    "ape",
+    "ape_errors",
+    "associate",
+    "chi2_mean_bounds",
+    "compute_statistics",
+    "evaluate_trajectory",
+    "is_plane_flip",
+    "kidnap_detections",
+    "measurement_nis",
+    "nees",
+    "nis",
+    "pair_indices",
+    "pose_error_world",
+    "recovery_after_events",
+    "rpe",
+    "rpe_errors",
+    "umeyama",
+]
