@@ -26,6 +26,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "relocalize.cli.predict",
     "relocalize.cli.evaluate_regressor",
     "relocalize.cli.synth",
+    "relocalize.cli.evaluate",
 )
 
 
