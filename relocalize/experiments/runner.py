@@ -23,6 +23,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import csv
+import functools
 import io
 import logging
 import math
@@ -39,12 +40,20 @@ from typing import IO, Any, Protocol
 import numpy as np
 
 from relocalize.config import dumps_toml
-from relocalize.errors import ConfigError, InputFormatError, RelocalizeError
+from relocalize.errors import ConfigError, InputFormatError, MissingInputError, RelocalizeError
 from relocalize.evaluation.statistics import compute_statistics
 from relocalize.experiments.sweep import RunFunction, RunTask, SweepSpec, expand, value_to_cell
 from relocalize.geometry import wrap_angle
 from relocalize.io.atomic import write_text_atomic
-from relocalize.types import Estimates, FloatArray, IntArray, PoseSeries, interpolate_poses
+from relocalize.types import (
+    Estimates,
+    FloatArray,
+    IntArray,
+    Measurements,
+    PoseSeries,
+    Session,
+    interpolate_poses,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -325,8 +334,51 @@ def _stats(prefix: str, err: FloatArray) -> dict[str, float]:
 
 
 def replay_run(task: RunTask) -> dict[str, Any]:
-    """The default run function: replay the task's session with its config and score it."""
-    raise RelocalizeError("the replay run function is not available yet (relocalize.replay)")
+    """The default run function: replay the task's session with its config and score it.
+
+    The session and measurements are loaded once per worker process (:func:`load_inputs`) and reused
+    by every run on them. Files are written only when the task asks for some (``task.outputs``).
+
+    Raises:
+        MissingInputError: the session has no ground truth to score against, or no measurements.
+    """
+    from relocalize.config import from_dict
+    from relocalize.replay import ReplayConfig, replay, write_outputs
+
+    session, measurements = load_inputs(task.root, task.session, task.measurements)
+    if session.groundtruth is None:
+        raise MissingInputError(f"session {session.name} under {task.root} has no ground truth to score")
+    config = from_dict(ReplayConfig, {**task.config, "outputs": list(task.outputs), "progress": False})
+    result = replay(session, measurements, config)
+    if task.outputs and task.out_dir is not None:
+        write_outputs(result, Path(task.out_dir), task.outputs)
+    return error_metrics(
+        result.online,
+        session.groundtruth,
+        smoothed=result.smoothed,
+        start_utime=int(result.measurements.utime[0]) if len(result.measurements) else None,
+        threshold_m=task.convergence_threshold_m,
+    )
+
+
+@functools.lru_cache(maxsize=2)
+def load_inputs(root: str, session: str | None, measurements: str) -> tuple[Session, Measurements]:
+    """A session and its measurements, read once per process (cached by root, session and source).
+
+    Args:
+        root: the NCLT-layout root.
+        session: the session name, or None for the only one under root.
+        measurements: ``"session"`` (the session's own ``measurements_<date>.csv``) or a file path.
+    """
+    from relocalize.io.csvfiles import read_measurements
+    from relocalize.io.nclt import read_session
+
+    s = read_session(root, session)
+    if measurements == "session":
+        if s.measurements is None:
+            raise MissingInputError(f"session {s.name} under {root} has no measurements_{s.name}.csv")
+        return s, s.measurements
+    return s, read_measurements(measurements).measurements
 
 
 # ------------------------------------------------------------------------------------------ executors

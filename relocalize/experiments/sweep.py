@@ -5,7 +5,8 @@ A sweep spec is a TOML file (read with :func:`relocalize.config.load_toml`)::
     [sweep]
     root = "data/synth"              # NCLT-layout root, relative to the spec file
     sessions = ["2012-01-08"]        # optional; default: the one session found under root
-    measurements = "session"         # "session" (ROOT/measurements_<date>.csv) or a measurements file
+    measurements = "session"         # "session" (ROOT/measurements_<date>.csv) or a measurements file;
+                                     # "meas_{seed}.csv" with a measurement_seed axis
     mode = "grid"                    # "grid" (cartesian product) or "random" (seeded samples)
     samples = 200                    # random mode: number of draws
     seed = 0                         # random mode: generator seed
@@ -74,7 +75,11 @@ DERIVED_AXES: Mapping[str, str] = {
     "prior_heading_offset_deg": "heading error of the prior, degrees (sets prior.offset θ)",
     "prior_sigma_m": "prior position sigma, metres, for x and y (sets prior.sigmas x, y)",
     "prior_sigma_heading_deg": "prior heading sigma, degrees (sets prior.sigmas θ)",
+    "measurement_seed": "an integer filled into the measurements path's {seed} (one simulated set each)",
 }
+#: The derived axis that picks a measurements file, and the placeholder of the path it fills.
+SEED_AXIS = "measurement_seed"
+SEED_PLACEHOLDER = "{seed}"
 #: The ReplayConfig keys written by the derived axes.
 PRIOR_OFFSET_KEY = "prior.offset"
 PRIOR_SIGMAS_KEY = "prior.sigmas"
@@ -460,6 +465,19 @@ def validate_spec(spec: SweepSpec, cls: ConfigClass, *, where: str = "sweep spec
                 _check_config(from_dict(cls, deep_merge(spec.base, resolve_overrides(point, base_cfg))))
             except ConfigError as e:
                 raise ConfigError(f"{where}: axis {axis.name} value {value!r}: {e}") from None
+    if SEED_AXIS in names:
+        if SEED_PLACEHOLDER not in spec.measurements:
+            raise ConfigError(
+                f"{where}: the {SEED_AXIS} axis selects a measurements file: sweep.measurements must "
+                f"contain {SEED_PLACEHOLDER}, got {spec.measurements!r}"
+            )
+        seeds = next(a for a in spec.axes if a.name == SEED_AXIS).checked_values()
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in seeds):
+            raise ConfigError(f"{where}: axis {SEED_AXIS} needs integers, got {list(seeds)}")
+    elif SEED_PLACEHOLDER in spec.measurements:
+        raise ConfigError(
+            f"{where}: sweep.measurements holds {SEED_PLACEHOLDER} but there is no {SEED_AXIS} axis"
+        )
     for kind in spec.output_kinds:
         if not isinstance(kind, str) or not kind:
             raise ConfigError(f"{where}: outputs.kinds holds {kind!r}")
@@ -613,12 +631,16 @@ def expand(
                 seen.add(rid)
             config = deep_merge(spec.base, resolve_overrides(varied, base_cfg))
             write = rid in wanted
+            seed = dict(varied).get(SEED_AXIS)
+            meas = (
+                spec.measurements if seed is None else spec.measurements.replace(SEED_PLACEHOLDER, str(seed))
+            )
             yield RunTask(
                 run_id=rid,
                 index=index,
                 root=str(spec.root),
                 session=session,
-                measurements=spec.measurements,
+                measurements=meas,
                 varied=varied,
                 config=config,
                 convergence_threshold_m=spec.convergence_threshold_m,
