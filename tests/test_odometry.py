@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import gtsam
 import numpy as np
@@ -324,3 +325,23 @@ def test_integrate_matches_sequential_dead_reckoning() -> None:
         np.testing.assert_allclose(series.pose[i], [pose.x(), pose.y(), pose.theta()], atol=1e-10)
         world = geometry.covariance_body_to_world(sigma, pose.theta())
         np.testing.assert_allclose(series.covariance[i], world, atol=1e-12, rtol=1e-9)
+
+
+def test_real_nclt_odometry_dead_reckoning_tracks_the_ground_truth(shared_fixtures: Path) -> None:
+    """NCLT 2012-01-08: the dataset's relative odometry (no covariance) integrated from the first
+    ground-truth pose stays within metres of the truth over the 677 m of the fixture."""
+    from relocalize.evaluation import ape
+    from relocalize.io.nclt import read_groundtruth, read_odometry_relative
+
+    root = shared_fixtures / "nclt_2012-01-08"
+    odo, _ = read_odometry_relative(root / "sensor_data/2012-01-08/odometry_mu.csv", None)
+    truth, _ = read_groundtruth(root / "groundtruth_2012-01-08.csv")
+    truth = truth.slice(coverage_mask(odo, truth.utime))
+    assert len(truth) == 1500
+    track = integrate(odo, truth.utime, truth.pose[0])
+    ate = ape(track, truth).statistics
+    assert ate.mean < 4.0 and ate.max < 8.0  # measured: 2.86 m mean, 5.39 m max
+    assert ape(track, truth, align="se2").statistics.mean < 1.5  # measured: 0.79 m
+    intervals = accumulate(odo, truth.utime)
+    assert intervals.covariance_source == "model" and "missing" in intervals.covariance_detail
+    assert np.all(np.linalg.eigvalsh(intervals.covariance) > 0)
