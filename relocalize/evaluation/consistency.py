@@ -3,11 +3,12 @@
 NEES of an estimate x̂ with covariance P against the truth x: ε = eᵀ P⁻¹ e. The covariances of estimates
 in this project are in **world axes** (Estimates, PoseSeries), so the error vector is taken in the same
 tangent convention: e = (x̂ − x, ŷ − y, wrap(θ̂ − θ)), the position difference on the world axes and the
-wrapped heading difference. To first order it equals diag(R, 1) · ξ for GTSAM's body-axes right
-perturbation x = x̂ ⊕ Exp(−ξ), which is exactly how the world-axes covariance was obtained from the
-body-axes marginal (Σ_world = Aᵀ Σ_body A, A = diag(Rᵀ, 1)); an unrotated body-axes covariance fails this
-test as soon as the covariance is anisotropic and the heading turns. ``dof = 2`` uses the position part
-only (position-only estimates or measurements).
+wrapped heading difference. How that matches GTSAM: its marginal Σ_body is the covariance of ξ with
+x = x̂ ⊕ Exp(ξ) on x̂'s body axes; to first order x − x̂ = (R(θ̂) ξ_xy, ξ_θ) = Aᵀ ξ with A = diag(R(θ̂)ᵀ, 1),
+so −e has covariance Aᵀ Σ_body A = Σ_world, exactly the rotation the back end applies before writing a
+marginal (``geometry.covariance_body_to_world``). An unrotated body-axes covariance fails this test as soon
+as the covariance is anisotropic and the heading turns. ``dof = 2`` uses the position part only
+(position-only estimates or measurements).
 
 For N samples of a consistent estimator N · ANEES ~ χ²(N · d), so the two-sided 95 % bounds of the mean
 are ``chi2.ppf([0.025, 0.975], N·d) / N``; the per-sample bounds ``chi2.ppf([0.025, 0.975], d)`` give the
