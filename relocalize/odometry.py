@@ -261,7 +261,7 @@ def model_step_covariance(
 def _choose_source(
     odometry: Odometry, cov: FloatArray | None, config: AccumulatorConfig
 ) -> tuple[Literal["log", "model"], str]:
-    has_log = cov is not None and bool(np.any(cov != 0.0))
+    has_log = cov is not None and bool(cov.any())
     if config.covariance_source == "log" or (config.covariance_source == "auto" and has_log):
         if not has_log:
             state = "missing" if cov is None else "all zero"
@@ -310,15 +310,15 @@ def _pieces(odometry: Odometry, q: IntArray, config: AccumulatorConfig) -> _Piec
     span = t[idx + 1] - t[idx]
     whole = (start == t[idx]) & (end == t[idx + 1])
     frac = (end - start).astype(np.float64) / span.astype(np.float64)
-    mean = inc[idx]
+    mean = np.take(inc, idx, axis=0)  # a copy (np.take gathers rows faster than fancy indexing)
     part = np.flatnonzero(~whole)
     if part.size:
         mean[part] = geometry.expmap(frac[part, None] * geometry.logmap(inc[idx[part]]))
     if source == "log":
         assert log_cov is not None
-        cov = log_cov[idx]  # a gathered copy, safe to scale in place
+        cov = np.take(log_cov, idx, axis=0)  # a gathered copy, safe to scale in place
     else:
-        cov = model_step_covariance(inc[idx], span.astype(np.float64) * 1e-6, config.noise)
+        cov = model_step_covariance(np.take(inc, idx, axis=0), span.astype(np.float64) * 1e-6, config.noise)
     cov[part] *= frac[part, None, None]
     starts = np.searchsorted(ends_all, q[:-1]).astype(np.int64)
     return _Pieces(mean, cov, starts, ends_all, source, detail)
@@ -492,8 +492,8 @@ def integrate(
     if start_covariance is not None:
         body0 = geometry.covariance_world_to_body(np.asarray(start_covariance, dtype=np.float64), start[2])
     if q.size < 2:
-        cov_world = geometry.covariance_body_to_world(body0, start[2])[None]
-        return PoseSeries(q.copy(), start[None].copy(), cov_world * (q.size > 0), name="odometry")
+        cov_world = np.repeat(geometry.covariance_body_to_world(body0, start[2])[None], q.size, axis=0)
+        return PoseSeries(q.copy(), np.repeat(start[None], q.size, axis=0), cov_world, name="odometry")
     pieces = _pieces(odometry, q, cfg)
     one = _Pieces(
         pieces.mean,

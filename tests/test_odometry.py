@@ -345,3 +345,13 @@ def test_real_nclt_odometry_dead_reckoning_tracks_the_ground_truth(shared_fixtur
     intervals = accumulate(odo, truth.utime)
     assert intervals.covariance_source == "model" and "missing" in intervals.covariance_detail
     assert np.all(np.linalg.eigvalsh(intervals.covariance) > 0)
+
+
+def test_integrate_degenerate_query_counts() -> None:
+    rng = np.random.default_rng(12)
+    odo = _turning_stream(rng, 10)
+    start = np.array([1.0, 2.0, 3.0])
+    assert len(integrate(odo, odo.utime[:0], start)) == 0
+    one = integrate(odo, odo.utime[3:4], start)
+    np.testing.assert_array_equal(one.pose, [start])
+    assert one.covariance is not None and not one.covariance.any()
