@@ -12,9 +12,11 @@ How it is computed (``mode = "se2"``, the default):
 2. Splitting. An increment that straddles a query time is split on the SE(2) geodesic: the part up to the
    fraction s of its duration is Exp(s · Log(δ)) — the same curve as ``geometry.interpolate_se2`` between
    the two integrated poses — and the rest is Exp((1 − s) · Log(δ)). Its covariance is split in
-   proportion, s · Q and (1 − s) · Q: exact for a random walk whose noise accumulates linearly in time
-   within the increment (constant velocity), and the assumption every interpolation of odometry makes.
-   Each interval therefore ends exactly at its query utime.
+   proportion, s · Q and (1 − s) · Q: the noise of an increment is taken to accumulate linearly in time
+   within it (constant velocity, the assumption every interpolation of odometry makes). Composing the
+   two parts back gives the increment's mean exactly and its covariance to first order in the increment
+   (the part's covariance is transported by Ad of a fraction of one increment: a relative difference of
+   order the increment's turn and length, ~1e-4 at 100 Hz). Each interval ends exactly at its query utime.
 3. Composition. With P_k the pose after piece k relative to the interval start and P_N the interval's
    relative pose, first-order propagation with GTSAM's compose Jacobians, Σ ← J₁ Σ J₁ᵀ + J₂ Q_k J₂ᵀ with
    J₁ = Ad(δ_k⁻¹) and J₂ = I, unrolls to

@@ -8,12 +8,15 @@ from pathlib import Path
 import gtsam
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from relocalize import geometry
 from relocalize.errors import ConfigError, DataError
 from relocalize.odometry import (
     AccumulatorConfig,
     OdometryNoiseConfig,
+    RelativePoses,
     accumulate,
     coverage_mask,
     integrate,
@@ -355,3 +358,38 @@ def test_integrate_degenerate_query_counts() -> None:
     one = integrate(odo, odo.utime[3:4], start)
     np.testing.assert_array_equal(one.pose, [start])
     assert one.covariance is not None and not one.covariance.any()
+
+
+def _compose_parts(parts: RelativePoses) -> tuple[FloatArray, FloatArray]:
+    delta, sigma = parts.delta[0], parts.covariance[0]
+    for d, c in zip(parts.delta[1:], parts.covariance[1:], strict=True):
+        ad = geometry.adjoint(geometry.inverse(d))
+        delta, sigma = geometry.compose(delta, d), ad @ sigma @ ad.T + c
+    return delta, sigma
+
+
+@settings(derandomize=True, max_examples=25, deadline=None)
+@given(
+    st.lists(st.integers(min_value=0, max_value=299), min_size=3, max_size=12, unique=True),
+    st.lists(st.integers(min_value=0, max_value=2_900_000), min_size=3, max_size=12, unique=True),
+)
+def test_intervals_compose_to_the_whole(rows: list[int], cuts: list[int]) -> None:
+    """Δ_AC = Δ_AB ∘ Δ_BC and Σ_AC = Ad(Δ_BC⁻¹) Σ_AB Ad(Δ_BC⁻¹)ᵀ + Σ_BC: exactly at odometry rows; at
+    arbitrary times the proportional split of the straddling increments' covariance is exact to first
+    order in the increment, so a smooth 100 Hz stream agrees to 1e-3."""
+    rng = np.random.default_rng(13)
+    odo = _turning_stream(rng, 300)
+    q = odo.utime[np.sort(rows)]
+    delta, sigma = _compose_parts(accumulate(odo, q, EXACT))
+    whole = accumulate(odo, q[[0, -1]], EXACT)
+    np.testing.assert_allclose(delta, whole.delta[0], atol=1e-9)
+    np.testing.assert_allclose(sigma, whole.covariance[0], rtol=1e-8, atol=1e-15)
+    n = 300
+    utime = np.arange(n, dtype=np.int64) * 10_000
+    smooth = Odometry(utime, np.tile([0.01, 0.0005, 0.004], (n, 1)), "relative", _random_cov(rng, n, 1e-3))
+    q = np.sort(np.asarray(cuts, dtype=np.int64))
+    delta, sigma = _compose_parts(accumulate(smooth, q, EXACT))
+    whole = accumulate(smooth, q[[0, -1]], EXACT)
+    np.testing.assert_allclose(delta, whole.delta[0], atol=1e-12)
+    scale = np.sqrt(np.outer(np.diag(whole.covariance[0]), np.diag(whole.covariance[0])))
+    assert np.max(np.abs(sigma - whole.covariance[0]) / scale) < 1e-3
