@@ -22,7 +22,7 @@ from matplotlib import colormaps
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PatchCollection
-from matplotlib.figure import Figure
+from matplotlib.figure import Figure as Figure  # re-exported: the type the figure functions return
 from matplotlib.lines import Line2D
 from matplotlib.patches import Ellipse, Patch
 from numpy.typing import ArrayLike, NDArray
@@ -332,9 +332,11 @@ def plot_error_over_time(
                 e[outside],
                 ls="none",
                 marker=".",
-                ms=3,
+                ms=2,
+                alpha=0.6,
                 color=COLORS["threshold"],
                 label=f"outside the band ({100 * frac:.1f} %)",
+                zorder=3,
             )
     ax.plot(t, e, color=color, lw=1.0, label=label)
     for key, (t_o, e_o) in (others or {}).items():
@@ -346,10 +348,16 @@ def plot_error_over_time(
             color=COLORS.get(key),
             label=LABELS.get(key, key),
         )
+    # Scale to the error, not to a band that is huge while the estimator is still uninformed.
+    top = float(np.nanmax(np.abs(e))) if np.any(np.isfinite(e)) else 1.0
+    if sigma is not None and np.any(np.isfinite(s)):
+        top = max(top, float(np.nanpercentile(s, 90)))
+    top = 1.15 * top if top > 0 else 1.0
     if signed:
         ax.axhline(0.0, color="#888888", lw=0.6)
+        ax.set_ylim(-top, top)
     else:
-        ax.set_ylim(bottom=0.0)
+        ax.set_ylim(0.0, top)
     if xlabel:
         ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
@@ -619,7 +627,7 @@ def plot_heatmap(
                 )
                 continue
             # Dark text on the bright end of the colour map, light text on the dark end.
-            colour = "black" if float(im.norm(x)) > 0.55 else "white"
+            colour = "black" if float(np.asarray(im.norm(x))) > 0.55 else "white"
             ax.text(j, i, fmt.format(x), ha="center", va="center", fontsize="small", color=colour)
     ax.set_xticks(range(len(col_labels)), labels=list(col_labels))
     ax.set_yticks(range(len(row_labels)), labels=list(row_labels))

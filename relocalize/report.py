@@ -28,6 +28,7 @@ from relocalize.geometry import wrap_angle
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import read_estimates, read_events, read_measurements
 from relocalize.io.tum import read_tum
+from relocalize.plots import Figure
 from relocalize.types import MEASUREMENT_STATUSES, Estimates, Events, Measurements, PoseSeries
 
 logger = logging.getLogger(__name__)
@@ -49,6 +50,8 @@ _SERIES_ALIASES: Mapping[str, str] = {
 }
 #: Largest gap (µs) of ground truth across which an error is still computed by interpolation.
 GROUNDTRUTH_MAX_GAP_US = 1_000_000
+#: Resolution of the report's PNG figures.
+FIGURE_DPI = 110
 #: The ellipse size drawn on the trajectory, in standard deviations.
 ELLIPSE_N_SIGMA = 3.0
 
@@ -299,19 +302,20 @@ def metrics_by_series(metrics: Mapping[str, Any]) -> tuple[dict[str, dict[str, f
 # The report
 
 
-def write_report(out_dir: str | Path, *, title: str | None = None) -> Path:
+def write_report(out_dir: str | Path, *, title: str | None = None, dpi: int = FIGURE_DPI) -> Path:
     """Write ``report.md`` and its PNG figures into a replay's output folder; return the report's path.
 
     Args:
         out_dir: the folder written by ``relocalize.replay.write_outputs``.
         title: the report's heading (default: the folder's name).
+        dpi: resolution of the PNG figures.
 
     Raises:
         MissingInputError, InputFormatError: from :func:`read_replay_folder`.
     """
     folder = read_replay_folder(out_dir)
     errors = _all_errors(folder)
-    figures = _write_figures(folder, errors)
+    figures = _write_figures(folder, errors, dpi)
     text = _markdown(folder, errors, figures, title or f"Replay report: {folder.path.resolve().name}")
     path = folder.path / "report.md"
     write_text_atomic(path, text)
@@ -346,24 +350,27 @@ def _t0(folder: ReplayFolder) -> int:
     return int(min(starts)) if starts else 0
 
 
-def _write_figures(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> dict[str, str]:
-    """Draw each figure the folder's content allows; returns {figure key: file name}."""
-    out: dict[str, str] = {}
-    out["trajectory"] = _figure_trajectory(folder)
+def _write_figures(folder: ReplayFolder, errors: Mapping[str, ErrorSeries], dpi: int) -> dict[str, str]:
+    """Draw and save each figure the folder's content allows; returns {figure key: file name}."""
+    figures: dict[str, Figure] = {"trajectory": _figure_trajectory(folder)}
     if folder.estimates is not None:
-        out["measurements"] = _figure_status(folder)
+        figures["measurements"] = _figure_status(folder)
     if "online" in errors:
-        out["error_over_time"] = _figure_error_time(folder, errors)
+        figures["error_over_time"] = _figure_error_time(folder, errors)
     if errors:
-        out["error_cdf"] = _figure_cdf(folder, errors)
+        figures["error_cdf"] = _figure_cdf(errors)
     if any(e.covariance is not None for e in errors.values()):
-        out["consistency"] = _figure_consistency(folder, errors)
+        figures["consistency"] = _figure_consistency(folder, errors)
     if folder.events is not None and len(folder.events) and "online" in errors:
-        out["kidnap"] = _figure_kidnap(folder, errors)
+        figures["kidnap"] = _figure_kidnap(folder, errors)
+    out = {}
+    for key, fig in figures.items():
+        plots.save_png(fig, folder.path / f"{key}.png", dpi=dpi)
+        out[key] = f"{key}.png"
     return out
 
 
-def _figure_trajectory(folder: ReplayFolder) -> str:
+def _figure_trajectory(folder: ReplayFolder) -> Figure:
     fig, (ax,) = plots.new_figure(8.5, 7.5)
     traj: dict[str, FloatArray] = {}
     cov = None
@@ -382,10 +389,10 @@ def _figure_trajectory(folder: ReplayFolder) -> str:
     plots.plot_trajectories(
         ax, traj, world_frame=folder.world_frame, covariance=cov, n_sigma=ELLIPSE_N_SIGMA, title="Trajectory"
     )
-    return _save(fig, folder, "trajectory.png")
+    return fig
 
 
-def _figure_status(folder: ReplayFolder) -> str:
+def _figure_status(folder: ReplayFolder) -> Figure:
     est = folder.estimates
     assert est is not None
     fig, (ax,) = plots.new_figure(8.5, 7.5)
@@ -406,10 +413,10 @@ def _figure_status(folder: ReplayFolder) -> str:
         groundtruth=gt,
         title=f"Status of each frame, at its {what}",
     )
-    return _save(fig, folder, "measurements.png")
+    return fig
 
 
-def _figure_error_time(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> str:
+def _figure_error_time(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> Figure:
     t0 = _t0(folder)
     online = errors["online"]
     fig, axes = plots.new_figure(10.0, 10.0, nrows=4, sharex=True)
@@ -456,16 +463,16 @@ def _figure_error_time(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) 
         title="Heading error",
     )
     fig.suptitle("Online error against ground truth, with the ±3σ the estimator claims")
-    return _save(fig, folder, "error_over_time.png")
+    return fig
 
 
-def _figure_cdf(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> str:
+def _figure_cdf(errors: Mapping[str, ErrorSeries]) -> Figure:
     fig, (ax,) = plots.new_figure(8.0, 5.5)
     plots.plot_error_cdf(ax, {k: errors[k].position_error for k in SERIES if k in errors})
-    return _save(fig, folder, "error_cdf.png")
+    return fig
 
 
-def _figure_consistency(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> str:
+def _figure_consistency(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> Figure:
     t0 = _t0(folder)
     keys = [k for k in ("online", "measurements") if k in errors and errors[k].covariance is not None]
     fig, axes = plots.new_figure(10.0, 4.2 * len(keys), nrows=len(keys), sharex=True)
@@ -486,10 +493,10 @@ def _figure_consistency(folder: ReplayFolder, errors: Mapping[str, ErrorSeries])
             title=titles[key],
             color=plots.COLORS[key],
         )
-    return _save(fig, folder, "consistency.png")
+    return fig
 
 
-def _figure_kidnap(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> str:
+def _figure_kidnap(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> Figure:
     t0 = _t0(folder)
     ev = folder.events
     assert ev is not None
@@ -508,7 +515,7 @@ def _figure_kidnap(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> s
         threshold,
         declared_time_s=declared,
     )
-    return _save(fig, folder, "kidnap.png")
+    return fig
 
 
 def _recovery_threshold(metrics: Mapping[str, Any]) -> float:
@@ -521,11 +528,6 @@ def _recovery_threshold(metrics: Mapping[str, Any]) -> float:
         ):
             return float(value)
     return 5.0
-
-
-def _save(fig: Any, folder: ReplayFolder, name: str) -> str:
-    plots.save_png(fig, folder.path / name)
-    return name
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -559,8 +561,13 @@ def _markdown(
 ) -> str:
     lines = [f"# {title}", ""]
     lines += _section_summary(folder)
-    lines += _section_metrics(folder)
-    lines += _section_errors(folder, errors)
+    if _is_replay_schema(folder.metrics):
+        lines += _section_replay_metrics(folder)
+        if not folder.metrics.get("trajectories"):
+            lines += _section_errors(folder, errors)
+    else:
+        lines += _section_metrics(folder)
+        lines += _section_errors(folder, errors)
     lines += _section_status(folder)
     lines += _section_noise(folder)
     lines += _section_figures(folder, figures)
@@ -571,7 +578,134 @@ def _markdown(
         lines += ["config.toml is absent.", ""]
     else:
         lines += ["```toml", folder.config_text.rstrip(), "```", ""]
+    if folder.metrics:
+        lines += ["<details><summary>metrics.json as written by the replay</summary>", "", "```json"]
+        lines += [json.dumps(folder.metrics, indent=1), "```", "", "</details>", ""]
     return "\n".join(lines)
+
+
+REPLAY_SCHEMA_PREFIX = "relocalize.replay.metrics/"
+
+#: Rows of the error table of a replay's metrics.json: (label, path below trajectories.<series>, unit factor).
+_ERROR_ROWS: tuple[tuple[str, tuple[str, ...], float], ...] = (
+    ("ATE translation RMSE [m]", ("ate", "translation_m", "rmse"), 1.0),
+    ("ATE translation mean [m]", ("ate", "translation_m", "mean"), 1.0),
+    ("ATE translation median [m]", ("ate", "translation_m", "median"), 1.0),
+    ("ATE translation max [m]", ("ate", "translation_m", "max"), 1.0),
+    ("ATE heading RMSE [deg]", ("ate", "heading_rad", "rmse"), 180.0 / math.pi),
+    ("ATE translation RMSE, SE(2)-aligned [m]", ("ate_aligned", "translation_m", "rmse"), 1.0),
+    ("RPE translation RMSE per frame [m]", ("rpe", "translation_m", "rmse"), 1.0),
+    ("RPE heading RMSE per frame [deg]", ("rpe", "heading_rad", "rmse"), 180.0 / math.pi),
+    ("frames evaluated", ("n",), 1.0),
+)
+
+
+def _is_replay_schema(metrics: Mapping[str, Any]) -> bool:
+    return str(metrics.get("schema", "")).startswith(REPLAY_SCHEMA_PREFIX)
+
+
+def _get(data: Any, path: Sequence[str]) -> Any:
+    for key in path:
+        if not isinstance(data, Mapping) or key not in data:
+            return None
+        data = data[key]
+    return data
+
+
+def _number(value: Any, factor: float = 1.0) -> str:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return "–"
+    if isinstance(value, int) and factor == 1.0:
+        return str(value)
+    return _fmt(float(value) * factor)
+
+
+def _series_table(block: Mapping[str, Any]) -> list[str]:
+    present = [s for s in SERIES if isinstance(block.get(s), Mapping)]
+    if not present:
+        return []
+    rows = [
+        [label, *(_number(_get(block[s], path), factor) for s in present)]
+        for label, path, factor in _ERROR_ROWS
+        if any(_get(block[s], path) is not None for s in present)
+    ]
+    return _table(["metric", *(plots.LABELS.get(s, s) for s in present)], rows)
+
+
+def _section_replay_metrics(folder: ReplayFolder) -> list[str]:
+    m = folder.metrics
+    lines = ["## Errors against ground truth (metrics.json)", ""]
+    trajectories = m.get("trajectories") or {}
+    if not m.get("groundtruth") or not trajectories:
+        lines += ["The replay had no ground truth: no errors were computed.", ""]
+    else:
+        lines += [
+            "Every series at the measurement frames; ATE without alignment (the map frame is the "
+            "reference) and after an SE(2) alignment; RPE between consecutive frames.",
+            "",
+            *_series_table(trajectories),
+            "",
+        ]
+        nodes = m.get("at_groundtruth_nodes")
+        if isinstance(nodes, Mapping) and _series_table(nodes):
+            lines += [
+                f"At the {nodes.get('n_nodes', '?')} ground-truth graph nodes, where the ground truth is "
+                "precise:",
+                "",
+                *_series_table(nodes),
+                "",
+            ]
+    lines += _consistency_table(m.get("consistency") or {})
+    return lines
+
+
+def _consistency_table(consistency: Mapping[str, Any]) -> list[str]:
+    rows = []
+    candidates = [("NEES, online estimate", consistency.get("nees"))]
+    nis = consistency.get("nis") or {}
+    candidates += [(f"NIS, {k.replace('_', ' ')} measurements", v) for k, v in nis.items()]
+    for label, c in candidates:
+        if not isinstance(c, Mapping):
+            continue
+        bounds = c.get("mean_bounds_95") or [None, None]
+        rows.append(
+            [
+                label,
+                _number(c.get("dof")),
+                _number(c.get("n")),
+                _number(c.get("mean")),
+                f"{_number(bounds[0])} – {_number(bounds[1])}",
+                _percent(c.get("fraction_inside_95")),
+                _percent(c.get("fraction_above_95")),
+            ]
+        )
+    if not rows:
+        return []
+    head = [
+        "check",
+        "dimension",
+        "frames",
+        "mean",
+        "95 % bounds of the mean",
+        "inside 95 % per frame",
+        "above",
+    ]
+    return [
+        "### Consistency",
+        "",
+        "A calibrated covariance gives a mean inside its bounds and about 95 % of the frames inside the "
+        "per-frame χ² bounds; a mean far above them means the covariance claims more certainty than the "
+        "errors show.",
+        "",
+        *_table(head, rows),
+        "",
+    ]
+
+
+def _percent(value: Any) -> str:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return "–"
+    return f"{100.0 * float(value):.1f} %"
 
 
 def _section_summary(folder: ReplayFolder) -> list[str]:
@@ -666,23 +800,67 @@ def _section_errors(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> 
 def _section_status(folder: ReplayFolder) -> list[str]:
     lines = ["## Measurement status", ""]
     if folder.estimates is None:
-        return [*lines, "estimates.csv is absent: no per-frame status.", ""]
-    st = folder.estimates.status
-    n = max(len(st), 1)
-    rows = [
-        [name, str(st.count(name)), f"{100.0 * st.count(name) / n:.1f} %"] for name in MEASUREMENT_STATUSES
-    ]
-    return [*lines, *_table(["status", "frames", "share"], rows), ""]
+        lines += ["estimates.csv is absent: no per-frame status.", ""]
+    else:
+        st = folder.estimates.status
+        n = max(len(st), 1)
+        rows = [
+            [name, str(st.count(name)), f"{100.0 * st.count(name) / n:.1f} %"]
+            for name in MEASUREMENT_STATUSES
+        ]
+        lines += [*_table(["status (estimates.csv)", "frames", "share"], rows), ""]
+    counts = folder.metrics.get("counts")
+    if isinstance(counts, Mapping) and counts:
+        lines += ["Counts reported by the replay (metrics.json):", ""]
+        lines += [*_table(["count", "value"], [[str(k), _fmt(v)] for k, v in counts.items()]), ""]
+    return lines
 
 
 def _section_noise(folder: ReplayFolder) -> list[str]:
-    _, rest = metrics_by_series(folder.metrics)
-    keys = ("noise", "covariance_source", "model", "strategy", "kernel", "prior", "source", "fallback")
-    found = {k: v for k, v in rest.items() if isinstance(v, str) or any(w in k for w in keys)}
-    lines = ["## Noise models and settings announced by the run", ""]
+    lines = ["## Noise models and settings", ""]
+    found: dict[str, Any] = {}
+    if _is_replay_schema(folder.metrics):
+        odo = folder.metrics.get("odometry_noise")
+        if isinstance(odo, Mapping):
+            found["odometry covariance"] = odo.get("detail") or odo.get("source")
+    else:
+        _, rest = metrics_by_series(folder.metrics)
+        keys = ("noise", "covariance_source", "model", "strategy", "kernel", "source", "fallback")
+        found.update({k: v for k, v in rest.items() if isinstance(v, str) or any(w in k for w in keys)})
+        found.pop("world_frame", None)
+    cfg = _config(folder.config_text)
+    meas = cfg.get("measurements")
+    if isinstance(meas, Mapping):
+        scale = _fmt(meas.get("covariance_scale", 1.0))
+        floor_m = _fmt(meas.get("floor_position_sigma_m", 0.0))
+        floor_rad = _fmt(meas.get("floor_heading_sigma_rad", 0.0))
+        found["measurement covariance"] = (
+            f"each measurement's own (world axes), × {scale}, floors σ ≥ {floor_m} m / {floor_rad} rad"
+        )
+    if "strategy" in cfg:
+        found["strategy"] = cfg["strategy"]
+    backend = cfg.get("backend")
+    if isinstance(backend, Mapping):
+        for key in ("kernel", "kernel_threshold", "gate", "gate_probability", "smoother", "lag_frames"):
+            if key in backend:
+                found[f"back end {key.replace('_', ' ')}"] = backend[key]
+    prior = cfg.get("prior")
+    if isinstance(prior, Mapping) and "mode" in prior:
+        found["initial prior"] = f"{prior['mode']}, offset {_fmt(prior.get('offset', [0, 0, 0]))}"
     if not found:
-        return [*lines, "metrics.json announces no noise model; see the configuration below.", ""]
+        return [*lines, "Neither metrics.json nor config.toml names the noise models.", ""]
     return [*lines, *(f"- {k}: {_fmt(v)}" for k, v in found.items()), ""]
+
+
+def _config(text: str | None) -> dict[str, Any]:
+    import tomllib
+
+    if not text:
+        return {}
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        return {}
 
 
 _CAPTIONS: Mapping[str, str] = {

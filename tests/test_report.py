@@ -103,7 +103,7 @@ def _table_row(text: str, first_cell: str) -> list[str]:
 
 def test_report_tabulates_metrics_json_and_draws_every_figure(tmp_path: Path) -> None:
     values = _write_folder(tmp_path / "run")
-    path = report.write_report(tmp_path / "run", title="Test run")
+    path = report.write_report(tmp_path / "run", title="Test run", dpi=40)
     text = path.read_text(encoding="utf-8")
     assert path == tmp_path / "run" / "report.md"
     assert text.startswith("# Test run\n")
@@ -141,7 +141,7 @@ def test_errors_computed_from_the_files_are_right(tmp_path: Path) -> None:
     assert nees is not None and nees[1] == 3
     assert errors["online"].utime.size == N - 3
     assert 2.5 < float(np.nanmean(nees[0])) < 3.5
-    text = report.write_report(tmp_path / "run").read_text(encoding="utf-8")
+    text = report.write_report(tmp_path / "run", dpi=40).read_text(encoding="utf-8")
     row = _table_row(text, "fused, smoothed")
     assert float(row[2]) == pytest.approx(0.1 * np.sqrt(2), abs=1e-3)  # RMSE column
     assert float(_table_row(text, "measurements only")[2]) > 3 * float(_table_row(text, "fused, online")[2])
@@ -158,7 +158,7 @@ def test_sigma_along_the_error_direction() -> None:
 
 def test_absent_ground_truth_is_said_and_no_error_figure_is_drawn(tmp_path: Path) -> None:
     _write_folder(tmp_path / "run", groundtruth=False)
-    text = report.write_report(tmp_path / "run").read_text(encoding="utf-8")
+    text = report.write_report(tmp_path / "run", dpi=40).read_text(encoding="utf-8")
     assert "ground truth: **absent**" in text
     assert "Not available: this folder has no ground truth" in text
     assert (tmp_path / "run" / "trajectory.png").is_file()
@@ -170,27 +170,27 @@ def test_absent_ground_truth_is_said_and_no_error_figure_is_drawn(tmp_path: Path
 
 def test_kidnap_figure_when_events_are_present(tmp_path: Path) -> None:
     _write_folder(tmp_path / "run", events=True)
-    text = report.write_report(tmp_path / "run").read_text(encoding="utf-8")
+    text = report.write_report(tmp_path / "run", dpi=40).read_text(encoding="utf-8")
     assert (tmp_path / "run" / "kidnap.png").is_file()
     assert "events: 1 (teleport)" in text
 
 
 def test_a_minimal_folder_and_bad_inputs(tmp_path: Path) -> None:
     with pytest.raises(MissingInputError, match="no such folder"):
-        report.write_report(tmp_path / "nowhere")
+        report.write_report(tmp_path / "nowhere", dpi=40)
     (tmp_path / "empty").mkdir()
     with pytest.raises(MissingInputError, match=r"estimates\.csv"):
-        report.write_report(tmp_path / "empty")
+        report.write_report(tmp_path / "empty", dpi=40)
     only = tmp_path / "only"
     only.mkdir()
     utime, truth = _truth(50)
     _tum(only / "trajectory_smoothed.tum", utime, truth)
-    text = report.write_report(only).read_text(encoding="utf-8")
+    text = report.write_report(only, dpi=40).read_text(encoding="utf-8")
     assert "metrics.json is absent" in text and "config.toml is absent" in text
     assert "NED assumed" in text
     (only / "trajectory_online.tum").write_text("1.0 2.0 3.0\n", encoding="utf-8")
     with pytest.raises(InputFormatError, match=r"trajectory_online\.tum, line 1: expected 8 fields"):
-        report.write_report(only)
+        report.write_report(only, dpi=40)
 
 
 def test_metrics_by_series_splits_known_series_and_keeps_the_rest() -> None:
@@ -215,3 +215,88 @@ def test_cli_subcommand_writes_the_report_and_prints_its_path(
     assert args.func(args) == 0
     assert capsys.readouterr().out.strip() == str(tmp_path / "run" / "report.md")
     assert (tmp_path / "run" / "report.md").read_text(encoding="utf-8").startswith("# From the CLI\n")
+
+
+def _stats(rmse: float) -> dict[str, float | int]:
+    return {
+        "rmse": rmse,
+        "mean": rmse * 0.8,
+        "median": rmse * 0.7,
+        "std": 0.1,
+        "min": 0.0,
+        "max": rmse * 3,
+        "sse": 1.0,
+        "n": 297,
+    }
+
+
+def test_replay_metrics_schema_gives_the_error_table_consistency_and_noise(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    _write_folder(run)
+    errors = {"online": 1.25, "smoothed": 0.5, "measurements": 6.0, "odometry": 20.0}
+    metrics = {
+        "schema": "relocalize.replay.metrics/1",
+        "session": "2012-01-08",
+        "world_frame": "ENU",
+        "frames": N,
+        "counts": {"used": 282, "rejected": 10, "dropped_outside_odometry": 0},
+        "odometry_noise": {"source": "per-step", "detail": "odometry covariance from the log (per-step)"},
+        "groundtruth": True,
+        "trajectories": {
+            k: {
+                "n": 297,
+                "ate": {"translation_m": _stats(v), "heading_rad": _stats(0.01)},
+                "rpe": {"delta_frames": 1, "translation_m": _stats(v / 10), "heading_rad": _stats(0.001)},
+            }
+            for k, v in errors.items()
+        },
+        "at_groundtruth_nodes": {"n_nodes": 12, "online": {"n": 12, "ate": {"translation_m": _stats(1.5)}}},
+        "consistency": {
+            "nees": {
+                "dof": 3,
+                "n": 297,
+                "mean": 41.5,
+                "mean_bounds_95": [2.7, 3.3],
+                "fraction_inside_95": 0.25,
+                "fraction_above_95": 0.75,
+            },
+            "nis": {
+                "full_pose": {
+                    "dof": 3,
+                    "n": 300,
+                    "mean": 3.1,
+                    "mean_bounds_95": [2.7, 3.3],
+                    "fraction_inside_95": 0.95,
+                    "fraction_above_95": 0.03,
+                }
+            },
+        },
+        "timing_s": {"online": 1.0},
+    }
+    (run / "metrics.json").write_text(json.dumps(metrics), encoding="utf-8")
+    (run / "config.toml").write_text(
+        'strategy = "robust"\n\n[backend]\nkernel = "cauchy"\ngate = true\n\n'
+        "[measurements]\ncovariance_scale = 2.0\nfloor_position_sigma_m = 0.5\n"
+        "floor_heading_sigma_rad = 0.0\n",
+        encoding="utf-8",
+    )
+    text = report.write_report(run, dpi=40).read_text(encoding="utf-8")
+    assert "- world frame: ENU" in text
+    header = _table_row(text, "metric")
+    assert header[1:] == ["fused, online", "fused, smoothed", "measurements only", "odometry only"]
+    ate = _table_row(text, "ATE translation RMSE [m]")
+    assert [float(c) for c in ate[1:]] == pytest.approx([1.25, 0.5, 6.0, 20.0])
+    assert float(_table_row(text, "ATE heading RMSE [deg]")[1]) == pytest.approx(np.degrees(0.01), abs=1e-3)
+    assert _table_row(text, "frames evaluated")[1:] == ["297"] * 4
+    assert "At the 12 ground-truth graph nodes" in text
+    nees = _table_row(text, "NEES, online estimate")
+    assert nees[3] == "41.500" and nees[5] == "25.0 %"
+    assert _table_row(text, "NIS, full pose measurements")[5] == "95.0 %"
+    assert _table_row(text, "dropped_outside_odometry")[1] == "0"
+    assert "- odometry covariance: odometry covariance from the log (per-step)" in text
+    assert (
+        "- measurement covariance: each measurement's own (world axes), × 2.000, floors σ ≥ 0.500 m" in text
+    )
+    assert "- back end kernel: cauchy" in text and "- strategy: robust" in text
+    assert "Position error computed from the files" not in text
+    assert '"schema": "relocalize.replay.metrics/1"' in text  # the whole file, folded
