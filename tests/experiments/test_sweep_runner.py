@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_sweep_spec import FakeReplayConfig
 
 from relocalize.errors import ConfigError, DataError, InputFormatError
 from relocalize.experiments.runner import (
@@ -29,6 +28,11 @@ from relocalize.experiments.runner import (
 )
 from relocalize.experiments.sweep import RunTask, SweepSpec, parse_spec
 from relocalize.types import Estimates, PoseSeries
+
+try:
+    from test_sweep_spec import FakeReplayConfig
+except ImportError:  # tests/experiments imported as a package
+    from .test_sweep_spec import FakeReplayConfig  # type: ignore[no-redef]
 
 HERE = Path(__file__).resolve().parent
 
@@ -186,8 +190,7 @@ def test_resume_after_the_process_is_killed(tmp_path: Path) -> None:
             f"""
             import sys, time
             sys.path.insert(0, {str(HERE)!r})
-            from test_sweep_runner import make_spec, AXES, slow_run
-            from test_sweep_spec import FakeReplayConfig
+            from test_sweep_runner import make_spec, AXES, slow_run, FakeReplayConfig
             from pathlib import Path
             from relocalize.experiments.runner import run_sweep, SerialExecutor
             tmp = Path({str(tmp_path)!r})
