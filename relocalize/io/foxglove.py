@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import base64
 import json
+import math
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from relocalize.geometry import quaternion_from_yaw, wrap_angle
+from relocalize.geometry import wrap_angle
 
 FloatArray = NDArray[np.float64]
 
@@ -232,11 +233,14 @@ def ned_to_enu(
 
 
 def pose_dict(x: float, y: float, theta: float) -> dict[str, Any]:
-    """A foxglove.Pose at z = 0 rotated by θ about z (θ NaN → identity orientation)."""
-    q = quaternion_from_yaw(0.0 if not np.isfinite(theta) else theta)
+    """A foxglove.Pose at z = 0 rotated by θ about z (θ NaN → identity orientation).
+
+    Scalar maths on purpose: this runs once per displayed pose, where numpy's per-call cost dominates.
+    """
+    half = 0.0 if not math.isfinite(theta) else 0.5 * float(theta)
     return {
         "position": {"x": float(x), "y": float(y), "z": 0.0},
-        "orientation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])},
+        "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(half), "w": math.cos(half)},
     }
 
 
@@ -250,7 +254,7 @@ def poses_in_frame(utime: int, frame_id: str, poses: FloatArray) -> dict[str, An
     return {
         "timestamp": timestamp(utime),
         "frame_id": frame_id,
-        "poses": [pose_dict(*p) for p in poses],
+        "poses": [pose_dict(*p) for p in np.asarray(poses, dtype=np.float64).tolist()],
     }
 
 

@@ -24,15 +24,17 @@ from __future__ import annotations
 import base64
 import contextlib
 import heapq
+import io
 import json
 import logging
 import math
 import re
 import struct
+import zlib
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import IO, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -224,13 +226,57 @@ def _scan_errors() -> tuple[type[BaseException], ...]:
 #: Largest uncompressed chunk the reader accepts; a bigger declared size is treated as damage.
 _MAX_CHUNK_BYTES = 1 << 30
 
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x03, 0x04, 0x05
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def chunk_data(chunk: Any) -> bytes:
+    """The uncompressed records of a Chunk record, CRC-checked; ValueError (or the decompressor's own
+    error) when they are damaged."""
+    size = int(chunk.uncompressed_size)
+    if size > _MAX_CHUNK_BYTES:
+        raise ValueError(f"chunk declares {size} uncompressed bytes")
+    if chunk.compression == "zstd":
+        import zstandard
+
+        data = bytes(zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=size))
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = bytes(lz4.frame.decompress(chunk.data))
+    elif chunk.compression == "":
+        data = bytes(chunk.data)
+    else:
+        raise ValueError(f"unknown chunk compression {chunk.compression!r}")
+    if len(data) != size:
+        raise ValueError(f"chunk holds {len(data)} bytes, declares {size}")
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise ValueError("chunk CRC mismatch")
+    return data
+
+
+def _chunk_records(data: bytes) -> Iterator[tuple[int, int, int]]:
+    """(opcode, body start, body end) of every record in uncompressed chunk data."""
+    pos, n = 0, len(data)
+    while pos < n:
+        if pos + 9 > n:
+            raise ValueError("chunk ends inside a record header")
+        op, length = _RECORD_HEAD.unpack_from(data, pos)
+        body, end = pos + 9, pos + 9 + length
+        if end > n:
+            raise ValueError("chunk ends inside a record")
+        yield op, body, end
+        pos = end
+
 
 @dataclass
 class ChannelData:
     """Messages of one channel found by the scan, in file order.
 
-    ``payload[i]`` is the message bytes, or None for an image channel whose bytes are re-read on demand
-    through ``locator[i]`` = (chunk offset or −1, ordinal in the chunk or data offset, data length).
+    ``payload[i]`` is the message bytes, or None when they are re-read on demand (images, display copies)
+    through ``locator[i]`` = (chunk record offset, start, end) inside the uncompressed chunk, or
+    (−1, start, end) in the file for a message outside chunks.
     """
 
     channel_id: int
@@ -255,7 +301,7 @@ class McapScan:
     bad_chunks: int = 0
     bytes_total: int = 0
     bytes_good: int = 0
-    _chunk_cache: tuple[int, list[Any]] | None = None
+    _chunk_cache: tuple[int, bytes] | None = None
 
     @property
     def message_count(self) -> int:
@@ -281,7 +327,7 @@ class McapScan:
         return {t: self.schema_name(ids[0]) for t, ids in sorted(self.topics().items())}
 
     def payload(self, channel_id: int, i: int) -> bytes:
-        """The bytes of message i of a channel, re-read from the file when it was not kept."""
+        """The bytes of message i of a channel, re-read from the file when they were not kept."""
         d = self.data[channel_id]
         p = d.payload[i]
         if p is not None:
@@ -290,32 +336,26 @@ class McapScan:
 
     def _reread(self, channel_id: int, locator: tuple[int, int, int], i: int) -> bytes:
         from mcap.data_stream import ReadDataStream
-        from mcap.opcode import Opcode
-        from mcap.records import Chunk, Message
-        from mcap.stream_reader import breakup_chunk
+        from mcap.records import Chunk
 
-        offset, ordinal, length = locator
+        offset, start, end = locator
         topic = self.channels[channel_id].topic
         try:
             with self.path.open("rb") as f:
                 if offset < 0:
-                    f.seek(ordinal)
-                    data = f.read(length)
-                    if len(data) != length:
+                    f.seek(start)
+                    data = f.read(end - start)
+                    if len(data) != end - start:
                         raise EOFError("short read")
                     return data
                 if self._chunk_cache is None or self._chunk_cache[0] != offset:
                     f.seek(offset)
                     stream = ReadDataStream(f)
-                    if stream.read1() != Opcode.CHUNK:
+                    if stream.read1() != 0x06:
                         raise ValueError(f"no chunk record at byte {offset}")
                     stream.read8()
-                    records = breakup_chunk(Chunk.read(stream), validate_crc=True)
-                    self._chunk_cache = (offset, records)
-            messages = [
-                r for r in self._chunk_cache[1] if isinstance(r, Message) and r.channel_id == channel_id
-            ]
-            return bytes(messages[ordinal].data)
+                    self._chunk_cache = (offset, chunk_data(Chunk.read(stream)))
+            return self._chunk_cache[1][start:end]
         except OSError as e:
             raise InputFormatError(self.path, f"cannot re-read {topic}: {e}", record=i) from None
         except _scan_errors() as e:
@@ -326,102 +366,183 @@ class McapScan:
             ) from None
 
 
+def _lazy(topic: str, schema: str) -> bool:
+    """Whether a channel's payloads are left in the file until asked for."""
+    return schema in IMAGE_SCHEMAS or topic.startswith(FOXGLOVE_PREFIX + "/")
+
+
+class _Scanner:
+    """The state of one pass; see :func:`scan_mcap`."""
+
+    def __init__(self, scan: McapScan) -> None:
+        self.scan = scan
+        self.lazy: dict[int, bool] = {}
+
+    def definition(self, r: Any) -> None:
+        from mcap.records import Channel, Schema
+
+        if isinstance(r, Schema):
+            self.scan.schemas[r.id] = r
+        elif isinstance(r, Channel):
+            self.scan.channels[r.id] = r
+            self.lazy.pop(r.id, None)
+
+    def is_lazy(self, channel_id: int) -> bool:
+        lazy = self.lazy.get(channel_id)
+        if lazy is None:
+            ch = self.scan.channels.get(channel_id)
+            lazy = ch is not None and _lazy(ch.topic, self.scan.schema_name(channel_id))
+            if ch is not None:
+                self.lazy[channel_id] = lazy
+        return lazy
+
+    def message(
+        self, channel_id: int, log_time: int, payload: bytes | None, locator: tuple[int, int, int]
+    ) -> None:
+        d = self.scan.data.get(channel_id)
+        if d is None:
+            d = self.scan.data[channel_id] = ChannelData(channel_id)
+        d.log_time.append(log_time)
+        d.payload.append(payload)
+        d.locator.append(locator)
+
+    def chunk(self, record: Any, offset: int) -> None:
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Channel, Schema
+
+        self.scan.chunks += 1
+        try:
+            data = chunk_data(record)
+            for op, body, end in _chunk_records(data):
+                if op == _OP_MESSAGE:
+                    cid, _seq, log_time, _pub = _MESSAGE_HEAD.unpack_from(data, body)
+                    start = body + _MESSAGE_HEAD.size
+                    lazy = self.is_lazy(cid)
+                    self.message(cid, int(log_time), None if lazy else data[start:end], (offset, start, end))
+                elif op in (_OP_SCHEMA, _OP_CHANNEL):
+                    stream = ReadDataStream(io.BytesIO(data[body:end]))
+                    self.definition(Schema.read(stream) if op == _OP_SCHEMA else Channel.read(stream))
+        except _scan_errors():
+            self.scan.bad_chunks += 1
+
+
+_MAGIC = b"\x89MCAP0\r\n"
+_OP_HEADER, _OP_FOOTER, _OP_CHUNK, _OP_METADATA = 0x01, 0x02, 0x06, 0x0C
+
+
+def _read_record(op: int, body: bytes) -> Any:
+    """Parse the outer records the scan needs (others are skipped unread)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+
+    stream = ReadDataStream(io.BytesIO(body))
+    if op == _OP_MESSAGE:
+        return Message.read(stream, len(body))
+    kinds: dict[int, Any] = {
+        _OP_HEADER: Header,
+        _OP_FOOTER: Footer,
+        _OP_SCHEMA: Schema,
+        _OP_CHANNEL: Channel,
+        _OP_CHUNK: Chunk,
+        _OP_METADATA: Metadata,
+    }
+    return kinds[op].read(stream)
+
+
 def scan_mcap(path: str | Path) -> McapScan:
     """One linear pass over every record of an MCAP file, salvaging what a damaged file still holds.
 
-    Chunks whose data do not decompress or fail their CRC are skipped and counted; a broken record
-    stream (truncation, garbage) stops the pass, and everything read before it is kept. Payloads of
-    image channels are not kept (:meth:`McapScan.payload` re-reads them).
+    Chunks whose data do not decompress or fail their CRC are skipped and counted (a chunk is all or
+    nothing); a broken record stream (truncation, garbage) stops the pass, and everything read before it
+    is kept. Index records are skipped unread. Payloads of image channels and of ``/foxglove/...``
+    display copies are not kept in memory (:meth:`McapScan.payload` re-reads them).
 
     Raises:
         MissingInputError: the file does not exist.
         InputFormatError: the file is empty or not an MCAP file.
     """
-    from mcap.exceptions import EndOfFile, InvalidMagic
-    from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader, breakup_chunk
-
     p = Path(path)
     if not p.is_file():
         raise MissingInputError(f"{p}: MCAP file not found")
     scan = McapScan(path=p, bytes_total=p.stat().st_size)
     if scan.bytes_total == 0:
         raise InputFormatError(p, "empty file; expected an MCAP file")
-    errors = _scan_errors()
-    records_read = 0
-
-    def add_message(m: Any, locator: tuple[int, int, int]) -> None:
-        d = scan.data.get(m.channel_id)
-        if d is None:
-            d = scan.data[m.channel_id] = ChannelData(m.channel_id)
-        lazy = scan.schema_name(m.channel_id) in IMAGE_SCHEMAS and locator[1] >= 0
-        d.log_time.append(int(m.log_time))
-        d.payload.append(None if lazy else bytes(m.data))
-        d.locator.append(locator)
-
-    def add_definition(r: Any) -> None:
-        if isinstance(r, Schema):
-            scan.schemas[r.id] = r
-        elif isinstance(r, Channel):
-            scan.channels[r.id] = r
-
     with p.open("rb") as f:
-        reader = StreamReader(f, emit_chunks=True, record_size_limit=scan.bytes_total)
-        try:
-            for record in reader.records:
-                records_read += 1
-                end = f.tell()
-                if isinstance(record, Header):
-                    scan.profile = str(record.profile)
-                elif isinstance(record, Chunk):
-                    scan.chunks += 1
-                    start = end - 9 - 40 - len(record.compression.encode()) - len(record.data)
-                    if record.uncompressed_size > _MAX_CHUNK_BYTES:
-                        scan.bad_chunks += 1
-                        continue
-                    try:
-                        inner = breakup_chunk(record, validate_crc=True)
-                    except errors:
-                        scan.bad_chunks += 1
-                        continue
-                    ordinals: dict[int, int] = {}
-                    for r in inner:
-                        add_definition(r)
-                        if isinstance(r, Message):
-                            k = ordinals.get(r.channel_id, 0)
-                            ordinals[r.channel_id] = k + 1
-                            add_message(r, (start, k, len(r.data)))
-                    scan.bytes_good = end
-                elif isinstance(record, Message):
-                    add_message(record, (-1, end - len(record.data), len(record.data)))
-                    scan.bytes_good = end
-                elif isinstance(record, Metadata):
-                    scan.metadata[str(record.name)] = dict(record.metadata)
-                elif isinstance(record, Footer):
-                    scan.complete = True
-                else:
-                    add_definition(record)
-        except InvalidMagic:
-            if records_read == 0:
-                raise InputFormatError(
-                    p, "not an MCAP file (the first 8 bytes are not the MCAP magic)"
-                ) from None
-            scan.damage = "the closing magic is missing or wrong"
-        except EndOfFile:
-            scan.damage = f"the file ends inside or after the data section at byte {scan.bytes_total}"
-        except errors as e:
-            scan.damage = f"unreadable record after byte {scan.bytes_good} ({type(e).__name__}: {e})"
-        if records_read == 0:
+        magic = f.read(len(_MAGIC))
+        if magic != _MAGIC[: len(magic)] or (len(magic) < len(_MAGIC) and scan.bytes_total > len(magic)):
+            raise InputFormatError(p, "not an MCAP file (the first 8 bytes are not the MCAP magic)")
+        if len(magic) < len(_MAGIC):
             raise InputFormatError(p, "not an MCAP file (too short for the MCAP magic and header)")
-    if scan.bad_chunks and scan.damage is None:
-        scan.damage = f"{scan.bad_chunks} chunk(s) failed to decompress or their CRC"
-    elif scan.bad_chunks:
-        scan.damage = f"{scan.damage}; {scan.bad_chunks} chunk(s) failed to decompress or their CRC"
+        scan.bytes_good = len(_MAGIC)
+        _scan_records(f, scan, _Scanner(scan))
+    _finish_scan(scan)
+    return scan
+
+
+def _scan_records(f: IO[bytes], scan: McapScan, scanner: _Scanner) -> None:
+    from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+
+    pos = len(_MAGIC)
+    while True:
+        head = f.read(9)
+        if not head:
+            scan.damage = f"the file ends after byte {pos} without a footer"
+            return
+        if len(head) < 9 or (op_len := _RECORD_HEAD.unpack(head))[1] > scan.bytes_total - pos - 9:
+            scan.damage = f"the file ends inside the record at byte {pos}"
+            return
+        op, length = op_len
+        end = pos + 9 + length
+        if op not in (_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA):
+            f.seek(end)
+            pos = end
+            continue
+        try:
+            record = _read_record(op, f.read(length))
+        except _scan_errors() as e:
+            scan.damage = f"unreadable record at byte {pos} ({type(e).__name__}: {e})"
+            return
+        if isinstance(record, Chunk):
+            scanner.chunk(record, pos)
+        elif isinstance(record, Message):
+            data = bytes(record.data)
+            lazy = scanner.is_lazy(record.channel_id)
+            scanner.message(
+                record.channel_id, int(record.log_time), None if lazy else data, (-1, end - len(data), end)
+            )
+        elif isinstance(record, Header):
+            scan.profile = str(record.profile)
+        elif isinstance(record, Metadata):
+            scan.metadata[str(record.name)] = dict(record.metadata)
+        elif isinstance(record, (Schema, Channel)):
+            scanner.definition(record)
+        elif isinstance(record, Footer):
+            scan.complete = f.read(len(_MAGIC)) == _MAGIC
+            if not scan.complete:
+                scan.damage = "the closing magic is missing or wrong"
+            scan.bytes_good = end
+            return
+        pos = end
+        scan.bytes_good = end
+
+
+def _finish_scan(scan: McapScan) -> None:
+    """Damage summary; messages of channels never defined are dropped and counted."""
+    if scan.bad_chunks:
+        what = f"{scan.bad_chunks} chunk(s) failed to decompress or their CRC"
+        scan.damage = what if scan.damage is None else f"{scan.damage}; {what}"
     orphans = [cid for cid in scan.data if cid not in scan.channels]
     if orphans:
         n = sum(len(scan.data.pop(cid).log_time) for cid in orphans)
-        scan.damage = (scan.damage + "; " if scan.damage else "") + f"{n} message(s) of unknown channels"
-    return scan
+        what = f"{n} message(s) of unknown channels"
+        scan.damage = what if scan.damage is None else f"{scan.damage}; {what}"
+    # A channel first seen without its definition may have been classified before it was known.
+    for cid, d in scan.data.items():
+        if _lazy(scan.channels[cid].topic, scan.schema_name(cid)):
+            continue
+        missing = [i for i, p in enumerate(d.payload) if p is None]
+        for i in missing:
+            d.payload[i] = scan._reread(cid, d.locator[i], i)
 
 
 def _check_damage(scan: McapScan, config: McapReadConfig) -> list[str]:
@@ -802,6 +923,17 @@ def _session_metadata(session: Session) -> dict[str, str]:
         else "none (the world frame is ENU)",
         "odometry": json.dumps(odometry, sort_keys=True),
         "notes": json.dumps(list(session.notes)),
+        "empty_streams": json.dumps(
+            [
+                k
+                for k, v in (
+                    ("groundtruth", session.groundtruth),
+                    ("measurements", session.measurements),
+                    ("events", session.events),
+                )
+                if v is not None and len(v) == 0
+            ]
+        ),
     }
 
 
@@ -887,6 +1019,7 @@ def write_mcap(
                 ellipses=(1.0, 0.6, 0.1, 1.0),
             )
             total += 3 * len(estimates)
+            streams.append(_kidnap_items(ch, estimates, 3))
         if smoothed is not None:
             streams += _pose_items(
                 ch, TOPIC_SMOOTHED, SCHEMA_POSE, smoothed.utime, smoothed.pose, smoothed.covariance, wf, 3
@@ -908,6 +1041,20 @@ def write_mcap(
         _write_merged(writer, ch, streams, total, progress)
         writer.finish()
     logger.info("wrote %s (%d channels)", path, len(ch.channel_ids))
+
+
+def _kidnap_items(ch: _Channels, estimates: Estimates, rank: int) -> Iterator[Item]:
+    """A foxglove.Log warning at every frame whose measurement was declared a kidnap."""
+    key = ch.declare(f"{FOXGLOVE_PREFIX}/log{TOPIC_ESTIMATE}", "foxglove.Log")
+    u = estimates.utime.tolist()
+    not_kidnap = np.array([st != "kidnap" for st in estimates.status], dtype=bool)
+    return _rows(
+        rank,
+        key,
+        estimates.utime,
+        lambda i: fg.log_message(u[i], f"kidnap declared at utime {u[i]}", "relocalize.backend", level=3),
+        not_kidnap,
+    )
 
 
 def _node_items(ch: _Channels, session: Session, rank: int) -> Iterator[Item]:
@@ -1199,17 +1346,40 @@ def _read_project_session(
             f"metadata {SESSION_METADATA}: world_frame must be NED or ENU, got {world!r} "
             "(the metadata record is missing or damaged)",
         )
+    for topic, schema in (
+        (odometry_topic, SCHEMA_ODOMETRY),
+        (measurement_topic, SCHEMA_MEASUREMENT),
+        (groundtruth_topic, SCHEMA_POSE),
+    ):
+        found = scan.schema_name(scan.topics()[topic][0]) if topic is not None else schema
+        if found != schema:
+            raise InputFormatError(scan.path, f"topic {topic} has schema {found!r}; expected {schema}")
     odometry = _read_project_odometry(scan, odometry_topic)
     nodes, node_cov = _read_project_nodes(scan)
+    try:
+        empty = {str(k) for k in json.loads(meta.get("empty_streams", "[]"))}
+    except (ValueError, TypeError):
+        raise InputFormatError(
+            scan.path, f"metadata {SESSION_METADATA}: empty_streams is not a JSON list"
+        ) from None
+    groundtruth = _read_project_series(scan, groundtruth_topic or TOPIC_GROUND_TRUTH, "groundtruth")
+    if groundtruth is None and "groundtruth" in empty:
+        groundtruth = PoseSeries(np.zeros(0, np.int64), np.zeros((0, 3)), name="groundtruth")
+    measurements = _read_project_measurements(scan, measurement_topic or TOPIC_MEASUREMENTS)
+    if measurements is None and "measurements" in empty:
+        measurements = Measurements(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3, 3)))
+    events = _read_project_events(scan)
+    if events is None and "events" in empty:
+        events = Events.empty()
     return Session(
         name=meta.get("name", scan.path.stem),
         world_frame=world,  # type: ignore[arg-type]
         odometry=odometry,
-        groundtruth=_read_project_series(scan, groundtruth_topic or TOPIC_GROUND_TRUTH, "groundtruth"),
+        groundtruth=groundtruth,
         groundtruth_node_utimes=nodes,
         groundtruth_node_covariance=node_cov,
-        measurements=_read_project_measurements(scan, measurement_topic or TOPIC_MEASUREMENTS),
-        events=_read_project_events(scan),
+        measurements=measurements,
+        events=events,
         images=_foxglove_images(scan, image_topics, notes),
         notes=(*stored_notes, *notes),
     )

@@ -246,6 +246,7 @@ def _odometry(scan: McapScan, topic: str, config: McapReadConfig, notes: list[st
     utime, pose = rows.stamp_utime[keep], rows.pose[keep]
     cov = rows.covariance[keep] if rows.covariance is not None else None
     notes.append(f"{topic}: {len(keep)} odometry rows, absolute, frames {', '.join(rows.frames)}")
+    notes.append(_time_note(topic, rows))
     step, source = None, "missing"
     if cov is None or not np.any(cov):
         source = "zero"
@@ -464,11 +465,12 @@ def topic_times(path: str | Path, topic: str) -> tuple[IntArray, IntArray]:
     return stamp, np.array(scan.data[cid].log_time, dtype=np.int64)
 
 
-def _time_note(scan: McapScan, topic: str, stamp: IntArray) -> str:
-    log_us = np.array(scan.data[_channel(scan, topic)].log_time, dtype=np.int64) // 1000
-    offset = (
-        float(np.median(log_us - stamp)) / 1e6 if stamp.size == log_us.size and stamp.size else float("nan")
-    )
+def _time_note(topic: str, rows: PoseRows) -> str:
+    """Where the header stamps lie and how far the MCAP log times are from them."""
+    stamp = rows.stamp_utime
+    if stamp.size == 0:
+        return f"{topic}: no messages"
+    offset = float(np.median(rows.log_time_ns // 1000 - stamp)) / 1e6
     return (
         f"{topic}: time is header.stamp ({stamp.min() / 1e6:.3f}-{stamp.max() / 1e6:.3f} s); "
         f"MCAP log time is {offset:.3f} s later (median), kept by relocalize.io.ros2.topic_times"
@@ -499,7 +501,6 @@ def read_ros2_session(
     if image_topics is None:
         image_topics = [t for t, s in have.items() if s in IMAGE_TYPES]
     odometry = _odometry(scan, odo_topic, config, notes)
-    notes.append(_time_note(scan, odo_topic, read_pose_rows(scan, odo_topic).stamp_utime))
     measurements = _measurements(scan, meas_topic, config, notes) if meas_topic else None
     if measurements is not None and len(measurements) and len(odometry):
         early = int(np.sum(measurements.utime < odometry.utime[0]))

@@ -37,16 +37,24 @@ def make_session(world_frame: str = "NED") -> tuple[Session, dict[int, list[NDAr
     n = 300
     utime = T0 + np.arange(n, dtype=np.int64) * 10_000 + rng.integers(0, 3, n)  # 100 Hz, irregular µs
     heading = np.cumsum(rng.normal(0.0, 0.05, n))
-    pose = np.column_stack([np.cumsum(np.cos(heading)) * 0.1, np.cumsum(np.sin(heading)) * 0.1,
-                            np.mod(heading + np.pi, 2 * np.pi) - np.pi])
+    pose = np.column_stack(
+        [
+            np.cumsum(np.cos(heading)) * 0.1,
+            np.cumsum(np.sin(heading)) * 0.1,
+            np.mod(heading + np.pi, 2 * np.pi) - np.pi,
+        ]
+    )
     step = _psd(rng, n, 0.01)
     step[0] = 0.0
-    absolute = Odometry(utime, pose, "absolute", step_covariance=step, covariance_source="cumulative",
-                        name="odometry_100hz")
+    absolute = Odometry(
+        utime, pose, "absolute", step_covariance=step, covariance_source="cumulative", name="odometry_100hz"
+    )
     rel_u = utime[::20]
     relative = Odometry(rel_u, rng.normal(0.0, 0.3, (rel_u.size, 3)), "relative", name="odometry_rel")
     gt_u = utime[::3]
-    gt = PoseSeries(gt_u, pose[::3] + rng.normal(0, 0.01, (gt_u.size, 3)), _psd(rng, gt_u.size), name="groundtruth")
+    gt = PoseSeries(
+        gt_u, pose[::3] + rng.normal(0, 0.01, (gt_u.size, 3)), _psd(rng, gt_u.size), name="groundtruth"
+    )
     m_u = utime[5::15]
     m_pose = gt.pose[::5][: m_u.size] + rng.normal(0, 0.5, (m_u.size, 3))
     m_cov = _psd(rng, m_u.size, 1.0)
@@ -55,11 +63,16 @@ def make_session(world_frame: str = "NED") -> tuple[Session, dict[int, list[NDAr
     m_cov[position_only, 2, :] = np.nan
     m_cov[position_only, :, 2] = np.nan
     meas = Measurements(m_u, m_pose, m_cov)
-    events = Events(np.array([utime[100], utime[100], utime[250]]), ("teleport", "teleport-featureless", "kidnap"),
-                    rng.normal(size=(3, 3)), rng.normal(size=(3, 3)))
+    events = Events(
+        np.array([utime[100], utime[100], utime[250]]),
+        ("teleport", "teleport-featureless", "kidnap"),
+        rng.normal(size=(3, 3)),
+        rng.normal(size=(3, 3)),
+    )
     frames = {5: _frames(rng, 4), 1: _frames(rng, 3)}
     images = {
-        k: ImageStream(utime[10::40][: len(f)], k, (lambda i, f=f: f[i]), source=f"cam{k}") for k, f in frames.items()
+        k: ImageStream(utime[10::40][: len(f)], k, (lambda i, f=f: f[i]), source=f"cam{k}")
+        for k, f in frames.items()
     }
     session = Session(
         name="2012-01-08",
@@ -100,7 +113,9 @@ def _same(a: NDArray[Any] | None, b: NDArray[Any] | None) -> None:
 
 
 @pytest.fixture(scope="module")
-def written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Session, dict[int, list[NDArray[np.uint8]]]]:
+def written(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[Path, Session, dict[int, list[NDArray[np.uint8]]]]:
     session, frames = make_session()
     est, smoothed = make_results(session)
     path = tmp_path_factory.mktemp("mcap") / "replay.mcap"
@@ -260,7 +275,9 @@ def test_metadata_and_time_order(written: tuple[Path, Session, dict[int, list[ND
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         summary = reader.get_summary()
     assert meta[SESSION_METADATA]["world_frame"] == "NED"
-    assert json.loads(meta[SESSION_METADATA]["odometry"])["odometry_100hz"]["covariance_source"] == "cumulative"
+    assert (
+        json.loads(meta[SESSION_METADATA]["odometry"])["odometry_100hz"]["covariance_source"] == "cumulative"
+    )
     assert summary is not None and summary.statistics.chunk_count > 1
     times = [m.log_time for _, _, m in _messages(path)]
     assert times == sorted(times)
@@ -268,13 +285,18 @@ def test_metadata_and_time_order(written: tuple[Path, Session, dict[int, list[ND
 
 
 def test_ned_pose_heading_north_is_enu_yaw_half_pi(tmp_path: Path) -> None:
-    gt = PoseSeries(np.array([1_000_000, 2_000_000]), np.array([[1.0, 2.0, 0.0], [3.0, 5.0, np.pi / 2]]),
-                    np.array([np.diag([4.0, 1.0, 0.1]), np.eye(3)]))
+    gt = PoseSeries(
+        np.array([1_000_000, 2_000_000]),
+        np.array([[1.0, 2.0, 0.0], [3.0, 5.0, np.pi / 2]]),
+        np.array([np.diag([4.0, 1.0, 0.1]), np.eye(3)]),
+    )
     odo = Odometry(gt.utime, gt.pose, "absolute")
     session = Session("s", "NED", {"odometry_100hz": odo}, groundtruth=gt)
     path = tmp_path / "ned.mcap"
     write_mcap(path, session)
-    poses = [json.loads(m.data) for _, c, m in _messages(path) if c.topic == "/foxglove/relocalize/ground_truth"]
+    poses = [
+        json.loads(m.data) for _, c, m in _messages(path) if c.topic == "/foxglove/relocalize/ground_truth"
+    ]
     p0, p1 = poses[0]["pose"], poses[1]["pose"]
     assert (p0["position"]["x"], p0["position"]["y"]) == (2.0, 1.0)  # (E, N) = (y, x)
     yaw0 = 2 * np.arctan2(p0["orientation"]["z"], p0["orientation"]["w"])
@@ -293,14 +315,18 @@ def test_ellipse_axes_are_two_sigma() -> None:
     cov = np.array([[9.0, 0.0], [0.0, 1.0]])
     pts = fg.ellipse_points(np.array([10.0, -5.0]), cov)
     r = pts - np.array([10.0, -5.0])
-    assert np.max(np.abs(r[:, 0])) == pytest.approx(6.0) and np.max(np.abs(r[:, 1])) == pytest.approx(2.0, rel=1e-2)
+    assert np.max(np.abs(r[:, 0])) == pytest.approx(6.0) and np.max(np.abs(r[:, 1])) == pytest.approx(
+        2.0, rel=1e-2
+    )
 
 
 def test_enu_session_is_written_unconverted(tmp_path: Path) -> None:
     session, _ = make_session("ENU")
     path = tmp_path / "enu.mcap"
     write_mcap(path, session, include_images=False)
-    first = next(json.loads(m.data) for _, c, m in _messages(path) if c.topic == "/foxglove/relocalize/ground_truth")
+    first = next(
+        json.loads(m.data) for _, c, m in _messages(path) if c.topic == "/foxglove/relocalize/ground_truth"
+    )
     assert session.groundtruth is not None
     assert first["pose"]["position"]["x"] == session.groundtruth.pose[0, 0]
     back = read_mcap(path)
@@ -331,3 +357,42 @@ def test_infinite_value_is_refused_and_nothing_is_left(tmp_path: Path) -> None:
     with pytest.raises(DataError, match="infinite"):
         write_mcap(tmp_path / "inf.mcap", bad, include_images=False)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_empty_streams_and_kidnap_log(tmp_path: Path) -> None:
+    session, _ = make_session()
+    est, _ = make_results(session)
+    empty = Session(
+        "e",
+        "NED",
+        session.odometry,
+        measurements=Measurements(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3, 3))),
+        events=Events.empty(),
+    )
+    path = tmp_path / "empty.mcap"
+    write_mcap(path, empty, estimates=est)
+    back = read_mcap(path)
+    assert back.events is not None and len(back.events) == 0
+    assert back.measurements is not None and len(back.measurements) == 0
+    assert back.groundtruth is None
+    logs = [
+        json.loads(m.data) for _, c, m in _messages(path) if c.topic == "/foxglove/log/relocalize/estimate"
+    ]
+    assert len(logs) == est.status.count("kidnap") > 0
+    assert all(entry["level"] == 3 and "kidnap" in entry["message"] for entry in logs)
+
+
+def test_requested_topic_with_the_wrong_schema(
+    written: tuple[Path, Session, dict[int, list[NDArray[np.uint8]]]],
+) -> None:
+    from relocalize.errors import InputFormatError, MissingInputError
+
+    path, _, _ = written
+    with pytest.raises(
+        InputFormatError, match=r"/relocalize/ground_truth has schema 'relocalize.PoseStamped'"
+    ):
+        read_mcap(path, odometry_topic="/relocalize/ground_truth")
+    with pytest.raises(MissingInputError, match="/relocalize/nothing"):
+        read_mcap(path, measurement_topic="/relocalize/nothing")
+    s = read_mcap(path, odometry_topic="/relocalize/odometry/odometry_rel")
+    assert list(s.odometry) == ["odometry_rel"]
