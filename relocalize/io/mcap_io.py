@@ -1308,6 +1308,11 @@ def _foxglove_images(
     )
     for n, topic in enumerate(chosen):
         cid = scan.topics()[topic][0]
+        if scan.schema_name(cid) != "foxglove.CompressedImage":
+            raise InputFormatError(
+                scan.path,
+                f"image topic {topic} has schema {scan.schema_name(cid)!r}, not foxglove.CompressedImage",
+            )
         meta = dict(scan.channels[cid].metadata)
         m = re.fullmatch(r"/camera/(\d+)", topic)
         camera = int(meta["camera"]) if meta.get("camera", "").isdigit() else int(m.group(1)) if m else n

@@ -488,7 +488,7 @@ def read_ros2_session(
     notes: list[str],
 ) -> Session:
     """A ROS 2 log as a Session in ENU (topics chosen or detected when unambiguous)."""
-    notes = list(notes)
+    notes = [*notes, "ROS 2 log: world frame ENU (REP 103); message times are header stamps"]
     odo_topic = odometry_topic or _unique(scan, [ODOMETRY], "odometry", required=True)
     assert odo_topic is not None  # _unique raised otherwise
     _expect(scan, odo_topic, [ODOMETRY], "odometry")

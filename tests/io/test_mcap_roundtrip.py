@@ -394,5 +394,9 @@ def test_requested_topic_with_the_wrong_schema(
         read_mcap(path, odometry_topic="/relocalize/ground_truth")
     with pytest.raises(MissingInputError, match="/relocalize/nothing"):
         read_mcap(path, measurement_topic="/relocalize/nothing")
+    with pytest.raises(
+        InputFormatError, match=r"image topic /relocalize/events has schema 'relocalize.Event'"
+    ):
+        read_mcap(path, image_topics=["/relocalize/events"])
     s = read_mcap(path, odometry_topic="/relocalize/odometry/odometry_rel")
     assert list(s.odometry) == ["odometry_rel"]
