@@ -182,12 +182,17 @@ class RelativePoses:
         return int(self.utime_start.shape[0])
 
 
+#: Order of the six distinct entries of a symmetric 3×3 covariance in the (6, P) component layout.
+_UPPER = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
 @dataclass(frozen=True)
 class _Pieces:
-    """Increments cut at the query times: piece p spans (end[p−1], end[p]]."""
+    """Increments cut at the query times: piece p spans (boundaries[p], boundaries[p + 1]]."""
 
     mean: FloatArray  # (P, 3) prev_T_curr of each piece
-    covariance: FloatArray  # (P, 3, 3) on the piece's end axes, before scale and floors
+    cov_upper: FloatArray  # (6, P) covariance entries (order _UPPER) on the piece's end axes, unscaled
+    diagonal: bool  # the covariances are diagonal (noise model): off-diagonal rows are zero
     starts: IntArray  # (M−1,) index of each interval's first piece
     boundaries: IntArray  # (P+1,) utime of the piece boundaries, the queries among them
     source: Literal["log", "model"]
@@ -296,110 +301,164 @@ def _check_queries(odometry: Odometry, q: IntArray) -> None:
         )
 
 
+def _model_upper(increment: FloatArray, duration_s: FloatArray, noise: OdometryNoiseConfig) -> FloatArray:
+    """:func:`model_step_covariance` in the (6, P) component layout (off-diagonal rows zero)."""
+    dist = np.hypot(increment[:, 0], increment[:, 1])
+    time_pos = noise.position_sigma_m_per_sqrt_s**2 * duration_s
+    out = np.zeros((6, increment.shape[0]))
+    out[0] = noise.along_sigma_m_per_sqrt_m**2 * dist + time_pos
+    out[1] = noise.across_sigma_m_per_sqrt_m**2 * dist + time_pos
+    out[2] = (
+        noise.heading_sigma_rad_per_sqrt_rad**2 * np.abs(increment[:, 2])
+        + noise.heading_sigma_rad_per_sqrt_m**2 * dist
+        + noise.heading_sigma_rad_per_sqrt_s**2 * duration_s
+    )
+    return out
+
+
+def _log_upper(log_cov: FloatArray, idx: IntArray) -> FloatArray:
+    """The log's (N−1, 3, 3) step covariances gathered at ``idx`` into the (6, P) layout.
+
+    One transposing copy makes each entry a contiguous row, so the gathers and all later element-wise
+    work run on contiguous memory (reading one entry of (N, 3, 3) stacks strides 72 bytes).
+    Covariances are symmetric by contract; the upper triangle is read.
+    """
+    rows = np.ascontiguousarray(log_cov.reshape(-1, 9)[:, [3 * i + j for i, j in _UPPER]].T)
+    return np.take(rows, idx, axis=1)
+
+
 def _pieces(odometry: Odometry, q: IntArray, config: AccumulatorConfig) -> _Pieces:
     """Cut the increments at the query times (geodesic split, proportional covariance)."""
     _check_queries(odometry, q)
     t = odometry.utime
     inc, log_cov = _increments(odometry)
     source, detail = _choose_source(odometry, log_cov, config)
-    inner = t[(t > q[0]) & (t < q[-1])]
+    inner = t[np.searchsorted(t, q[0], side="right") : np.searchsorted(t, q[-1], side="left")]
     # Sorted piece boundaries, the queries included exactly. Both inputs are sorted, so a stable sort of
     # their concatenation is a merge (np.union1d hashes and is several times slower).
     merged = np.sort(np.concatenate([q, inner]), kind="stable")
-    ends_all = merged[np.concatenate([[True], merged[1:] != merged[:-1]])]
-    start, end = ends_all[:-1], ends_all[1:]
-    idx = np.searchsorted(t, end, side="left") - 1  # increment idx spans (t[idx], t[idx + 1]]
-    span = t[idx + 1] - t[idx]
-    whole = (start == t[idx]) & (end == t[idx + 1])
-    frac = (end - start).astype(np.float64) / span.astype(np.float64)
+    bounds = merged[np.concatenate([[True], merged[1:] != merged[:-1]])]
+    idx = np.searchsorted(t, bounds[1:], side="left") - 1  # piece p lies in increment idx[p]
+    # Only the pieces next to a query strictly inside an increment are parts of one.
+    row = np.minimum(np.searchsorted(t, q), t.shape[0] - 1)
+    split_at = np.searchsorted(bounds, q[t[row] != q])
+    part = np.sort(np.concatenate([split_at - 1, split_at]))
+    part = part[(part >= 0) & (part < idx.shape[0])]
+    part = part[np.concatenate([[True], part[1:] != part[:-1]])] if part.size else part
+    k = idx[part]
+    frac = (bounds[part + 1] - bounds[part]).astype(np.float64) / (t[k + 1] - t[k]).astype(np.float64)
     mean = np.take(inc, idx, axis=0)  # a copy (np.take gathers rows faster than fancy indexing)
-    part = np.flatnonzero(~whole)
-    if part.size:
-        mean[part] = geometry.expmap(frac[part, None] * geometry.logmap(inc[idx[part]]))
+    mean[part] = geometry.expmap(frac[:, None] * geometry.logmap(inc[k]))
     if source == "log":
         assert log_cov is not None
-        cov = np.take(log_cov, idx, axis=0)  # a gathered copy, safe to scale in place
+        upper = _log_upper(log_cov, idx)
     else:
-        cov = model_step_covariance(np.take(inc, idx, axis=0), span.astype(np.float64) * 1e-6, config.noise)
-    cov[part] *= frac[part, None, None]
-    starts = np.searchsorted(ends_all, q[:-1]).astype(np.int64)
-    return _Pieces(mean, cov, starts, ends_all, source, detail)
+        span_s = (t[idx + 1] - t[idx]).astype(np.float64) * 1e-6
+        upper = _model_upper(np.take(inc, idx, axis=0), span_s, config.noise)
+    upper[:, part] *= frac
+    starts = np.searchsorted(bounds, q[:-1]).astype(np.int64)
+    return _Pieces(mean, upper, source == "model", starts, bounds, source, detail)
 
 
-def _segment_exclusive_cumsum(values: FloatArray, starts: IntArray) -> FloatArray:
-    """Cumulative sum of ``values`` (axis 0) that restarts at each index in ``starts``, exclusive."""
-    csum = np.cumsum(values, axis=0)
-    excl = np.concatenate([np.zeros_like(values[:1]), csum[:-1]], axis=0)
-    lengths = np.diff(np.append(starts, values.shape[0]))
-    return excl - np.repeat(excl[starts], lengths, axis=0)
+def _segment_cumsum(values: FloatArray, starts: IntArray) -> FloatArray:
+    """Inclusive cumulative sum of ``values`` (axis 0) restarting at each index in ``starts``.
 
-
-_UPPER = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
-
-
-def _adjoint_sandwich(pose: FloatArray, cov: FloatArray) -> FloatArray:
-    """Ad(P) Q Ad(P)ᵀ for (P, 3) poses and (P, 3, 3) symmetric covariances, as (P, 6) upper triangles.
-
-    Written out element-wise on contiguous columns (small matmuls on (P, 3, 3) stacks are several times
-    slower): with Ad(P) = [[R, u], [0, 1]], u = (y, −x) and w = R q_pθ, the blocks are
-    R Q_pp Rᵀ + w uᵀ + u wᵀ + q_θθ u uᵀ, w + q_θθ u and q_θθ. Column order: xx, yy, θθ, xy, xθ, yθ.
+    One cumulative sum of the whole stream, re-anchored by subtracting its value just before each
+    segment, so each result is of the size of one segment's sum (plus rounding of order eps times the
+    stream's running sum).
     """
-    flat = cov.reshape(-1, 9).T
-    a, d, q = flat[0], flat[4], flat[8]
-    b, px, py = 0.5 * (flat[1] + flat[3]), 0.5 * (flat[2] + flat[6]), 0.5 * (flat[5] + flat[7])
+    csum = np.cumsum(values, axis=0)
+    before = np.where((starts > 0).reshape(-1, *([1] * (values.ndim - 1))), csum[starts - 1], 0.0)
+    lengths = np.diff(np.append(starts, values.shape[0]))
+    return csum - np.repeat(before, lengths, axis=0)
+
+
+def _piece_poses(mean: FloatArray, starts: IntArray) -> FloatArray:
+    """(P, 3) pose P_k after each piece relative to its interval's start (heading not wrapped)."""
+    theta_after = _segment_cumsum(mean[:, 2], starts)
+    theta_before = theta_after - mean[:, 2]
+    c, s = np.cos(theta_before), np.sin(theta_before)
+    after = np.empty_like(mean)
+    after[:, 0] = c * mean[:, 0] - s * mean[:, 1]
+    after[:, 1] = s * mean[:, 0] + c * mean[:, 1]
+    after[:, :2] = _segment_cumsum(after[:, :2], starts)
+    after[:, 2] = theta_after
+    return after
+
+
+def _adjoint_sandwich(pose: FloatArray, upper: FloatArray, *, diagonal: bool = False) -> FloatArray:
+    """Ad(P) Q Ad(P)ᵀ for (P, 3) poses and covariances Q in the (6, P) layout; returns (6, P).
+
+    Written out element-wise on contiguous rows (small matmuls on (P, 3, 3) stacks are several times
+    slower): with Ad(P) = [[R, u], [0, 1]], u = (y, −x) and w = R q_pθ, the blocks are R Q_pp Rᵀ + w uᵀ +
+    u wᵀ + q_θθ u uᵀ, w + q_θθ u and q_θθ. ``diagonal`` skips the terms of the off-diagonal entries.
+    """
+    a, d, q = upper[0], upper[1], upper[2]
     c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
     ux, uy = pose[:, 1], -pose[:, 0]
-    wx, wy = c * px - s * py, s * px + c * py
     cc, ss, cs = c * c, s * s, c * s
-    out = np.empty((6, pose.shape[0]))
-    out[0] = cc * a - 2.0 * cs * b + ss * d + (2.0 * wx + q * ux) * ux
-    out[1] = ss * a + 2.0 * cs * b + cc * d + (2.0 * wy + q * uy) * uy
+    qux, quy = q * ux, q * uy
+    out = np.empty_like(upper)
+    out[0] = cc * a + ss * d + qux * ux
+    out[1] = ss * a + cc * d + quy * uy
     out[2] = q
-    out[3] = cs * (a - d) + (cc - ss) * b + wx * uy + ux * wy + q * ux * uy
-    out[4] = wx + q * ux
-    out[5] = wy + q * uy
-    return out.T
-
-
-def _from_upper(upper: FloatArray) -> FloatArray:
-    """(K, 6) upper triangles (order of :data:`_UPPER`) → (K, 3, 3) symmetric matrices."""
-    out = np.empty((upper.shape[0], 3, 3))
-    for col, (i, j) in enumerate(_UPPER):
-        out[:, i, j] = upper[:, col]
-        out[:, j, i] = upper[:, col]
+    out[3] = cs * (a - d) + qux * uy
+    out[4] = qux
+    out[5] = quy
+    if not diagonal:
+        b, px, py = upper[3], upper[4], upper[5]
+        wx, wy = c * px - s * py, s * px + c * py
+        cs2b = 2.0 * cs * b
+        out[0] += 2.0 * wx * ux - cs2b
+        out[1] += 2.0 * wy * uy + cs2b
+        out[3] += (cc - ss) * b + wx * uy + ux * wy
+        out[4] += wx
+        out[5] += wy
     return out
 
 
-def _compose_se2(pieces: _Pieces) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Per-interval relative pose (K, 3), its covariance (K, 3, 3) and the per-piece poses P_k (P, 3)."""
-    mean, starts = pieces.mean, pieces.starts
-    theta_before = _segment_exclusive_cumsum(mean[:, 2], starts)
-    c, s = np.cos(theta_before), np.sin(theta_before)
-    rotated = np.stack([c * mean[:, 0] - s * mean[:, 1], s * mean[:, 0] + c * mean[:, 1]], -1)
-    xy_after = _segment_exclusive_cumsum(rotated, starts) + rotated
-    after = np.concatenate([xy_after, (theta_before + mean[:, 2])[:, None]], axis=1)
-    inner = _from_upper(np.add.reduceat(_adjoint_sandwich(after, pieces.covariance), starts, axis=0))
-    last = np.append(starts[1:], mean.shape[0]) - 1
+def _from_upper(upper: FloatArray) -> FloatArray:
+    """(6, K) entries (order of :data:`_UPPER`) → (K, 3, 3) symmetric matrices."""
+    out = np.empty((upper.shape[1], 3, 3))
+    for row, (i, j) in enumerate(_UPPER):
+        out[:, i, j] = upper[row]
+        out[:, j, i] = upper[row]
+    return out
+
+
+def _transport(delta: FloatArray, inner: FloatArray) -> FloatArray:
+    """Ad(Δ⁻¹) S Ad(Δ⁻¹)ᵀ for (K, 3) poses and (K, 3, 3) matrices: onto Δ's end axes."""
+    ad_inv = geometry.adjoint(geometry.inverse(delta))
+    return np.asarray(np.matmul(np.matmul(ad_inv, inner), np.swapaxes(ad_inv, -1, -2)))
+
+
+def _compose_se2(pieces: _Pieces) -> tuple[FloatArray, FloatArray]:
+    """Per-interval relative pose (K, 3) and its covariance (K, 3, 3) on the end axes, unscaled."""
+    after = _piece_poses(pieces.mean, pieces.starts)
+    upper = _adjoint_sandwich(after, pieces.cov_upper, diagonal=pieces.diagonal)
+    inner = _from_upper(np.add.reduceat(upper, pieces.starts, axis=1))
+    last = np.append(pieces.starts[1:], pieces.mean.shape[0]) - 1
     delta = after[last].copy()
     delta[:, 2] = geometry.wrap_angle(delta[:, 2])
-    ad_inv = geometry.adjoint(geometry.inverse(delta))
-    cov = np.matmul(np.matmul(ad_inv, inner), np.swapaxes(ad_inv, -1, -2))
-    return delta, cov, after
+    return delta, _transport(delta, inner)
 
 
 def _finish_covariance(cov: FloatArray, config: AccumulatorConfig) -> FloatArray:
     """Scale, symmetrise and floor the diagonal (adding a non-negative diagonal keeps PSD)."""
     out = geometry.symmetrize(cov) * config.covariance_scale
-    floor = np.array(
-        [
-            config.noise.min_position_sigma_m**2,
-            config.noise.min_position_sigma_m**2,
-            config.noise.min_heading_sigma_rad**2,
-        ]
-    )
+    pos, head = config.noise.min_position_sigma_m**2, config.noise.min_heading_sigma_rad**2
     diag = np.diagonal(out, axis1=-2, axis2=-1)
-    raise_by = np.maximum(floor - diag, 0.0)
+    raise_by = np.maximum(np.array([pos, pos, head]) - diag, 0.0)
     return out + raise_by[..., :, None] * np.eye(3)
+
+
+def _empty(odometry: Odometry, q: IntArray, cfg: AccumulatorConfig) -> RelativePoses:
+    _check_queries(odometry, q)
+    source, detail = _choose_source(odometry, _increments(odometry)[1], cfg)
+    none = np.zeros(0, np.int64)
+    return RelativePoses(
+        none, none, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), none, source, detail, cfg.mode
+    )
 
 
 def accumulate(odometry: Odometry, utime: IntArray, config: AccumulatorConfig | None = None) -> RelativePoses:
@@ -421,26 +480,14 @@ def accumulate(odometry: Odometry, utime: IntArray, config: AccumulatorConfig | 
     cfg = config if config is not None else AccumulatorConfig()
     q = np.asarray(utime)
     if q.ndim == 1 and q.size < 2:
-        _check_queries(odometry, q.astype(np.int64))
-        empty_src, empty_detail = _choose_source(odometry, _increments(odometry)[1], cfg)
-        return RelativePoses(
-            np.zeros(0, np.int64),
-            np.zeros(0, np.int64),
-            np.zeros((0, 3)),
-            np.zeros((0, 3, 3)),
-            np.zeros(0),
-            np.zeros(0, np.int64),
-            empty_src,
-            empty_detail,
-            cfg.mode,
-        )
+        return _empty(odometry, q, cfg)
     pieces = _pieces(odometry, q, cfg)
     if cfg.mode == "naive":
         delta = np.add.reduceat(pieces.mean, pieces.starts, axis=0)
         delta[:, 2] = geometry.wrap_angle(delta[:, 2])
-        cov = np.add.reduceat(pieces.covariance, pieces.starts, axis=0)
+        cov = _from_upper(np.add.reduceat(pieces.cov_upper, pieces.starts, axis=1))
     else:
-        delta, cov, _ = _compose_se2(pieces)
+        delta, cov = _compose_se2(pieces)
     counts = np.diff(np.append(pieces.starts, pieces.mean.shape[0])).astype(np.int64)
     length = np.add.reduceat(np.hypot(pieces.mean[:, 0], pieces.mean[:, 1]), pieces.starts)
     logger.debug(
@@ -497,22 +544,15 @@ def integrate(
         cov_world = np.repeat(geometry.covariance_body_to_world(body0, start[2])[None], q.size, axis=0)
         return PoseSeries(q.copy(), np.repeat(start[None], q.size, axis=0), cov_world, name="odometry")
     pieces = _pieces(odometry, q, cfg)
-    one = _Pieces(
-        pieces.mean,
-        pieces.covariance * cfg.covariance_scale,
-        np.zeros(1, np.int64),
-        pieces.boundaries,
-        pieces.source,
-        "",
-    )
-    _, _, after = _compose_se2(one)
-    inner = _from_upper(np.cumsum(_adjoint_sandwich(after, one.covariance), axis=0))
+    # One segment from utime[0]: P_k relative to the start, cumulative (not per-interval) sums.
+    after = _piece_poses(pieces.mean, np.zeros(1, np.int64))
+    upper = _adjoint_sandwich(after, pieces.cov_upper * cfg.covariance_scale, diagonal=pieces.diagonal)
     at = np.searchsorted(pieces.boundaries, q[1:]) - 1  # the piece that ends at each query
+    inner = _from_upper(np.cumsum(upper, axis=1)[:, at])
     rel = np.concatenate([np.zeros((1, 3)), after[at]], axis=0)
     rel[:, 2] = geometry.wrap_angle(rel[:, 2])
-    inner_q = np.concatenate([np.zeros((1, 3, 3)), inner[at]], axis=0) + body0
-    ad_inv = geometry.adjoint(geometry.inverse(rel))
-    cov_body = geometry.symmetrize(np.matmul(np.matmul(ad_inv, inner_q), np.swapaxes(ad_inv, -1, -2)))
+    inner_q = np.concatenate([np.zeros((1, 3, 3)), inner], axis=0) + body0
+    cov_body = geometry.symmetrize(_transport(rel, inner_q))
     world = geometry.compose(start, rel)
     return PoseSeries(
         q.copy(), world, geometry.covariance_body_to_world(cov_body, world[:, 2]), name="odometry"
