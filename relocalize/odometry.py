@@ -250,19 +250,7 @@ def model_step_covariance(
     Returns:
         (P, 3, 3) diagonal covariances (m², rad²), x along the body's forward axis.
     """
-    dist = np.hypot(increment[:, 0], increment[:, 1])
-    turn = np.abs(increment[:, 2])
-    dt = np.asarray(duration_s, dtype=np.float64)
-    time_pos = noise.position_sigma_m_per_sqrt_s**2 * dt
-    out = np.zeros((increment.shape[0], 3, 3))
-    out[:, 0, 0] = noise.along_sigma_m_per_sqrt_m**2 * dist + time_pos
-    out[:, 1, 1] = noise.across_sigma_m_per_sqrt_m**2 * dist + time_pos
-    out[:, 2, 2] = (
-        noise.heading_sigma_rad_per_sqrt_rad**2 * turn
-        + noise.heading_sigma_rad_per_sqrt_m**2 * dist
-        + noise.heading_sigma_rad_per_sqrt_s**2 * dt
-    )
-    return out
+    return _from_upper(_model_upper(increment, np.asarray(duration_s, dtype=np.float64), noise))
 
 
 def _choose_source(
