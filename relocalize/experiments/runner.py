@@ -67,10 +67,12 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "online_ate_mean_m",
     "online_ate_median_m",
     "online_ate_max_m",
+    "online_ate_std_m",
     "smoothed_ate_rmse_m",
     "smoothed_ate_mean_m",
     "smoothed_ate_median_m",
     "smoothed_ate_max_m",
+    "smoothed_ate_std_m",
     "final_error_m",
     "final_heading_error_deg",
     "converged",
@@ -330,7 +332,7 @@ def _stats(prefix: str, err: FloatArray) -> dict[str, float]:
     if err.size == 0:
         return {}
     st = compute_statistics(err, what=f"{prefix} position errors")
-    return {f"{prefix}_ate_{k}_m": float(st[k]) for k in ("rmse", "mean", "median", "max")}
+    return {f"{prefix}_ate_{k}_m": float(st[k]) for k in ("rmse", "mean", "median", "max", "std")}
 
 
 def replay_run(task: RunTask) -> dict[str, Any]:
