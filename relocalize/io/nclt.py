@@ -30,6 +30,7 @@ from relocalize.io.atomic import atomic_write, write_bytes_atomic
 from relocalize.io.csvfiles import read_events, read_measurements, write_events, write_measurements
 from relocalize.io.textio import (
     parse_numeric_table,
+    psd_mask,
     read_text,
     require_finite,
     require_psd,
@@ -223,12 +224,22 @@ def planar_block(cov6: FloatArray) -> FloatArray:
     return cov6[:, _PLANAR][:, :, _PLANAR]
 
 
+def planar_from_triu(triu: FloatArray) -> FloatArray:
+    """(N, 21) NCLT upper triangles → (N, 3, 3) planar (x, y, yaw) blocks, without the full 6×6."""
+    slot = {(int(i), int(j)): k for k, (i, j) in enumerate(zip(TRIU6_ROWS, TRIU6_COLS, strict=True))}
+    out = np.empty((triu.shape[0], 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            out[:, a, b] = out[:, b, a] = triu[:, slot[(int(_PLANAR[a]), int(_PLANAR[b]))]]
+    return out
+
+
 def _read_cov_rows(path: Path, what: str) -> tuple[IntArray, FloatArray]:
-    """A 22-column covariance file as utime (N,) and the full (N, 6, 6) matrices (finite)."""
+    """A 22-column covariance file as utime (N,) and the (N, 21) upper triangles (finite)."""
     table = parse_numeric_table(path, read_text(path, what), COV_COLUMNS)
     utime = utime_column(path, table[:, 0])
     require_finite(path, table, COV_COLUMNS)
-    return utime, six_by_six(table[:, 1:])
+    return utime, table[:, 1:]
 
 
 def read_groundtruth(path: str | Path, *, name: str = "groundtruth") -> tuple[PoseSeries, int]:
@@ -265,8 +276,8 @@ def read_groundtruth_covariance(path: str | Path, psd_tolerance: float = 1e-9) -
     """``cov_<date>.csv``: the ground truth's graph-node utimes (M,) and planar (x, y, yaw) covariances
     (M, 3, 3), in the axes the file gives them (NED world axes, as the poses)."""
     p = Path(path)
-    utime, cov6 = _read_cov_rows(p, "ground-truth covariance file")
-    planar = planar_block(cov6)
+    utime, triu = _read_cov_rows(p, "ground-truth covariance file")
+    planar = planar_from_triu(triu)
     require_psd(
         p, planar, lines=np.arange(1, len(utime) + 1), what="planar (x, y, yaw) covariance", tol=psd_tolerance
     )
@@ -304,23 +315,35 @@ def detect_cumulative(
     fraction of non-decreasing steps ≥ ``min_nondecreasing`` and the Spearman correlation of
     log det Σ with time ≥ ``min_rank_correlation``. Rows that are not positive definite are ignored.
     """
-    import warnings
-
-    from scipy.stats import spearmanr
-
     sign, logdet = np.linalg.slogdet(covariance)
     usable = logdet[(sign > 0) & np.isfinite(logdet)]
     if usable.size < 3:
         return CumulativeEvidence(False, float("nan"), float("nan"), int(usable.size))
     frac = float(np.mean(np.diff(usable) >= 0.0))
-    if np.all(usable == usable[0]):
-        rho = float("nan")
-    else:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            rho = float(spearmanr(np.arange(usable.size), usable).statistic)
+    rho = _rank_correlation_with_index(usable)
     cumulative = bool(frac >= min_nondecreasing and np.isfinite(rho) and rho >= min_rank_correlation)
     return CumulativeEvidence(cumulative, frac, rho, int(usable.size))
+
+
+def _average_ranks(x: FloatArray) -> FloatArray:
+    """Ranks 0..N−1 of ``x``, ties given their average rank (as Spearman's correlation needs)."""
+    order = np.argsort(x, kind="stable")
+    xs = x[order]
+    starts = np.flatnonzero(np.r_[True, xs[1:] != xs[:-1]])
+    counts = np.diff(np.r_[starts, xs.size])
+    ranks = np.empty(x.size)
+    ranks[order] = np.repeat(starts + (counts - 1) / 2.0, counts)
+    return ranks
+
+
+def _rank_correlation_with_index(x: FloatArray) -> float:
+    """Spearman's ρ between ``x`` (N,) and its index (time order); NaN when ``x`` is constant."""
+    r = _average_ranks(x)
+    t = np.arange(x.size, dtype=np.float64)
+    r -= r.mean()
+    t -= t.mean()
+    denom = float(np.sqrt(np.dot(r, r) * np.dot(t, t)))
+    return float(np.dot(r, t) / denom) if denom > 0 else float("nan")
 
 
 def propagation_jacobian(pose: FloatArray) -> FloatArray:
@@ -355,9 +378,9 @@ def floor_covariances(
     d = _floor_matrix(floor_m2, floor_rad2)
     scaled = covariance / d[:, None] / d[None, :]
     sym = 0.5 * (scaled + np.swapaxes(scaled, -1, -2))
-    w = np.linalg.eigvalsh(sym) if sym.shape[0] else np.zeros((0, 3))
-    changed = w[:, 0] < 1.0
-    not_psd = w[:, 0] < 0.0
+    changed = ~psd_mask(sym - np.eye(3))
+    not_psd = changed.copy()
+    not_psd[changed] = ~psd_mask(sym[changed])
     out = covariance.copy()
     if np.any(changed):
         fixed = nearest_psd(sym[changed], floor=1.0)
@@ -442,12 +465,12 @@ def read_odometry_100hz(
         notes.append(f"{label} missing: odometry_100hz has no covariance; the configured noise model applies")
         return Odometry(utime, pose, "absolute", None, "missing", name="odometry_100hz"), tuple(notes)
     cp = Path(cov_path)
-    cov_utime, cov6 = _read_cov_rows(cp, "odometry covariance file")
+    cov_utime, triu = _read_cov_rows(cp, "odometry covariance file")
     _matching_cov(mu, utime, cp, cov_utime)
-    if not np.any(cov6):
+    if not np.any(triu):
         notes.append(f"{label}: every covariance is zero; the configured noise model applies")
         return Odometry(utime, pose, "absolute", None, "zero", name="odometry_100hz"), tuple(notes)
-    planar = planar_block(cov6)
+    planar = planar_from_triu(triu)
     lines = np.arange(1, utime.size + 1)
     require_psd(cp, planar, lines=lines, what="planar (x, y, yaw) covariance", tol=config.psd_tolerance)
     evidence = detect_cumulative(
@@ -554,12 +577,12 @@ def read_odometry_relative(
         )
         return Odometry(utime, pose, "relative", None, "missing", name="odometry_rel"), tuple(notes)
     cp = Path(cov_path)
-    cov_utime, cov6 = _read_cov_rows(cp, "odometry covariance file")
+    cov_utime, triu = _read_cov_rows(cp, "odometry covariance file")
     _matching_cov(mu, utime, cp, cov_utime)
-    if not np.any(cov6):
+    if not np.any(triu):
         notes.append(f"{ODOMETRY_COV_REL}: every covariance is zero; the configured noise model applies")
         return Odometry(utime, pose, "relative", None, "zero", name="odometry_rel"), tuple(notes)
-    planar = planar_block(cov6)
+    planar = planar_from_triu(triu)
     require_psd(
         cp,
         planar,

@@ -99,7 +99,7 @@ def parse_numeric_table(
         InputFormatError: an empty table, a wrong field count or a non-numeric field, naming the line.
     """
     ncols = len(columns)
-    if text.strip() == "":
+    if not text or text.isspace():
         raise InputFormatError(path, f"empty file; expected rows of {ncols} comma-separated numbers")
     nlines = text.count("\n") + (0 if text.endswith("\n") else 1)
     try:
@@ -281,6 +281,25 @@ def format_float(value: float) -> str:
     return "" if value != value else repr(float(value))
 
 
+def psd_mask(covariance: FloatArray, tol: float = 0.0) -> NDArray[np.bool_]:
+    """(N,) whether each symmetric (N, k, k) matrix, k ≤ 3, is positive semi-definite, by its principal
+    minors (all ≥ −tol·sᵐ for an m×m minor, s the largest |entry|): elementwise, no eigen-decomposition.
+    Symmetry is not checked here."""
+    c = covariance
+    k = c.shape[-1]
+    if k > 3:
+        raise ValueError("psd_mask handles matrices up to 3×3")
+    scale = np.max(np.abs(c.reshape(c.shape[0], -1)), axis=1) if c.shape[0] else np.zeros(0)
+    d = np.diagonal(c, axis1=1, axis2=2)
+    ok = np.all(d >= -tol * scale[:, None], axis=1)
+    for i in range(k):
+        for j in range(i + 1, k):
+            ok &= d[:, i] * d[:, j] - c[:, i, j] * c[:, j, i] >= -tol * scale**2
+    if k == 3:
+        ok &= np.linalg.det(c) >= -tol * scale**3
+    return np.asarray(ok)
+
+
 def require_psd(
     path: str | Path, covariance: FloatArray, *, lines: IntArray, what: str = "covariance", tol: float = 1e-9
 ) -> None:
@@ -295,7 +314,14 @@ def require_psd(
 
     if covariance.shape[0] == 0:
         return
-    ok = is_psd(covariance, tol=tol)
+    c3 = covariance
+    scale = np.maximum(np.max(np.abs(c3.reshape(c3.shape[0], -1)), axis=1), 1e-300)
+    sym = np.max(np.abs(c3 - np.swapaxes(c3, -1, -2)).reshape(c3.shape[0], -1), axis=1) <= tol * scale
+    fast = sym & psd_mask(c3, tol) if c3.shape[-1] <= 3 else np.zeros(c3.shape[0], dtype=bool)
+    if fast.all():
+        return
+    ok = fast.copy()
+    ok[~fast] = is_psd(covariance[~fast], tol=tol)
     if ok.all():
         return
     i = int(np.flatnonzero(~ok)[0])

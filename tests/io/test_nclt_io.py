@@ -285,6 +285,15 @@ def _cumulative_fixture(n: int = 300) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return utime, pose, q_end, cum
 
 
+def test_rank_correlation_is_spearmans() -> None:
+    from scipy.stats import spearmanr
+
+    rng = np.random.default_rng(5)
+    for x in (rng.normal(size=40), np.round(rng.normal(size=60), 1) + 0.01 * np.arange(60)):
+        expected = spearmanr(np.arange(x.size), x).statistic
+        assert nclt._rank_correlation_with_index(x) == pytest.approx(expected, abs=1e-12)
+
+
 def test_propagation_jacobian_is_numerically_right() -> None:
     """The Fₖ the differencing assumes: ∂(pose k in odom axes)/∂(pose k−1 in odom axes), step fixed."""
     a, b = np.array([1.0, 2.0, 0.7]), np.array([1.5, 2.6, 1.1])

@@ -1,0 +1,135 @@
+"""Benchmark of the NCLT log reader: a 400,000-row ``odometry_mu_100hz.csv`` + ``odometry_cov_100hz.csv``.
+
+Two covariance files are timed:
+
+- *project*: what ``relocalize.io.nclt.write_session`` writes for a per-step stream (planar block dense,
+  z/roll/pitch tiny constants, the rest zeros);
+- *dense*: every one of the 21 entries a 17-significant-digit number, growing (a cumulative covariance
+  as NCLT presumably ships it), so the reader also detects it and differences it into step noise.
+
+Each read is the whole path: parse both files, validate (field counts, numbers, finiteness, increasing
+utime, symmetric PSD), detect cumulative/per-step, project and floor. Best of ``--repeat`` runs.
+
+    .venv/bin/python pipelines/bench_io.py [--rows 400000] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from relocalize.geometry import wrap_angle
+from relocalize.io.nclt import (
+    ODOMETRY_100HZ,
+    ODOMETRY_COV_100HZ,
+    TRIU6_COLS,
+    TRIU6_ROWS,
+    read_odometry_100hz,
+    write_session,
+)
+from relocalize.types import Odometry, Session
+
+
+@dataclass(frozen=True)
+class BenchIoConfig:
+    rows: int = 400_000
+    repeat: int = 3
+    seed: int = 0
+
+
+def make_session(rows: int, seed: int) -> Session:
+    """A 100 Hz absolute odometry stream of ``rows`` poses with per-step covariances that vary with speed."""
+    rng = np.random.default_rng(seed)
+    utime = 1_326_030_975_726_043 + np.cumsum(rng.integers(8_000, 12_000, rows)).astype(np.int64)
+    speed = np.abs(1.0 + 0.3 * np.sin(np.arange(rows) / 500.0)) * 0.01
+    heading = np.cumsum(rng.normal(0, 2e-3, rows)) + 0.3
+    xy = np.cumsum(np.stack([speed * np.cos(heading), speed * np.sin(heading)], 1), axis=0) + (76.0, 108.0)
+    pose = np.column_stack([xy, wrap_angle(heading)])
+    step = np.zeros((rows, 3, 3))
+    step[:, 0, 0] = (0.05 * speed) ** 2
+    step[:, 1, 1] = (0.02 * speed) ** 2
+    step[:, 2, 2] = (0.01 * speed) ** 2
+    step[:, 0, 2] = step[:, 2, 0] = 0.3 * np.sqrt(step[:, 0, 0] * step[:, 2, 2])
+    step[0] = 0.0
+    return Session("bench", "NED", {"odometry_100hz": Odometry(utime, pose, "absolute", step, "per-step")})
+
+
+def write_dense_cumulative(path: Path, utime: np.ndarray, seed: int) -> None:
+    """A growing, dense 6×6 covariance per row: Σₖ = A + k·B (every entry non-zero)."""
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(6, 6))
+    b = rng.normal(size=(6, 6))
+    base = a @ a.T * 1e-6 + np.eye(6) * 1e-6
+    growth = b @ b.T * 1e-9 + np.eye(6) * 1e-9
+    triu_base, triu_growth = base[TRIU6_ROWS, TRIU6_COLS], growth[TRIU6_ROWS, TRIU6_COLS]
+    with path.open("w") as f:
+        for k in range(utime.size):
+            row = triu_base + k * triu_growth
+            f.write(f"{int(utime[k])}," + ",".join(f"{v:.17g}" for v in row) + "\n")
+
+
+def _best(fn: Callable[[], object], repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def run(config: BenchIoConfig) -> dict[str, float]:
+    """Write the files, time the reads; returns seconds and sizes."""
+    session = make_session(config.rows, config.seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        t = time.perf_counter()
+        write_session(root, session)
+        write_s = time.perf_counter() - t
+        folder = root / "sensor_data" / "bench"
+        mu, cov = folder / ODOMETRY_100HZ, folder / ODOMETRY_COV_100HZ
+        sizes = mu.stat().st_size + cov.stat().st_size
+        read_s = _best(lambda: read_odometry_100hz(mu, cov), config.repeat)
+        odo, _ = read_odometry_100hz(mu, cov)
+        if not np.array_equal(odo.pose, session.odometry["odometry_100hz"].pose):
+            raise SystemExit("benchmark: the poses read back differ from those written")
+        dense = folder / "dense_cov.csv"
+        write_dense_cumulative(dense, session.odometry["odometry_100hz"].utime, config.seed)
+        dense_size = mu.stat().st_size + dense.stat().st_size
+        dense_s = _best(lambda: read_odometry_100hz(mu, dense), config.repeat)
+        odo_dense, _ = read_odometry_100hz(mu, dense)
+        if odo_dense.covariance_source != "cumulative":
+            raise SystemExit("benchmark: the dense growing covariance was not detected as cumulative")
+    return {
+        "rows": float(config.rows),
+        "write_s": write_s,
+        "read_project_s": read_s,
+        "project_mb": sizes / 1e6,
+        "read_dense_s": dense_s,
+        "dense_mb": dense_size / 1e6,
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--rows", type=int, default=BenchIoConfig.rows)
+    parser.add_argument("--repeat", type=int, default=BenchIoConfig.repeat)
+    parser.add_argument("--seed", type=int, default=BenchIoConfig.seed)
+    args = parser.parse_args(argv)
+    r = run(BenchIoConfig(rows=args.rows, repeat=args.repeat, seed=args.seed))
+    print(f"python {platform.python_version()}, numpy {np.__version__}, {int(r['rows'])} rows")
+    print(f"write_session (mu + cov):                 {r['write_s']:.2f} s")
+    print(f"read, project-written cov ({r['project_mb']:.0f} MB):     {r['read_project_s']:.2f} s")
+    print(f"read, dense cumulative cov ({r['dense_mb']:.0f} MB):    {r['read_dense_s']:.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
