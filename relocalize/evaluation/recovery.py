@@ -118,17 +118,22 @@ def _within(
     return good, judged
 
 
-def _first_recovery(t: IntArray, good: NDArray[np.bool_], hold_us: int) -> int | None:
-    """Index of the first good row whose hold window is good (rows already restricted to one event)."""
+def _first_recovery(t: IntArray, good: NDArray[np.bool_], hold_us: int, latest_start: int) -> int | None:
+    """Index of the first good row (at or before ``latest_start``) whose hold window is all good.
+
+    ``t`` and ``good`` are the rows of one event's window. A start t_k holds when the first bad row after
+    it comes later than t_k + hold, or, with no bad row after it, when the rows reach t_k + hold.
+    """
     bad_times = t[~good]
-    for k in np.flatnonzero(good):
-        start = t[k]
-        later_bad = bad_times[bad_times > start]
-        if later_bad.size and later_bad[0] <= start + hold_us:
-            continue
-        if later_bad.size or t[-1] >= start + hold_us:
-            return int(k)
-    return None
+    reaches = t[-1] >= t + hold_us
+    if bad_times.size:
+        nxt = np.searchsorted(bad_times, t, side="right")
+        next_bad = bad_times[np.minimum(nxt, bad_times.size - 1)]
+        holds = np.where(nxt < bad_times.size, next_bad > t + hold_us, reaches)
+    else:
+        holds = reaches
+    ok = np.flatnonzero(good & holds & (t <= latest_start))
+    return int(ok[0]) if ok.size else None
 
 
 def recovery_after_events(
@@ -164,9 +169,9 @@ def recovery_after_events(
     for k, te in enumerate(events.tolist()):
         t_next = int(events[k + 1]) if k + 1 < events.size else np.iinfo(np.int64).max
         rows = np.flatnonzero((t > te) & (t < t_next) & judged)
-        found = _first_recovery(t[rows], good[rows], hold_us) if rows.size else None
+        found = _first_recovery(t[rows], good[rows], hold_us, te + give_up_us) if rows.size else None
         tr = int(t[rows[found]]) if found is not None else None
-        if tr is not None and tr - te <= give_up_us:
+        if tr is not None:
             end = min(tr, int(truth.utime[-1]))
             dist = _path_length(truth, max(te, int(truth.utime[0])), end)
             out.append(EventRecovery(te, True, "recovered", tr, (tr - te) * 1e-6, dist))

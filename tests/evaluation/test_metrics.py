@@ -62,6 +62,12 @@ def test_spec_vector_ape() -> None:
         },
     )
     assert se2.alignment is not None and not se2.alignment.reflection_detected
+    traj_est, traj_ref = _evo_pair(est, ref)
+    r_a, _, _ = traj_est.align(traj_ref)  # evo's SE(3) Umeyama on the same vector
+    assert not is_plane_flip(r_a)
+    evo_se3 = _evo_stats(evo_metrics.APE(evo_metrics.PoseRelation.translation_part), traj_ref, traj_est)
+    for key, value in evo_se3.items():
+        assert se2.statistics[key] == pytest.approx(value, abs=1e-12), key
     _check(ape(est, ref, kind="angle_deg").statistics, {"rmse": 10.677078, "mean": 9, "max": 18, "sse": 1140})
     _check(ape(est, ref, kind="rot_part").statistics, {"rmse": 0.262820, "max": 0.442463})
     _check(ape(est, ref, kind="full").statistics, {"rmse": 0.595041, "max": 1.002883})

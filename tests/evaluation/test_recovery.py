@@ -93,3 +93,19 @@ def test_kidnap_detections_and_false_alarms() -> None:
     np.testing.assert_allclose(result.detection_delay_s, [2.0, 10.0])
     assert result.false_alarms == 1 and result.false_alarm_utime.tolist() == [50 * S]
     assert result.as_dict()["n_detected"] == 2
+
+
+def test_long_session_with_noisy_estimates() -> None:
+    """50,000 frames, estimates flickering in and out of tolerance: the first 10 s-stable return counts."""
+    truth = _truth(5000)
+    rng = np.random.default_rng(0)
+    pose = truth.pose.copy()
+    flicker = (truth.utime > 1000 * S) & (truth.utime < 1100 * S) & (rng.random(len(truth)) < 0.3)
+    pose[flicker, 0] += 20.0
+    pose[(truth.utime > 1000 * S) & (truth.utime < 1030 * S), 0] += 20.0
+    track = PoseSeries(truth.utime, pose, name="online")
+    event = recovery_after_events(track, truth, np.array([1000 * S])).events[0]
+    bad_after = truth.utime[flicker | ((truth.utime > 1000 * S) & (truth.utime < 1030 * S))]
+    assert event.recovered and event.recovery_utime is not None
+    assert event.recovery_utime > bad_after.max() - 10 * S  # no bad frame within its 10 s hold
+    assert not np.any((bad_after >= event.recovery_utime) & (bad_after <= event.recovery_utime + 10 * S))
