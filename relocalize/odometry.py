@@ -227,13 +227,14 @@ def coverage_mask(odometry: Odometry, utime: IntArray, *, max_gap_us: int | None
     return np.asarray(inside)
 
 
-def _increments(odometry: Odometry) -> tuple[FloatArray, FloatArray | None]:
-    """(N−1, 3) increments ending at rows 1…N−1 and their (N−1, 3, 3) covariance (or None)."""
+def _increments(odometry: Odometry, first: int, last: int) -> tuple[FloatArray, FloatArray | None]:
+    """Increments first…last (increment i goes from row i to row i + 1), (n, 3), and their (n, 3, 3)
+    covariance (or None); only the rows a query span needs are touched."""
     if odometry.kind == "absolute":
-        inc = geometry.between(odometry.pose[:-1], odometry.pose[1:])
+        inc = geometry.between(odometry.pose[first : last + 1], odometry.pose[first + 1 : last + 2])
     else:
-        inc = odometry.pose[1:].copy()
-    cov = None if odometry.step_covariance is None else odometry.step_covariance[1:]
+        inc = odometry.pose[first + 1 : last + 2].copy()
+    cov = None if odometry.step_covariance is None else odometry.step_covariance[first + 1 : last + 2]
     return inc, cov
 
 
@@ -319,14 +320,15 @@ def _pieces(odometry: Odometry, q: IntArray, config: AccumulatorConfig) -> _Piec
     """Cut the increments at the query times (geodesic split, proportional covariance)."""
     _check_queries(odometry, q)
     t = odometry.utime
-    inc, log_cov = _increments(odometry)
-    source, detail = _choose_source(odometry, log_cov, config)
+    source, detail = _choose_source(odometry, odometry.step_covariance, config)
     inner = t[np.searchsorted(t, q[0], side="right") : np.searchsorted(t, q[-1], side="left")]
     # Sorted piece boundaries, the queries included exactly. Both inputs are sorted, so a stable sort of
     # their concatenation is a merge (np.union1d hashes and is several times slower).
     merged = np.sort(np.concatenate([q, inner]), kind="stable")
     bounds = merged[np.concatenate([[True], merged[1:] != merged[:-1]])]
     idx = np.searchsorted(t, bounds[1:], side="left") - 1  # piece p lies in increment idx[p]
+    first = int(idx[0])
+    inc, log_cov = _increments(odometry, first, int(idx[-1]))
     # Only the pieces next to a query strictly inside an increment are parts of one.
     row = np.minimum(np.searchsorted(t, q), t.shape[0] - 1)
     split_at = np.searchsorted(bounds, q[t[row] != q])
@@ -335,14 +337,15 @@ def _pieces(odometry: Odometry, q: IntArray, config: AccumulatorConfig) -> _Piec
     part = part[np.concatenate([[True], part[1:] != part[:-1]])] if part.size else part
     k = idx[part]
     frac = (bounds[part + 1] - bounds[part]).astype(np.float64) / (t[k + 1] - t[k]).astype(np.float64)
-    mean = np.take(inc, idx, axis=0)  # a copy (np.take gathers rows faster than fancy indexing)
-    mean[part] = geometry.expmap(frac[:, None] * geometry.logmap(inc[k]))
+    local = idx - first
+    mean = np.take(inc, local, axis=0)  # a copy (np.take gathers rows faster than fancy indexing)
+    mean[part] = geometry.expmap(frac[:, None] * geometry.logmap(inc[k - first]))
     if source == "log":
         assert log_cov is not None
-        upper = _log_upper(log_cov, idx)
+        upper = _log_upper(log_cov, local)
     else:
         span_s = (t[idx + 1] - t[idx]).astype(np.float64) * 1e-6
-        upper = _model_upper(np.take(inc, idx, axis=0), span_s, config.noise)
+        upper = _model_upper(np.take(inc, local, axis=0), span_s, config.noise)
     upper[:, part] *= frac
     starts = np.searchsorted(bounds, q[:-1]).astype(np.int64)
     return _Pieces(mean, upper, source == "model", starts, bounds, source, detail)
@@ -442,7 +445,7 @@ def _finish_covariance(cov: FloatArray, config: AccumulatorConfig) -> FloatArray
 
 def _empty(odometry: Odometry, q: IntArray, cfg: AccumulatorConfig) -> RelativePoses:
     _check_queries(odometry, q)
-    source, detail = _choose_source(odometry, _increments(odometry)[1], cfg)
+    source, detail = _choose_source(odometry, odometry.step_covariance, cfg)
     none = np.zeros(0, np.int64)
     return RelativePoses(
         none, none, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), none, source, detail, cfg.mode
