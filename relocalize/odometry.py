@@ -31,7 +31,8 @@ How it is computed (``mode = "se2"``, the default):
 
 ``mode = "naive"`` sums the increments' (x, y, θ) and their covariances component-wise, as PoseNet++'s
 public code did ("the sum of Gaussian independent random variables"); it ignores that the robot turns,
-and is here only to reproduce and compare with it.
+and is here only to reproduce and compare with it. (That code also mixed variances and sigmas; this mode
+does not reproduce that slip: it sums covariances.)
 
 Covariance source: the log's per-step covariance (``Odometry.step_covariance``) when present and not all
 zero, else the configured :class:`OdometryNoiseConfig`; the result's ``covariance_source`` and

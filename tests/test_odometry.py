@@ -393,3 +393,13 @@ def test_intervals_compose_to_the_whole(rows: list[int], cuts: list[int]) -> Non
     np.testing.assert_allclose(delta, whole.delta[0], atol=1e-12)
     scale = np.sqrt(np.outer(np.diag(whole.covariance[0]), np.diag(whole.covariance[0])))
     assert np.max(np.abs(sigma - whole.covariance[0]) / scale) < 1e-3
+
+
+def test_config_merges_from_overrides() -> None:
+    from relocalize.config import resolve
+
+    cfg = resolve(AccumulatorConfig, overrides=["mode=naive", "noise.along_sigma_m_per_sqrt_m=0.1"])
+    assert cfg.mode == "naive" and cfg.noise.along_sigma_m_per_sqrt_m == 0.1
+    assert cfg.noise.across_sigma_m_per_sqrt_m == OdometryNoiseConfig().across_sigma_m_per_sqrt_m
+    with pytest.raises(ConfigError, match=r"unknown configuration key noise\.along_sigma"):
+        resolve(AccumulatorConfig, overrides=["noise.along_sigma=0.1"])
