@@ -96,6 +96,7 @@ class MetricResult:
         utime: (n,) estimate utime of each pose (APE) or of each pair's second pose (RPE).
         delta: the RPE pair distance (None for APE).
         alignment: the alignment applied before the metric (APE).
+        pairs: (n, 2) index pairs into the associated poses (RPE).
     """
 
     metric: str
