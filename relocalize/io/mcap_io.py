@@ -299,6 +299,7 @@ class McapScan:
     damage: str | None = None
     chunks: int = 0
     bad_chunks: int = 0
+    bad_times: int = 0
     bytes_total: int = 0
     bytes_good: int = 0
     _chunk_cache: tuple[int, bytes] | None = None
@@ -399,6 +400,9 @@ class _Scanner:
     def message(
         self, channel_id: int, log_time: int, payload: bytes | None, locator: tuple[int, int, int]
     ) -> None:
+        if log_time >= 2**63:  # past the year 2262: only damage writes that
+            self.scan.bad_times += 1
+            return
         d = self.scan.data.get(channel_id)
         if d is None:
             d = self.scan.data[channel_id] = ChannelData(channel_id)
@@ -530,6 +534,9 @@ def _finish_scan(scan: McapScan) -> None:
     """Damage summary; messages of channels never defined are dropped and counted."""
     if scan.bad_chunks:
         what = f"{scan.bad_chunks} chunk(s) failed to decompress or their CRC"
+        scan.damage = what if scan.damage is None else f"{scan.damage}; {what}"
+    if scan.bad_times:
+        what = f"{scan.bad_times} message(s) with a log time beyond 2^63 ns skipped"
         scan.damage = what if scan.damage is None else f"{scan.damage}; {what}"
     orphans = [cid for cid in scan.data if cid not in scan.channels]
     if orphans:

@@ -132,7 +132,14 @@ def _decode_all(scan: McapScan, channel_id: int) -> list[Any]:
 
 
 def _stamp_utime(stamp: Any) -> int:
-    return int(stamp.sec) * 1_000_000 + int(stamp.nanosec) // 1000
+    utime = int(stamp.sec) * 1_000_000 + int(stamp.nanosec) // 1000
+    if not -(2**62) < utime < 2**62:
+        raise OverflowError(f"header stamp {stamp} out of range")
+    return utime
+
+
+#: What reading a field of a decoded message raises when the schema or the bytes are not what they claim.
+_FIELD_ERRORS = (AttributeError, TypeError, ValueError, OverflowError, IndexError, KeyError)
 
 
 def _channel(scan: McapScan, topic: str) -> int:
@@ -147,32 +154,36 @@ def read_pose_rows(scan: McapScan, topic: str) -> PoseRows:
         raise InputFormatError(scan.path, f"{topic}: schema {schema!r} is not one of {list(POSE_TYPES)}")
     msgs = _decode_all(scan, cid)
     n = len(msgs)
-    stamp = np.array([_stamp_utime(m.header.stamp) for m in msgs], dtype=np.int64)
-    poses = [m.pose.pose if schema != POSE else m.pose for m in msgs]
-    q = np.array(
-        [[p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w] for p in poses]
-    ).reshape(n, 4)
-    xy = np.array([[p.position.x, p.position.y] for p in poses], dtype=np.float64).reshape(n, 2)
+    values = np.zeros((n, 6))  # x, y, qx, qy, qz, qw
+    stamp = np.zeros(n, dtype=np.int64)
+    full = np.zeros((n, 36)) if schema != POSE else None
+    frames: set[str] = set()
+    for i, m in enumerate(msgs):
+        try:
+            p = m.pose.pose if schema != POSE else m.pose
+            stamp[i] = _stamp_utime(m.header.stamp)
+            o = p.orientation
+            values[i, :6] = (p.position.x, p.position.y, o.x, o.y, o.z, o.w)
+            if full is not None:
+                full[i] = m.pose.covariance
+            frames.add(str(m.header.frame_id))
+            if schema == ODOMETRY:
+                frames.add(f"child {m.child_frame_id}")
+        except _FIELD_ERRORS as e:
+            raise InputFormatError(scan.path, f"{topic}: not a usable {schema} ({e!r})", record=i) from None
+    xy, q = values[:, :2], values[:, 2:6]
     norm = np.linalg.norm(q, axis=1)
-    bad = np.flatnonzero(~np.isfinite(norm) | (norm < 1e-9))
+    bad = np.flatnonzero(~np.isfinite(norm) | (norm < 1e-9) | ~np.all(np.isfinite(xy), axis=1))
     if bad.size:
         raise InputFormatError(
-            scan.path, f"{topic}: orientation quaternion is zero or not finite", record=int(bad[0])
+            scan.path,
+            f"{topic}: position not finite or orientation quaternion zero / not finite",
+            record=int(bad[0]),
         )
     q = q / norm[:, None]
     yaw = yaw_from_quaternion(q[:, 0], q[:, 1], q[:, 2], q[:, 3])
     tilted = int(np.sum(1.0 - 2.0 * (q[:, 0] ** 2 + q[:, 1] ** 2) < _TILT_COS))
-    cov = None
-    if schema != POSE:
-        full = np.array([m.pose.covariance for m in msgs], dtype=np.float64)
-        if full.shape != (n, 36):
-            raise InputFormatError(
-                scan.path, f"{topic}: pose covariance must have 36 values, got {full.shape}"
-            )
-        cov = full.reshape(n, 6, 6)[:, _PLANAR][:, :, _PLANAR]
-    frames = {str(m.header.frame_id) for m in msgs}
-    if schema == ODOMETRY:
-        frames |= {f"child {m.child_frame_id}" for m in msgs}
+    cov = None if full is None else full.reshape(n, 6, 6)[:, _PLANAR][:, :, _PLANAR]
     return PoseRows(
         stamp,
         np.array(scan.data[cid].log_time, dtype=np.int64),
@@ -310,10 +321,13 @@ def _measurements(scan: McapScan, topic: str, config: McapReadConfig, notes: lis
 def tf_pairs(scan: McapScan, topic: str) -> dict[tuple[str, str], int]:
     """How many transforms of each (parent, child) pair a TFMessage topic holds."""
     counts: dict[tuple[str, str], int] = {}
-    for msg in _decode_all(scan, _channel(scan, topic)):
-        for t in msg.transforms:
-            key = (str(t.header.frame_id), str(t.child_frame_id))
-            counts[key] = counts.get(key, 0) + 1
+    for i, msg in enumerate(_decode_all(scan, _channel(scan, topic))):
+        try:
+            for t in msg.transforms:
+                key = (str(t.header.frame_id), str(t.child_frame_id))
+                counts[key] = counts.get(key, 0) + 1
+        except _FIELD_ERRORS as e:
+            raise InputFormatError(scan.path, f"{topic}: not a usable {TF} ({e!r})", record=i) from None
     return counts
 
 
@@ -325,11 +339,14 @@ def _tf_series(scan: McapScan, topic: str, config: McapReadConfig, notes: list[s
             f"{topic} is a TF topic: set groundtruth_tf_parent and groundtruth_tf_child; pairs: {pairs}"
         )
     rows: list[tuple[int, float, float, float, float, float, float]] = []
-    for msg in _decode_all(scan, _channel(scan, topic)):
-        for t in msg.transforms:
-            if t.header.frame_id == parent and t.child_frame_id == child:
-                tr, r = t.transform.translation, t.transform.rotation
-                rows.append((_stamp_utime(t.header.stamp), tr.x, tr.y, r.x, r.y, r.z, r.w))
+    for i, msg in enumerate(_decode_all(scan, _channel(scan, topic))):
+        try:
+            for t in msg.transforms:
+                if t.header.frame_id == parent and t.child_frame_id == child:
+                    tr, r = t.transform.translation, t.transform.rotation
+                    rows.append((_stamp_utime(t.header.stamp), tr.x, tr.y, r.x, r.y, r.z, r.w))
+        except _FIELD_ERRORS as e:
+            raise InputFormatError(scan.path, f"{topic}: not a usable {TF} ({e!r})", record=i) from None
     if not rows:
         raise MissingInputError(f"{scan.path}: {topic} has no transform {parent} -> {child}")
     arr = np.array([r[1:] for r in rows], dtype=np.float64)
@@ -420,7 +437,10 @@ def _images(
                 raise
             except Exception as e:
                 raise InputFormatError(where, f"message does not decode as {schema} ({e!r})") from None
-            return image_array(msg, schema, where)
+            try:
+                return image_array(msg, schema, where)
+            except _FIELD_ERRORS as e:
+                raise InputFormatError(where, f"not a usable {schema} ({e!r})") from None
 
         out[camera] = ImageStream(stamp[keep], camera, load, source=f"{scan.path}:{topic}")
         notes.append(f"{topic}: camera {camera}, {len(keep)} frames ({schema})")

@@ -7,9 +7,11 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from relocalize.errors import ConfigError, InputFormatError
+from relocalize.errors import ConfigError, InputFormatError, RelocalizeError
 from relocalize.geometry import (
     adjoint,
     between,
@@ -177,14 +179,16 @@ def _cumulative_track(
     return utime, pose, world, q
 
 
-def _write_log(path: Path, *, second_odometry: bool = False) -> dict[str, Any]:
+def _write_log(path: Path, *, second_odometry: bool = False, raw: bool = False) -> dict[str, Any]:
+    """A small ROS 2 log; ``raw``: uncompressed chunks without CRCs, so damage reaches the CDR decoder."""
+    from mcap.writer import CompressionType
     from mcap_ros2.writer import Writer
 
     utime, pose, world, q = _cumulative_track(40)
     rng = np.random.default_rng(9)
     rgb = rng.integers(0, 256, (4, 5, 3), dtype=np.uint8)
     with path.open("wb") as f:
-        w = Writer(f)
+        w = Writer(f, compression=CompressionType.NONE, enable_crcs=False) if raw else Writer(f)
         odom = w.register_msgdef("nav_msgs/msg/Odometry", ODOMETRY_DEF)
         pwc = w.register_msgdef("geometry_msgs/msg/PoseWithCovarianceStamped", POSE_COV_DEF)
         img = w.register_msgdef("sensor_msgs/msg/Image", IMAGE_DEF)
@@ -298,3 +302,29 @@ def test_per_step_covariance_projects_and_counts() -> None:
     shrinking = np.array([np.eye(3), np.eye(3) * 0.5, np.eye(3) * 0.25])
     q, projected = per_step_covariance(pose, shrinking)
     assert projected == 2 and np.all(is_psd(q))
+
+
+@pytest.fixture(scope="module")
+def raw_log(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    path = tmp_path_factory.mktemp("ros2") / "raw.mcap"
+    _write_log(path, raw=True)
+    return path.read_bytes()
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_damaged_cdr_raises_only_relocalize_errors(
+    tmp_path: Path, raw_log: bytes, data: st.DataObject
+) -> None:
+    buf = bytearray(raw_log)
+    for _ in range(data.draw(st.integers(1, 6))):
+        buf[data.draw(st.integers(0, len(buf) - 1))] = data.draw(st.integers(0, 255))
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(bytes(buf))
+    try:
+        s = read_mcap(path)
+        for stream in s.images.values():
+            for i in range(len(stream)):
+                stream.load(i)
+    except RelocalizeError:
+        pass
