@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 from pathlib import Path
@@ -186,3 +187,52 @@ def test_random_damage_raises_only_relocalize_errors(
     idx = np.searchsorted(full.utime, odo.utime)
     assert np.all(idx < N)
     np.testing.assert_array_equal(full.pose[idx], odo.pose)
+
+
+@pytest.fixture(scope="module")
+def raw_file(tmp_path_factory: pytest.TempPathFactory, good_file: bytes) -> bytes:
+    """The good file re-chunked without compression or CRCs, so damage reaches the JSON decoding."""
+    import io
+
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    reader = make_reader(io.BytesIO(good_file))
+    out = io.BytesIO()
+    w = Writer(out, compression=CompressionType.NONE, enable_crcs=False, chunk_size=4096)
+    w.start()
+    for m in reader.iter_metadata():
+        w.add_metadata(m.name, m.metadata)
+    schemas: dict[int, int] = {}
+    channels: dict[int, int] = {}
+    for k, (schema, ch, msg) in enumerate(reader.iter_messages()):
+        if k >= 400:
+            break
+        if schema.id not in schemas:
+            schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+        if ch.id not in channels:
+            channels[ch.id] = w.register_channel(
+                ch.topic, ch.message_encoding, schemas[schema.id], ch.metadata
+            )
+        w.add_message(channels[ch.id], log_time=msg.log_time, publish_time=msg.publish_time, data=msg.data)
+    w.finish()
+    return out.getvalue()
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_damaged_json_raises_only_relocalize_errors(
+    tmp_path: Path, raw_file: bytes, data: st.DataObject
+) -> None:
+    buf = bytearray(raw_file)
+    for _ in range(data.draw(st.integers(1, 6))):
+        buf[data.draw(st.integers(0, len(buf) - 1))] = data.draw(st.integers(0, 255))
+    path = tmp_path / "bad_json.mcap"
+    path.write_bytes(bytes(buf))
+    with contextlib.suppress(RelocalizeError):
+        read_mcap(path)
+
+
+def test_raw_file_is_readable_when_intact(tmp_path: Path, raw_file: bytes) -> None:
+    s = read_mcap(_write(tmp_path, "raw.mcap", raw_file))
+    assert 0 < len(s.primary_odometry()) < N and not any("damaged" in n for n in s.notes)
