@@ -42,7 +42,7 @@ class WorldConfig:
     featureless_distance_m: float = 22.0
     """A point farther than this from every facade is featureless."""
     alias_distance_m: float = 14.0
-    """A point nearer than this to a look-alike facade (and nearer to it than to any other) is aliased."""
+    """A point is aliased when a look-alike facade, and no other facade, is nearer than this."""
     ground_resolution_m: float = 0.5
 
 
@@ -67,7 +67,7 @@ class CameraConfig:
     drop_probability: float = 0.02
     sensor_noise_dn: float = 2.0
     """Standard deviation of the per-pixel sensor noise, in 8-bit digital numbers."""
-    fog_distance_m: float = 45.0
+    fog_distance_m: float = 90.0
     """Distance at which a surface keeps 1/e of its contrast against the haze."""
 
 

@@ -126,23 +126,34 @@ class World:
         d, _ = self.facade_distance(xy)
         return np.asarray(d > self.config.featureless_distance_m)
 
+    def _alias_mask(self, xy: FloatArray) -> tuple[BoolArray, IntArray]:
+        """Aliased points and the nearest look-alike facade of each point."""
+        p = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        alias = self.facade_alias
+        if not np.any(alias):
+            return np.zeros(p.shape[0], dtype=bool), np.zeros(p.shape[0], dtype=np.int64)
+        d_alias, i_alias = _segment_distance(p, self.facade_start[alias], self.facade_vector[alias])
+        d_other, _ = _segment_distance(p, self.facade_start[~alias], self.facade_vector[~alias])
+        lim = self.config.alias_distance_m
+        mask = (d_alias <= lim) & (d_other > lim)
+        return np.asarray(mask), np.flatnonzero(alias)[i_alias]
+
     def is_aliased(self, xy: FloatArray) -> BoolArray:
-        """(P,) True where the nearest facade belongs to a look-alike block and is near."""
-        d, idx = self.facade_distance(xy)
-        return np.asarray(self.facade_alias[idx] & (d <= self.config.alias_distance_m))
+        """(P,) True where every facade within ``alias_distance_m`` belongs to a look-alike block (and
+        one does): the view there is the same as at the twin place."""
+        return self._alias_mask(xy)[0]
 
     def alias_offset(self, xy: FloatArray) -> FloatArray:
-        """(P, 2) translation to the look-alike twin of the nearest facade (zero where not aliased)."""
-        d, idx = self.facade_distance(xy)
-        near = self.facade_alias[idx] & (d <= self.config.alias_distance_m)
-        return np.where(near[:, None], self.facade_alias_offset[idx], 0.0)
+        """(P, 2) translation to the look-alike twin place (zero where not aliased)."""
+        mask, idx = self._alias_mask(xy)
+        return np.where(mask[:, None], self.facade_alias_offset[idx], 0.0)
 
     def region_labels(self, xy: FloatArray) -> NDArray[np.int8]:
         """(P,) ORDINARY, FEATURELESS or ALIASED (names in :data:`REGION_NAMES`)."""
-        d, idx = self.facade_distance(xy)
+        d, _ = self.facade_distance(xy)
         out = np.full(d.shape, ORDINARY, dtype=np.int8)
         out[d > self.config.featureless_distance_m] = FEATURELESS
-        out[self.facade_alias[idx] & (d <= self.config.alias_distance_m)] = ALIASED
+        out[self._alias_mask(xy)[0]] = ALIASED
         return out
 
     def inside_building(self, xy: FloatArray, margin_m: float = 0.0) -> BoolArray:
@@ -644,23 +655,28 @@ def _ground(
     walkway: BoolArray,
     buildings: list[FloatArray],
 ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+    """The ground raster: grass, roads and walkways drawn as thick lines, building footprints filled."""
+    import cv2
+
     res = cfg.ground_resolution_m
     nr, nc = int(np.ceil(cfg.extent_x_m / res)), int(np.ceil(cfg.extent_y_m / res))
-    gx, gy = np.meshgrid((np.arange(nr) + 0.5) * res, (np.arange(nc) + 0.5) * res, indexing="ij")
-    pts = np.column_stack([gx.ravel(), gy.ravel()])
-    cls = np.full(pts.shape[0], GROUND_GRASS, dtype=np.uint8)
-    a = nodes[edges[:, 0]]
-    v = nodes[edges[:, 1]] - a
-    road = ~walkway
-    if np.any(road):
-        d, _ = _segment_distance(pts, a[road], v[road])
-        cls[d < cfg.road_width_m / 2.0] = GROUND_ROAD
-    if np.any(walkway):
-        d, _ = _segment_distance(pts, a[walkway], v[walkway])
-        cls[(d < 1.5) & (cls == GROUND_GRASS)] = GROUND_WALKWAY
+    cls = np.full((nr, nc), GROUND_GRASS, dtype=np.uint8)
+
+    def px(p: FloatArray) -> tuple[int, int]:  # (column, row) = (y, x) / res
+        return round(float(p[1]) / res), round(float(p[0]) / res)
+
+    road_px = max(round(cfg.road_width_m / res), 1)
+    walk_px = max(round(3.0 / res), 1)
+    for k, (a, b) in enumerate(edges):
+        if walkway[k]:
+            cv2.line(cls, px(nodes[a]), px(nodes[b]), GROUND_WALKWAY, walk_px)
+    for k, (a, b) in enumerate(edges):
+        if not walkway[k]:
+            cv2.line(cls, px(nodes[a]), px(nodes[b]), GROUND_ROAD, road_px)
     for poly in buildings:
-        cls[_point_in_polygon(pts, poly)] = GROUND_BUILDING
+        pts = np.round(poly[:, ::-1] / res).astype(np.int32)
+        cv2.fillPoly(cls, [pts], GROUND_BUILDING)
     noise = value_noise(np.random.default_rng([seed, 3]), (nr, nc), (max(nr // 8, 2), max(nc // 8, 2)))
     fine = np.random.default_rng([seed, 4]).random((nr, nc))
     gnoise = (0.85 + 0.25 * noise + 0.1 * fine).astype(np.float32)
-    return cls.reshape(nr, nc), gnoise
+    return cls, gnoise

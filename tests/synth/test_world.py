@@ -1,0 +1,73 @@
+"""The campus: determinism, place queries, look-alike twins."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from relocalize.synth.config import WorldConfig
+from relocalize.synth.world import ALIASED, FEATURELESS, ORDINARY, World, make_world
+from tests.synth.conftest import SMALL_WORLD
+
+
+def test_same_seed_same_world_and_different_seeds_differ() -> None:
+    a, b, c = make_world(SMALL_WORLD, 3), make_world(SMALL_WORLD, 3), make_world(SMALL_WORLD, 4)
+    for name in ("facade_start", "facade_height", "atlas", "object_xy", "nodes", "ground_class"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert not np.array_equal(
+        a.atlas[: min(a.atlas.shape[0], c.atlas.shape[0])], c.atlas[: min(a.atlas.shape[0], c.atlas.shape[0])]
+    )
+
+
+def test_default_world_size_and_regions() -> None:
+    w = make_world(WorldConfig(), 0)
+    assert w.extent == (150.0, 300.0)
+    assert len(w.buildings) > 20 and w.object_xy.shape[0] > 50
+    labels = w.region_labels(w.path_points(2.0))
+    counts = np.bincount(labels, minlength=3)
+    assert counts[ORDINARY] > 0 and counts[FEATURELESS] > 0 and counts[ALIASED] > 0
+
+
+def test_every_look_alike_facade_has_an_identical_twin(small_world: World) -> None:
+    w = small_world
+    idx = np.flatnonzero(w.facade_alias)
+    assert idx.size > 0
+    for i in idx:
+        target = w.facade_start[i] + w.facade_alias_offset[i]
+        j = int(np.argmin(np.linalg.norm(w.facade_start - target, axis=1)))
+        assert np.allclose(w.facade_start[j], target)
+        assert np.allclose(w.facade_vector[j], w.facade_vector[i])
+        assert w.texture_offset[j] == w.texture_offset[i] and w.facade_height[j] == w.facade_height[i]
+        assert np.linalg.norm(w.facade_alias_offset[i]) > 50.0
+
+
+def test_place_queries(small_world: World) -> None:
+    w = small_world
+    pts = w.path_points(2.0)
+    feat = w.is_featureless(pts)
+    d, _ = w.facade_distance(pts)
+    assert np.all(d[feat] > w.config.featureless_distance_m)
+    aliased = w.is_aliased(pts)
+    assert np.any(aliased) and not np.any(aliased & feat)
+    off = w.alias_offset(pts)
+    assert np.all(off[~aliased] == 0.0) and np.all(np.linalg.norm(off[aliased], axis=1) > 50.0)
+    # at the twin place the same look-alike facades stand at the same distances
+    alias = w.facade_alias
+    here = np.linalg.norm(pts[aliased][:, None] - w.facade_start[alias][None], axis=-1).min(1)
+    there = np.linalg.norm(
+        pts[aliased][:, None] + off[aliased][:, None] - w.facade_start[alias][None], axis=-1
+    )
+    assert np.allclose(there.min(1), here)
+
+
+def test_free_positions_and_nearest_path_point(small_world: World) -> None:
+    w = small_world
+    rng = np.random.default_rng(0)
+    free = w.random_free_positions(rng, 200)
+    assert free.shape == (200, 2) and not np.any(w.inside_building(free))
+    on_path = w.path_points(3.0)
+    proj, edge, frac = w.nearest_path_point(on_path)
+    assert np.allclose(proj, on_path, atol=1e-9)
+    assert np.all((frac >= 0) & (frac <= 1)) and edge.max() < w.edges.shape[0]
+    proj_free, _, _ = w.nearest_path_point(free)
+    nearest_sample = np.linalg.norm(free[:, None] - on_path[None], axis=-1).min(1)
+    assert np.all(np.linalg.norm(proj_free - free, axis=1) <= nearest_sample + 1e-9)
