@@ -18,8 +18,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     add_data_arguments(parser)
     parser.add_argument("--session", metavar="DATE", help="the test session (NCLT layout)")
-    parser.add_argument("--split", choices=("train", "test"), default="test",
-                        help="Cambridge / 7-Scenes split to evaluate (default test)")
+    parser.add_argument(
+        "--split",
+        choices=("train", "test"),
+        default="test",
+        help="Cambridge / 7-Scenes split to evaluate (default test)",
+    )
     parser.add_argument("--model", required=True, metavar="CKPT")
     parser.add_argument("--json", metavar="OUT", help="also write the full report as JSON")
     parser.add_argument("--batch-size", type=int, default=64)
@@ -38,8 +42,15 @@ def run(args: argparse.Namespace) -> int:
     if args.dataset == "nclt" and not args.session:
         raise ConfigError("evaluate-regressor: --session DATE is required for an NCLT-layout --data root")
     inp = read_config(args.model).input
-    data = open_dataset(args.dataset, args.data, [args.session] if args.session else [], split=args.split,
-                        camera=inp.camera, frame_stride=args.frame_stride or 1, max_frames=args.max_frames)
+    data = open_dataset(
+        args.dataset,
+        args.data,
+        [args.session] if args.session else [],
+        split=args.split,
+        camera=inp.camera,
+        frame_stride=args.frame_stride or 1,
+        max_frames=args.max_frames,
+    )
     report = evaluate_model(args.model, data, batch_size=args.batch_size, device=args.device or "auto")
     print(format_report(report))
     if args.json:

@@ -36,8 +36,14 @@ def run(args: argparse.Namespace) -> int:
     set_threads(args.threads)
     camera = read_config(args.model).input.camera if args.camera is None else args.camera
     session = open_source(args.source, args.session, config=NcltReadConfig(cameras=(camera,)))
-    measurements = predict_session(session, args.model, batch_size=args.batch_size, device=args.device,
-                                   camera=camera, calibrated=not args.uncalibrated)
+    measurements = predict_session(
+        session,
+        args.model,
+        batch_size=args.batch_size,
+        device=args.device,
+        camera=camera,
+        calibrated=not args.uncalibrated,
+    )
     write_measurements(args.out, measurements)
     print(f"wrote {args.out}: {len(measurements)} measurements from session {session.name} camera {camera}")
     return 0

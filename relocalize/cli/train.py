@@ -11,16 +11,34 @@ logger = logging.getLogger(__name__)
 
 def add_data_arguments(parser: argparse.ArgumentParser) -> None:
     """``--data``, ``--dataset`` and the frame selection shared by train and evaluate-regressor."""
-    parser.add_argument("--data", required=True, metavar="ROOT",
-                        help="an NCLT-layout root (real or synthetic), or one Cambridge / 7-Scenes scene")
-    parser.add_argument("--dataset", choices=("nclt", "cambridge", "7scenes"), default="nclt",
-                        help="the layout of ROOT (default nclt)")
-    parser.add_argument("--frame-stride", type=int, default=None, metavar="K",
-                        help="use every K-th frame (default: the config's input.frame_stride)")
-    parser.add_argument("--max-frames", type=int, default=None, metavar="N",
-                        help="at most N frames per session")
-    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None,
-                        help="where to run (default auto: CUDA when available)")
+    parser.add_argument(
+        "--data",
+        required=True,
+        metavar="ROOT",
+        help="an NCLT-layout root (real or synthetic), or one Cambridge / 7-Scenes scene",
+    )
+    parser.add_argument(
+        "--dataset",
+        choices=("nclt", "cambridge", "7scenes"),
+        default="nclt",
+        help="the layout of ROOT (default nclt)",
+    )
+    parser.add_argument(
+        "--frame-stride",
+        type=int,
+        default=None,
+        metavar="K",
+        help="use every K-th frame (default: the config's input.frame_stride)",
+    )
+    parser.add_argument(
+        "--max-frames", type=int, default=None, metavar="N", help="at most N frames per session"
+    )
+    parser.add_argument(
+        "--device",
+        choices=("auto", "cpu", "cuda"),
+        default=None,
+        help="where to run (default auto: CUDA when available)",
+    )
     parser.add_argument("--threads", type=int, default=None, metavar="N", help="CPU threads for torch")
 
 
@@ -40,12 +58,21 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--sessions", metavar="D1,D2", help="training session dates (NCLT layout)")
     parser.add_argument("--val-sessions", metavar="D3,...", help="validation session dates (NCLT layout)")
     parser.add_argument("--head", choices=("fixed", "mc-dropout", "svgp", "heteroscedastic"), default=None)
-    parser.add_argument("--backbone", default=None,
-                        choices=("small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet"))
+    parser.add_argument(
+        "--backbone",
+        default=None,
+        choices=("small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet"),
+    )
     parser.add_argument("--out", required=True, metavar="CKPT", help="the checkpoint to write")
     parser.add_argument("--config", action="append", default=[], metavar="FILE", help="TOML config file(s)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
-                        help="override a config key, e.g. train.epochs=20")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="overrides",
+        help="override a config key, e.g. train.epochs=20",
+    )
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--epochs", type=int, default=None)
     parser.add_argument("--resume", action="store_true", help="continue the run stored in --out")
@@ -56,8 +83,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def flag_overrides(args: argparse.Namespace) -> list[str]:
     """Explicit flags as ``key=value`` overrides (they win over --config and --set)."""
     out: list[str] = []
-    pairs = (("head", "model.head"), ("backbone", "model.backbone"), ("device", "train.device"),
-             ("seed", "train.seed"), ("epochs", "train.epochs"), ("frame_stride", "input.frame_stride"))
+    pairs = (
+        ("head", "model.head"),
+        ("backbone", "model.backbone"),
+        ("device", "train.device"),
+        ("seed", "train.seed"),
+        ("epochs", "train.epochs"),
+        ("frame_stride", "input.frame_stride"),
+    )
     for flag, key in pairs:
         value = getattr(args, flag, None)
         if value is not None:
@@ -83,8 +116,15 @@ def run(args: argparse.Namespace) -> int:
     max_frames = args.max_frames or inp.max_frames
 
     def data(dates: list[str]) -> PoseImageSet:
-        return open_dataset(args.dataset, args.data, dates, split="train", camera=inp.camera,
-                            frame_stride=inp.frame_stride, max_frames=max_frames)
+        return open_dataset(
+            args.dataset,
+            args.data,
+            dates,
+            split="train",
+            camera=inp.camera,
+            frame_stride=inp.frame_stride,
+            max_frames=max_frames,
+        )
 
     train_data = data(sessions)
     val_data = data(val_sessions) if val_sessions else None
@@ -92,9 +132,11 @@ def run(args: argparse.Namespace) -> int:
     write_text_atomic(out.with_suffix(".config.toml"), dumps_toml(to_dict(config)))
     result = train_model(train_data, val_data, config, out, resume=args.resume, progress=not args.no_progress)
     last = result.history[-1] if result.history else {}
-    print(f"wrote {result.checkpoint}: {result.epochs_run} epochs (best {result.best_epoch + 1}), "
-          f"validation median {last.get('val_median_position_m', float('nan')):.2f} m / "
-          f"{last.get('val_median_heading_deg', float('nan')):.2f} deg, calibration scales "
-          f"{result.calibration[0]:.3g} (position) {result.calibration[1]:.3g} (heading), "
-          f"{result.seconds:.0f} s")
+    print(
+        f"wrote {result.checkpoint}: {result.epochs_run} epochs (best {result.best_epoch + 1}), "
+        f"validation median {last.get('val_median_position_m', float('nan')):.2f} m / "
+        f"{last.get('val_median_heading_deg', float('nan')):.2f} deg, calibration scales "
+        f"{result.calibration[0]:.3g} (position) {result.calibration[1]:.3g} (heading), "
+        f"{result.seconds:.0f} s"
+    )
     return 0

@@ -141,8 +141,19 @@ def torchvision_backbone(config: ModelConfig) -> Backbone:
         last, channels = net.features[24:], 512
     elif name == "googlenet":
         stem = nn.Sequential(
-            net.conv1, net.maxpool1, net.conv2, net.conv3, net.maxpool2, net.inception3a, net.inception3b,
-            net.maxpool3, net.inception4a, net.inception4b, net.inception4c, net.inception4d, net.inception4e,
+            net.conv1,
+            net.maxpool1,
+            net.conv2,
+            net.conv3,
+            net.maxpool2,
+            net.inception3a,
+            net.inception3b,
+            net.maxpool3,
+            net.inception4a,
+            net.inception4b,
+            net.inception4c,
+            net.inception4d,
+            net.inception4e,
             net.maxpool4,
         )
         if getattr(net, "transform_input", False):

@@ -78,8 +78,11 @@ def check_compatible(stored: RegressorConfig, wanted: RegressorConfig, where: st
     checks = [
         ("head", stored.model.head, wanted.model.head),
         ("backbone", stored.model.backbone, wanted.model.backbone),
-        ("input size", (stored.input.crop_height, stored.input.crop_width),
-         (wanted.input.crop_height, wanted.input.crop_width)),
+        (
+            "input size",
+            (stored.input.crop_height, stored.input.crop_width),
+            (wanted.input.crop_height, wanted.input.crop_width),
+        ),
         ("resize_short", stored.input.resize_short, wanted.input.resize_short),
     ]
     for what, have, want in checks:

@@ -84,6 +84,9 @@ class TrainConfig:
         patience: epochs without validation improvement before stopping early.
         device: ``auto`` picks CUDA when available.
         amp: mixed precision (autocast + gradient scaling) on CUDA; ignored on CPU.
+        heteroscedastic_warmup_epochs: epochs of the plain L2 loss before the Gaussian NLL starts;
+            ``heteroscedastic_l2_weight``: weight of the L2 loss kept beside the NLL (it steadies the mean).
+        gp_l2_weight: weight of PoseNet's L2 on the CNN's own regression beside the GP's negative ELBO.
     """
 
     epochs: int = 30
@@ -100,6 +103,7 @@ class TrainConfig:
     amp: bool = True
     num_workers: int = 0
     heteroscedastic_warmup_epochs: int = 3
+    heteroscedastic_l2_weight: float = 1.0
     gp_l2_weight: float = 1.0
 
 

@@ -159,8 +159,13 @@ def from_session(
     keep = np.flatnonzero(inside)
     skipped = int(t.shape[0] - keep.shape[0])
     if skipped:
-        logger.info("session %s camera %d: skipped %d of %d frames outside ground-truth coverage",
-                    session.name, camera, skipped, t.shape[0])
+        logger.info(
+            "session %s camera %d: skipped %d of %d frames outside ground-truth coverage",
+            session.name,
+            camera,
+            skipped,
+            t.shape[0],
+        )
     keep = keep[:: max(1, frame_stride)]
     if max_frames is not None and keep.shape[0] > max_frames:
         keep = keep[np.linspace(0, keep.shape[0] - 1, max_frames).round().astype(np.int64)]
@@ -277,8 +282,9 @@ def _read_cambridge_file(path: Path) -> tuple[list[str], FloatArray, FloatArray]
                 continue
             parts = line.split()
             if len(parts) != 8:
-                raise InputFormatError(path, f"expected 'path X Y Z W P Q R' (8 fields), got {len(parts)}",
-                                       line=lineno)
+                raise InputFormatError(
+                    path, f"expected 'path X Y Z W P Q R' (8 fields), got {len(parts)}", line=lineno
+                )
             try:
                 rows.append([float(v) for v in parts[1:]])
             except ValueError:
@@ -421,8 +427,12 @@ def open_dataset(
             raise DataError("an NCLT-layout dataset needs at least one session date")
         config = NcltReadConfig(cameras=(camera,))
         sets = [
-            from_session(read_session(root, d, config=config), camera=camera, frame_stride=frame_stride,
-                         max_frames=max_frames)
+            from_session(
+                read_session(root, d, config=config),
+                camera=camera,
+                frame_stride=frame_stride,
+                max_frames=max_frames,
+            )
             for d in sessions
         ]
         return concatenate(sets)

@@ -55,9 +55,12 @@ def uncertainty_summary(error: FloatArray, covariance: FloatArray) -> dict[str, 
     if np.ptp(trace) > 1e-12 * max(float(np.max(trace)), 1e-30):
         k, _, scale = stats.gamma.fit(trace, floc=0.0)
         percentile = stats.gamma.cdf(trace, k, loc=0.0, scale=scale)
-        out.update(gamma_shape=float(k), gamma_scale=float(scale),
-                   zscore_percentile_median=float(np.median(percentile)),
-                   zscore_percentile_p95=float(np.quantile(percentile, 0.95)))
+        out.update(
+            gamma_shape=float(k),
+            gamma_scale=float(scale),
+            zscore_percentile_median=float(np.median(percentile)),
+            zscore_percentile_p95=float(np.quantile(percentile, 0.95)),
+        )
         out["spearman_position_sigma_vs_error"] = float(stats.spearmanr(np.sqrt(trace), pos_err).statistic)
         out["spearman_heading_sigma_vs_error"] = float(
             stats.spearmanr(np.sqrt(covariance[:, 2, 2]), np.abs(error[:, 2])).statistic
@@ -68,12 +71,24 @@ def uncertainty_summary(error: FloatArray, covariance: FloatArray) -> dict[str, 
 
 
 def time_distribution(
-    model: PoseRegressor, images: NDArray[np.uint8], input_config: InputConfig, device: torch.device,
-    *, batch_size: int = 64, mc_mode: McMode | None = None, repeats: int = 1,
+    model: PoseRegressor,
+    images: NDArray[np.uint8],
+    input_config: InputConfig,
+    device: torch.device,
+    *,
+    batch_size: int = 64,
+    mc_mode: McMode | None = None,
+    repeats: int = 1,
 ) -> float:
     """Seconds per image of the head's predictive distribution on preloaded frames (best of ``repeats``)."""
-    predict_resized(model, images[: min(8, len(images))], input_config, device=device, batch_size=batch_size,
-                    mc_mode=mc_mode)
+    predict_resized(
+        model,
+        images[: min(8, len(images))],
+        input_config,
+        device=device,
+        batch_size=batch_size,
+        mc_mode=mc_mode,
+    )
     best = float("inf")
     for _ in range(repeats):
         if device.type == "cuda":
@@ -102,8 +117,9 @@ def evaluate_model(
     dev = select_device(device)
     model, config = load_model(checkpoint_path)
     images = load_resized(data.loader, len(data), config.input)
-    mean, raw_cov = predict_resized(model, images, config.input, device=dev, batch_size=batch_size,
-                                    calibrated=False)
+    mean, raw_cov = predict_resized(
+        model, images, config.input, device=dev, batch_size=batch_size, calibrated=False
+    )
     scales = (float(model.calibration[0]), float(model.calibration[1]))
     cov = apply_calibration(raw_cov, scales)
     err = pose_errors(mean, data.pose)
@@ -122,11 +138,17 @@ def evaluate_model(
     timing = images[:timing_frames]
     if config.model.head == "mc-dropout":
         for mode in ("full", "efficient"):
-            report[f"seconds_per_image_{mode}"] = time_distribution(model, timing, config.input, dev,
-                                                                     batch_size=batch_size, mc_mode=mode)
+            report[f"seconds_per_image_{mode}"] = time_distribution(
+                model, timing, config.input, dev, batch_size=batch_size, mc_mode=mode
+            )
     report["seconds_per_image"] = time_distribution(model, timing, config.input, dev, batch_size=batch_size)
-    logger.info("evaluated %s on %s: median %.2f m, %.2f°", checkpoint_path, data.name,
-                report["position_error_median_m"], report["heading_error_median_deg"])
+    logger.info(
+        "evaluated %s on %s: median %.2f m, %.2f°",
+        checkpoint_path,
+        data.name,
+        report["position_error_median_m"],
+        report["heading_error_median_deg"],
+    )
     return report
 
 
@@ -146,6 +168,8 @@ def format_report(report: dict[str, Any]) -> str:
         f"  time per image {report['seconds_per_image'] * 1e3:.2f} ms",
     ]
     if "spearman_position_sigma_vs_error" in report:
-        lines.append(f"  Spearman(sigma, error) position {report['spearman_position_sigma_vs_error']:.2f}, "
-                     f"heading {report['spearman_heading_sigma_vs_error']:.2f}")
+        lines.append(
+            f"  Spearman(sigma, error) position {report['spearman_position_sigma_vs_error']:.2f}, "
+            f"heading {report['spearman_heading_sigma_vs_error']:.2f}"
+        )
     return "\n".join(lines)

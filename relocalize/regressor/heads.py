@@ -172,8 +172,9 @@ class PoseRegressor(nn.Module):
         self.out = nn.Linear(f, 10 if m.head == "heteroscedastic" else 4)
         self.gp: CoregionalizedSVGP | None = None
         if m.head == "svgp":
-            self.project = nn.Sequential(nn.Linear(f, m.gp_feature_dim), nn.LayerNorm(m.gp_feature_dim,
-                                                                                     elementwise_affine=False))
+            self.project = nn.Sequential(
+                nn.Linear(f, m.gp_feature_dim), nn.LayerNorm(m.gp_feature_dim, elementwise_affine=False)
+            )
             self.gp = CoregionalizedSVGP(m.gp_feature_dim, 4, m.gp_latents, num_inducing)
         # Kendall & Cipolla's learned log-variances (position, heading); unused by the β loss.
         self.log_task_variance = nn.Parameter(torch.tensor([0.0, -3.0]))

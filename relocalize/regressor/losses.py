@@ -48,7 +48,11 @@ def gaussian_nll(residual: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
 
 
 def svgp_negative_elbo(
-    mean: torch.Tensor, f_cov: torch.Tensor, noise: torch.Tensor, target4: torch.Tensor, kl: torch.Tensor,
+    mean: torch.Tensor,
+    f_cov: torch.Tensor,
+    noise: torch.Tensor,
+    target4: torch.Tensor,
+    kl: torch.Tensor,
     num_train: int,
 ) -> torch.Tensor:
     """Negative ELBO per training datum of the coregionalized SVGP with Gaussian per-task noise.

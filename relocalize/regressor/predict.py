@@ -78,8 +78,9 @@ def predict_frames(
     for start in range(0, n, chunk):
         count = min(chunk, n - start)
         images = load_resized(lambda i, s=start: loader(s + i), count, input_config)  # type: ignore[misc]
-        m, c = predict_resized(model, images, input_config, device=device, batch_size=batch_size,
-                               calibrated=calibrated)
+        m, c = predict_resized(
+            model, images, input_config, device=device, batch_size=batch_size, calibrated=calibrated
+        )
         means.append(m)
         covs.append(c)
     if not means:
@@ -115,7 +116,14 @@ def predict_session(
             f"session {session.name}: no images of camera {cam}; have {sorted(session.images)}"
         )
     stream = session.images[cam]
-    mean, cov = predict_frames(model, stream.load, len(stream), config.input, device=dev,
-                               batch_size=batch_size, calibrated=calibrated)
+    mean, cov = predict_frames(
+        model,
+        stream.load,
+        len(stream),
+        config.input,
+        device=dev,
+        batch_size=batch_size,
+        calibrated=calibrated,
+    )
     logger.info("predicted %d frames of session %s camera %d", len(stream), session.name, cam)
     return Measurements(stream.utime.copy(), mean, cov, name=f"regressor {config.model.head}")

@@ -125,5 +125,7 @@ def photometric_jitter(
         return None
     gain = 1.0 + amount * (2 * generator.random(n) - 1)
     offset = 0.5 * amount * (2 * generator.random(n) - 1)
-    return (torch.as_tensor(gain, dtype=torch.float32, device=device),
-            torch.as_tensor(offset, dtype=torch.float32, device=device))
+    return (
+        torch.as_tensor(gain, dtype=torch.float32, device=device),
+        torch.as_tensor(offset, dtype=torch.float32, device=device),
+    )

@@ -126,8 +126,9 @@ def _init_model(
     return model
 
 
-def _init_inducing(model: PoseRegressor, train: LoadedSplit, config: RegressorConfig, num_inducing: int,
-                   device: torch.device) -> None:
+def _init_inducing(
+    model: PoseRegressor, train: LoadedSplit, config: RegressorConfig, num_inducing: int, device: torch.device
+) -> None:
     """GP inducing points = the features of a random ``num_inducing`` training frames (GPoseNet)."""
     if model.gp is None:
         return
@@ -136,8 +137,9 @@ def _init_inducing(model: PoseRegressor, train: LoadedSplit, config: RegressorCo
     crop = (config.input.crop_height, config.input.crop_width)
     model.eval()
     with torch.no_grad():
-        x = to_network_input(torch.from_numpy(train.images[idx]).to(device), model.image_mean,
-                             model.image_std, crop)
+        x = to_network_input(
+            torch.from_numpy(train.images[idx]).to(device), model.image_mean, model.image_std, crop
+        )
         z = model.gp_input(model.features(x)).float()
     model.gp.init_inducing(z)
 
@@ -153,8 +155,14 @@ def _optimizer(model: PoseRegressor, config: RegressorConfig) -> torch.optim.Opt
     return torch.optim.Adam(groups)
 
 
-def _loss(model: PoseRegressor, out: dict[str, torch.Tensor], target: torch.Tensor, config: RegressorConfig,
-          epoch: int, num_train: int) -> torch.Tensor:
+def _loss(
+    model: PoseRegressor,
+    out: dict[str, torch.Tensor],
+    target: torch.Tensor,
+    config: RegressorConfig,
+    epoch: int,
+    num_train: int,
+) -> torch.Tensor:
     t = config.train
     out4 = out["out4"].float()
     if t.loss == "kendall":
@@ -165,18 +173,29 @@ def _loss(model: PoseRegressor, out: dict[str, torch.Tensor], target: torch.Tens
     if head == "heteroscedastic":
         if epoch < t.heteroscedastic_warmup_epochs:
             return base
-        return gaussian_nll(pose_residual(out4, target), out["chol"].float()) + 0.1 * base
+        return (
+            gaussian_nll(pose_residual(out4, target), out["chol"].float())
+            + t.heteroscedastic_l2_weight * base
+        )
     if head == "svgp":
         assert model.gp is not None
-        elbo = svgp_negative_elbo(out["gp_mean"], out["gp_cov"], model.gp.noise(), target, model.gp.kl(),
-                                  num_train)
+        elbo = svgp_negative_elbo(
+            out["gp_mean"], out["gp_cov"], model.gp.noise(), target, model.gp.kl(), num_train
+        )
         return elbo + t.gp_l2_weight * base
     return base
 
 
-def _train_epoch(model: PoseRegressor, data: LoadedSplit, optimizer: torch.optim.Optimizer,
-                 scaler: torch.amp.GradScaler, config: RegressorConfig, epoch: int, device: torch.device,
-                 progress: bool) -> float:
+def _train_epoch(
+    model: PoseRegressor,
+    data: LoadedSplit,
+    optimizer: torch.optim.Optimizer,
+    scaler: torch.amp.GradScaler,
+    config: RegressorConfig,
+    epoch: int,
+    device: torch.device,
+    progress: bool,
+) -> float:
     t = config.train
     rng = np.random.default_rng([t.seed, epoch])
     torch.manual_seed(t.seed * 100_003 + epoch)
@@ -213,13 +232,16 @@ def _train_epoch(model: PoseRegressor, data: LoadedSplit, optimizer: torch.optim
     return total / max(count, 1)
 
 
-def _validate(model: PoseRegressor, val: LoadedSplit, config: RegressorConfig,
-              device: torch.device) -> tuple[float, float, float]:
+def _validate(
+    model: PoseRegressor, val: LoadedSplit, config: RegressorConfig, device: torch.device
+) -> tuple[float, float, float]:
     """Validation score and median errors (m, deg) of the deterministic mean (dropout off)."""
     mc_mode = config.model.mc_mode
-    mean, _ = predict_resized(model, val.images, config.input, device=device, calibrated=False,
-                              mc_mode=mc_mode) if config.model.head != "mc-dropout" else _deterministic(
-        model, val, config, device)
+    mean, _ = (
+        predict_resized(model, val.images, config.input, device=device, calibrated=False, mc_mode=mc_mode)
+        if config.model.head != "mc-dropout"
+        else _deterministic(model, val, config, device)
+    )
     err = pose_errors(mean, val.pose)
     pos = float(np.median(np.linalg.norm(err[:, :2], axis=1)))
     head = float(np.median(np.abs(err[:, 2])))
@@ -227,8 +249,9 @@ def _validate(model: PoseRegressor, val: LoadedSplit, config: RegressorConfig,
     return score, pos, float(np.degrees(head))
 
 
-def _deterministic(model: PoseRegressor, val: LoadedSplit, config: RegressorConfig,
-                   device: torch.device) -> tuple[FloatArray, FloatArray]:
+def _deterministic(
+    model: PoseRegressor, val: LoadedSplit, config: RegressorConfig, device: torch.device
+) -> tuple[FloatArray, FloatArray]:
     """Means with dropout off, as the ``fixed`` head computes them (cheap MC-dropout validation)."""
     head = model.head
     model.head = "fixed"
@@ -238,8 +261,9 @@ def _deterministic(model: PoseRegressor, val: LoadedSplit, config: RegressorConf
         model.head = head
 
 
-def _finish(model: PoseRegressor, val: LoadedSplit, config: RegressorConfig,
-            device: torch.device) -> tuple[float, float]:
+def _finish(
+    model: PoseRegressor, val: LoadedSplit, config: RegressorConfig, device: torch.device
+) -> tuple[float, float]:
     """Fixed covariance (``fixed`` head) and calibration scales from the validation split."""
     if config.model.head == "fixed":
         mean, _ = predict_resized(model, val.images, config.input, device=device, calibrated=False)
@@ -330,18 +354,55 @@ def train_model(
             best_score, best_epoch, bad, best_state = score, epoch, 0, _state(model)
         else:
             bad += 1
-        history.append({"epoch": epoch, "loss": loss, "val_median_position_m": pos,
-                        "val_median_heading_deg": head, "seconds": time.perf_counter() - t0})
+        history.append(
+            {
+                "epoch": epoch,
+                "loss": loss,
+                "val_median_position_m": pos,
+                "val_median_heading_deg": head,
+                "seconds": time.perf_counter() - t0,
+            }
+        )
         logger.info("epoch %d: loss %.4f, validation median %.2f m %.2f°", epoch + 1, loss, pos, head)
-        save_checkpoint(out, _payload(config, n_ind, best_state or _state(model), model, optimizer, epoch,
-                                      best_epoch, best_score, bad, history, complete=False))
+        current = _state(model)
+        save_checkpoint(
+            out,
+            _payload(
+                config,
+                n_ind,
+                best_state or current,
+                current,
+                optimizer,
+                epoch,
+                best_epoch,
+                best_score,
+                bad,
+                history,
+                complete=False,
+            ),
+        )
+    last_state = _state(model)
     if best_state is None:
-        best_state = _state(model)
+        best_state = last_state
     model.load_state_dict(best_state)
     scales = _finish(model, val, config, device)
     final = _state(model)
-    save_checkpoint(out, _payload(config, n_ind, final, model, optimizer, len(history) - 1, best_epoch,
-                                  best_score, bad, history, complete=True))
+    save_checkpoint(
+        out,
+        _payload(
+            config,
+            n_ind,
+            final,
+            last_state,
+            optimizer,
+            len(history) - 1,
+            best_epoch,
+            best_score,
+            bad,
+            history,
+            complete=True,
+        ),
+    )
     logger.info("wrote %s (best epoch %d, calibration %.3g / %.3g)", out, best_epoch + 1, *scales)
     return TrainResult(out, len(history), best_epoch, history, scales, time.perf_counter() - started)
 
@@ -352,14 +413,25 @@ def _config_of(data: dict[str, Any], where: Path) -> RegressorConfig:
     return config_from_json(data["config_json"], str(where))
 
 
-def _payload(config: RegressorConfig, n_ind: int, best: dict[str, torch.Tensor], model: PoseRegressor,
-             optimizer: torch.optim.Optimizer, epoch: int, best_epoch: int, best_score: float, bad: int,
-             history: list[dict[str, float]], *, complete: bool) -> dict[str, Any]:
+def _payload(
+    config: RegressorConfig,
+    n_ind: int,
+    best: dict[str, torch.Tensor],
+    last: dict[str, torch.Tensor],
+    optimizer: torch.optim.Optimizer,
+    epoch: int,
+    best_epoch: int,
+    best_score: float,
+    bad: int,
+    history: list[dict[str, float]],
+    *,
+    complete: bool,
+) -> dict[str, Any]:
     return {
         "config_json": config_to_json(config),
         "num_inducing": n_ind,
         "model_state": best,
-        "last_state": _state(model),
+        "last_state": last,
         "optimizer": optimizer.state_dict(),
         "epoch": epoch,
         "best_epoch": best_epoch,

@@ -2,26 +2,29 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
+import torch
 from numpy.typing import NDArray
 
 from relocalize.regressor.config import InputConfig, ModelConfig, RegressorConfig, TrainConfig
 from relocalize.regressor.datasets import PoseImageSet
 
-HEIGHT, WIDTH = 32, 128
+HEIGHT, WIDTH = 16, 64
 
 
 def render(pose: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.uint8]:
-    """(N, 3) poses in a 20 m × 10 m area → (N, 32, 128, 3) images: a blob whose column encodes x, whose
+    """(N, 3) poses in a 20 m × 10 m area → (N, 16, 64, 3) images: a blob whose column encodes x, whose
     row encodes y, and whose red/green intensities encode cos θ / sin θ, plus noise."""
     n = pose.shape[0]
     rows, cols = np.mgrid[0:HEIGHT, 0:WIDTH]
     out = np.empty((n, HEIGHT, WIDTH, 3), dtype=np.uint8)
     for i, (x, y, th) in enumerate(pose):
-        c = 8 + (WIDTH - 16) * x / 20.0
-        r = 4 + (HEIGHT - 8) * y / 10.0
-        blob = np.exp(-((cols - c) ** 2 + (rows - r) ** 2) / (2 * 3.0**2))
+        c = 4 + (WIDTH - 8) * x / 20.0
+        r = 2 + (HEIGHT - 4) * y / 10.0
+        blob = np.exp(-((cols - c) ** 2 + (rows - r) ** 2) / (2 * 2.0**2))
         img = np.stack([blob * (0.5 + 0.5 * np.cos(th)), blob * (0.5 + 0.5 * np.sin(th)), blob], axis=-1)
         img = img + 0.05 * rng.standard_normal(img.shape)
         out[i] = np.clip(img * 255, 0, 255).astype(np.uint8)
@@ -32,8 +35,12 @@ def make_set(n: int, seed: int, name: str = "toy") -> PoseImageSet:
     rng = np.random.default_rng(seed)
     pose = np.column_stack([rng.uniform(0, 20, n), rng.uniform(0, 10, n), rng.uniform(-np.pi, np.pi, n)])
     images = render(pose, rng)
-    return PoseImageSet(name=name, loader=lambda i: images[i], pose=pose,
-                        utime=np.arange(n, dtype=np.int64) * 100_000 + 1_000_000)
+    return PoseImageSet(
+        name=name,
+        loader=lambda i: images[i],
+        pose=pose,
+        utime=np.arange(n, dtype=np.int64) * 100_000 + 1_000_000,
+    )
 
 
 def tiny_config(head: str, **train: object) -> RegressorConfig:
@@ -41,8 +48,9 @@ def tiny_config(head: str, **train: object) -> RegressorConfig:
     t = {"epochs": 12, "batch_size": 32, "lr": 3e-3, "device": "cpu", "patience": 20, **train}
     return RegressorConfig(
         input=InputConfig(resize_short=HEIGHT, crop_height=HEIGHT, crop_width=WIDTH),
-        model=ModelConfig(head=head, width=8, feature_dim=64, mc_samples=10, gp_feature_dim=8,
-                          gp_min_inducing=8),  # type: ignore[arg-type]
+        model=ModelConfig(
+            head=head, width=8, feature_dim=64, mc_samples=10, gp_feature_dim=8, gp_min_inducing=8
+        ),  # type: ignore[arg-type]
         train=TrainConfig(**t),  # type: ignore[arg-type]
     )
 
@@ -55,3 +63,12 @@ def toy_train() -> PoseImageSet:
 @pytest.fixture(scope="session")
 def toy_val() -> PoseImageSet:
     return make_set(96, seed=2, name="toy-val")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> Iterator[None]:
+    """Tiny tensors: one intra-op thread is fastest (OpenMP synchronisation dominates on shared cores)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -1,0 +1,119 @@
+"""The heads' maths: Jacobian to θ, circular sample statistics, the coregionalization prior, MC modes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from relocalize.errors import ModelError
+from relocalize.regressor.backbones import build_backbone
+from relocalize.regressor.config import ModelConfig, RegressorConfig
+from relocalize.regressor.heads import (
+    CoregionalizedSVGP,
+    PoseRegressor,
+    output_jacobian,
+    outputs_to_pose,
+    sample_distribution,
+)
+
+from .conftest import tiny_config
+
+
+def test_output_jacobian_matches_finite_differences() -> None:
+    torch.manual_seed(0)
+    out = torch.randn(5, 4, dtype=torch.float64)
+    pos_mean, scale = torch.tensor([3.0, -2.0], dtype=torch.float64), torch.tensor(7.5, dtype=torch.float64)
+    J = output_jacobian(out, scale)
+    eps = 1e-6
+    for k in range(4):
+        d = torch.zeros(4, dtype=torch.float64)
+        d[k] = eps
+        num = (outputs_to_pose(out + d, pos_mean, scale) - outputs_to_pose(out - d, pos_mean, scale)) / (
+            2 * eps
+        )
+        torch.testing.assert_close(J[:, :, k], num, atol=1e-6, rtol=1e-6)
+
+
+def test_sample_distribution_wraps_heading() -> None:
+    gen = torch.Generator().manual_seed(1)
+    n = 4000
+    theta = np.pi + 0.1 * torch.randn(n, 1, generator=gen, dtype=torch.float64)
+    theta = torch.atan2(torch.sin(theta), torch.cos(theta))  # samples straddle ±π
+    xy = torch.randn(n, 1, 2, generator=gen, dtype=torch.float64) * torch.tensor(
+        [2.0, 0.5], dtype=torch.float64
+    )
+    mean, cov = sample_distribution(torch.cat([xy, theta.unsqueeze(-1)], dim=-1))
+    assert abs(abs(float(mean[0, 2])) - np.pi) < 0.01
+    np.testing.assert_allclose(np.diag(cov[0].numpy()), [4.0, 0.25, 0.01], rtol=0.1)
+
+
+def test_coregionalized_prior_is_b_kronecker_rbf() -> None:
+    torch.manual_seed(2)
+    gp = CoregionalizedSVGP(input_dim=3, num_tasks=4, rank=2, num_inducing=10)
+    gp.eval()
+    with torch.no_grad():
+        gp.W.copy_(torch.tensor([[1.0, 0.0], [0.5, 0.3], [0.0, -0.8], [0.2, 0.2]]))
+        mean, cov = gp(torch.randn(6, 3))
+    kappa = torch.nn.functional.softplus(gp.raw_kappa)
+    B = gp.W @ gp.W.T + torch.diag(kappa)
+    # With q(u) (nearly) equal to the prior, the predictive is the prior: zero mean, B · k(x, x) = B.
+    torch.testing.assert_close(mean, gp.bias.expand(6, 4), atol=2e-2, rtol=0)  # q(u) mean init ~1e-3
+    torch.testing.assert_close(cov, B.expand(6, 4, 4), atol=1e-3, rtol=1e-3)
+    assert abs(float(B[0, 1])) > 0.1  # outputs are correlated
+
+
+def _model(head: str, **model: object) -> PoseRegressor:
+    cfg = tiny_config(head)
+    cfg = RegressorConfig(
+        input=cfg.input, model=ModelConfig(**{**cfg.model.__dict__, **model}), train=cfg.train
+    )
+    torch.manual_seed(3)
+    return PoseRegressor(cfg, num_inducing=8).eval()
+
+
+def test_mc_dropout_modes_agree_without_dropout_and_spread_with_it() -> None:
+    x = torch.randn(3, 3, 16, 64)
+    model = _model("mc-dropout", dropout=0.0)
+    m_full, c_full = model.distribution(x, "full")
+    m_eff, c_eff = model.distribution(x, "efficient")
+    torch.testing.assert_close(m_full, m_eff, atol=1e-5, rtol=1e-5)
+    assert float(c_full.abs().max()) < 1e-8 and float(c_eff.abs().max()) < 1e-8
+    model = _model("mc-dropout", dropout=0.3)
+    calls = {"stem": 0}
+    model.backbone.stem.register_forward_hook(lambda *_: calls.__setitem__("stem", calls["stem"] + 1))
+    _, cov = model.distribution(x, "efficient")
+    assert calls["stem"] == 1  # the trunk ran once for all samples
+    assert float(torch.linalg.eigvalsh(cov).min()) > 0
+    assert not any(m.force for m in model.modules() if hasattr(m, "force"))  # switched back off
+
+
+def test_heteroscedastic_covariance_is_scaled_cholesky() -> None:
+    model = _model("heteroscedastic")
+    model.pos_scale.fill_(10.0)
+    x = torch.randn(4, 3, 16, 64)
+    _, cov = model.distribution(x)
+    L = model(x)["chol"]
+    S = torch.diag(torch.tensor([10.0, 10.0, 1.0]))
+    torch.testing.assert_close(cov, S @ L @ L.transpose(1, 2) @ S)
+    assert float(torch.linalg.eigvalsh(cov).min()) > 0
+
+
+def test_calibration_scales_blocks() -> None:
+    model = _model("fixed")
+    model.calibration.copy_(torch.tensor([4.0, 9.0]))
+    cov = torch.ones(1, 3, 3)
+    out = model.calibrate_covariance(cov)[0]
+    torch.testing.assert_close(out, torch.tensor([[4.0, 4.0, 6.0], [4.0, 4.0, 6.0], [6.0, 6.0, 9.0]]))
+
+
+def test_torchvision_backbone_needs_torchvision() -> None:
+    try:
+        import torchvision  # noqa: F401
+    except Exception:
+        with pytest.raises(ModelError, match="torchvision"):
+            build_backbone(ModelConfig(backbone="resnet18"))
+    else:
+        pytest.skip("torchvision is installed here; covered by the vision tests")
+    with pytest.raises(ModelError, match="pretrained"):
+        build_backbone(ModelConfig(backbone="small", pretrained_weights="w.pth"))

@@ -1,0 +1,163 @@
+"""End-to-end on a tiny world: each head trains, predicts, calibrates and round-trips its checkpoint."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from relocalize.errors import ModelError
+from relocalize.regressor.calibrate import nees_parts, pose_errors
+from relocalize.regressor.checkpoint import load_checkpoint, load_model, save_checkpoint
+from relocalize.regressor.datasets import PoseImageSet
+from relocalize.regressor.evaluate import evaluate_model
+from relocalize.regressor.predict import predict_frames, predict_session
+from relocalize.regressor.train import TrainResult, holdout_split, train_model
+from relocalize.types import ImageStream, Odometry, Session
+
+from .conftest import make_set, tiny_config
+
+HEADS = ("fixed", "mc-dropout", "svgp", "heteroscedastic")
+CPU = torch.device("cpu")
+
+
+@pytest.fixture(scope="module")
+def toy_test() -> PoseImageSet:
+    return make_set(96, seed=3, name="toy-test")
+
+
+@pytest.fixture(scope="module", params=HEADS)
+def trained(
+    request: pytest.FixtureRequest,
+    toy_train: PoseImageSet,
+    toy_val: PoseImageSet,
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[str, Path, TrainResult]:
+    head = request.param
+    torch.set_num_threads(1)
+    path = tmp_path_factory.mktemp(head) / "model.pt"
+    result = train_model(toy_train, toy_val, tiny_config(head), path, progress=False)
+    return head, path, result
+
+
+def test_head_learns_and_is_calibrated(
+    trained: tuple[str, Path, TrainResult], toy_test: PoseImageSet
+) -> None:
+    head, path, result = trained
+    model, config = load_model(path)
+    assert config.model.head == head
+    mean, cov = predict_frames(model, toy_test.loader, len(toy_test), config.input, device=CPU)
+    err = pose_errors(mean, toy_test.pose)
+    # Predicting the centre of the 20 m × 10 m area gives a median error of about 5.5 m.
+    assert np.median(np.linalg.norm(err[:, :2], axis=1)) < 2.5
+    assert np.degrees(np.median(np.abs(err[:, 2]))) < 25.0
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    nees = nees_parts(err, cov)
+    assert 0.8 < np.median(nees["position"]) < 3.5  # χ²₂ median 1.39 after calibration on the val split
+    assert result.calibration[0] > 0 and result.calibration[1] > 0
+    if head != "fixed":  # per-image covariances differ between images
+        assert np.std(np.trace(cov[:, :2, :2], axis1=1, axis2=2)) > 0
+
+
+def test_checkpoint_round_trip_is_exact(
+    trained: tuple[str, Path, TrainResult], toy_test: PoseImageSet
+) -> None:
+    head, path, _ = trained
+    data = torch.load(path, map_location="cpu", weights_only=True)  # no arbitrary unpickling
+    assert data["complete"] and data["format"] == "relocalize-regressor"
+    model_a, config = load_model(path)
+    model_b, _ = load_model(path)
+    torch.manual_seed(0)
+    a = predict_frames(model_a, toy_test.loader, 16, config.input, device=CPU)
+    torch.manual_seed(0)
+    b = predict_frames(model_b, toy_test.loader, 16, config.input, device=CPU)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    other = "fixed" if head != "fixed" else "svgp"
+    with pytest.raises(ModelError, match="head"):
+        load_model(path, expect=tiny_config(other))
+
+
+def test_evaluation_report(trained: tuple[str, Path, TrainResult], toy_test: PoseImageSet) -> None:
+    head, path, _ = trained
+    if head not in ("mc-dropout", "svgp"):
+        pytest.skip("the report's fields are the same for every head; two suffice")
+    report = evaluate_model(path, toy_test, device="cpu", timing_frames=16)
+    assert report["frames"] == 96
+    assert 0.0 < report["position_error_median_m"] < 2.5
+    assert report["calibrated"]["pose_coverage_99"] >= report["calibrated"]["pose_coverage_68"]
+    assert report["gamma_shape"] > 0
+    assert 0.0 <= report["zscore_percentile_median"] <= 1.0
+    assert report["seconds_per_image"] > 0
+    if head == "mc-dropout":  # both modes are timed (timings are benchmarks, not test assertions)
+        assert report["seconds_per_image_efficient"] > 0 and report["seconds_per_image_full"] > 0
+
+
+def test_resume_continues_the_same_run(
+    tmp_path: Path, toy_train: PoseImageSet, toy_val: PoseImageSet
+) -> None:
+    small_train = toy_train.subset(np.arange(128))
+    cfg5 = tiny_config("heteroscedastic", epochs=4, heteroscedastic_warmup_epochs=1)
+    cfg3 = tiny_config("heteroscedastic", epochs=2, heteroscedastic_warmup_epochs=1)
+    straight = train_model(small_train, toy_val, cfg5, tmp_path / "a.pt", progress=False)
+    train_model(small_train, toy_val, cfg3, tmp_path / "b.pt", progress=False)
+    resumed = train_model(small_train, toy_val, cfg5, tmp_path / "b.pt", resume=True, progress=False)
+    assert resumed.epochs_run == straight.epochs_run == 4
+    a = load_checkpoint(tmp_path / "a.pt")["last_state"]
+    b = load_checkpoint(tmp_path / "b.pt")["last_state"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5)
+    with pytest.raises(ModelError, match="head"):
+        train_model(
+            small_train,
+            toy_val,
+            tiny_config("fixed", epochs=3),
+            tmp_path / "b.pt",
+            resume=True,
+            progress=False,
+        )
+
+
+def test_refuses_foreign_and_unfinished_checkpoints(tmp_path: Path) -> None:
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ModelError, match="not a readable checkpoint"):
+        load_model(tmp_path / "junk.pt")
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "other.pt")
+    with pytest.raises(ModelError, match="not a relocalize"):
+        load_model(tmp_path / "other.pt")
+    save_checkpoint(
+        tmp_path / "partial.pt",
+        {"config_json": "{}", "model_state": {}, "num_inducing": 0, "complete": False},
+    )
+    with pytest.raises(ModelError, match="did not finish"):
+        load_model(tmp_path / "partial.pt")
+
+
+def test_holdout_split_keeps_blocks_whole() -> None:
+    tr, va = holdout_split(1000, 0.2, block=25, seed=1)
+    assert tr.size + va.size == 1000 and np.intersect1d(tr, va).size == 0
+    assert 150 <= va.size <= 250
+    assert np.all(np.isin(np.unique(va // 25), va // 25)) and set(np.bincount(va // 25)[va // 25]) == {25}
+
+
+def test_predict_session_gives_measurements(
+    tmp_path: Path, toy_train: PoseImageSet, toy_val: PoseImageSet, toy_test: PoseImageSet
+) -> None:
+    path = tmp_path / "m.pt"
+    train_model(
+        toy_train.subset(np.arange(96)), toy_val, tiny_config("fixed", epochs=2), path, progress=False
+    )
+    utime = np.arange(len(toy_test), dtype=np.int64) * 200_000 + 5_000_000
+    stream = ImageStream(utime, 5, toy_test.loader)
+    odo = Odometry(utime, np.zeros((len(utime), 3)), "absolute")
+    session = Session("2012-01-08", "NED", {"odometry_100hz": odo}, images={5: stream})
+    meas = predict_session(session, path, batch_size=32, device="cpu")
+    assert len(meas) == len(toy_test)
+    np.testing.assert_array_equal(meas.utime, utime)
+    assert np.all(meas.has_heading) and np.all(np.linalg.eigvalsh(meas.covariance) > 0)
+    fixed = load_checkpoint(path)["model_state"]["fixed_covariance"].numpy()
+    scales = load_checkpoint(path)["model_state"]["calibration"].numpy()
+    s = np.sqrt([scales[0], scales[0], scales[1]])
+    np.testing.assert_allclose(meas.covariance[0], fixed * s[:, None] * s[None, :], rtol=1e-5)
