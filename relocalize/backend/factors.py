@@ -20,8 +20,9 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from relocalize.backend import scalar
 from relocalize.errors import DataError
-from relocalize.geometry import covariance_world_to_body, is_psd, nearest_psd
+from relocalize.geometry import is_psd, nearest_psd
 
 FloatArray = NDArray[np.float64]
 
@@ -68,6 +69,14 @@ def checked_covariance(
         DataError: the matrix is not finite or not symmetric positive semi-definite.
     """
     c = np.asarray(covariance, dtype=np.float64)
+    # Fast path (every frame): finite, symmetric, and Cholesky of Σ − floor·I succeeds, i.e. every
+    # eigenvalue is above the floor; the matrix is then used as it is.
+    if np.isfinite(c).all() and np.abs(c - c.T).max() <= 1e-12 * np.abs(c).max():
+        try:
+            np.linalg.cholesky(c - min_variance * np.eye(c.shape[0]))
+            return c
+        except np.linalg.LinAlgError:
+            pass
     if not np.all(np.isfinite(c)):
         raise DataError(f"{what} covariance{_where(frame, utime)} is not finite: {c.tolist()}")
     if not bool(is_psd(c, tol=1e-8)):
@@ -83,7 +92,7 @@ def checked_covariance(
 def checked_pose(pose: FloatArray, what: str, *, frame: int | None = None, utime: int | None = None) -> None:
     """Raise :class:`DataError` if a pose (or position) has a non-finite entry."""
     p = np.asarray(pose, dtype=np.float64)
-    if not np.all(np.isfinite(p)):
+    if not np.isfinite(p).all():
         raise DataError(f"{what}{_where(frame, utime)} is not finite: {p.tolist()}")
 
 
@@ -145,7 +154,7 @@ def pose_prior_factor(
     kernel: gtsam.noiseModel.mEstimator.Base | None,
 ) -> gtsam.PriorFactorPose2:
     """A full-pose prior: the world-axes (3, 3) covariance rotated into the measured pose's axes."""
-    body = covariance_world_to_body(covariance_world, pose[2])
+    body = scalar.covariance_world_to_body(covariance_world, float(pose[2]))
     noise = robust(gaussian(0.5 * (body + body.T)), kernel)
     return gtsam.PriorFactorPose2(key, gtsam.Pose2(float(pose[0]), float(pose[1]), float(pose[2])), noise)
 

@@ -36,6 +36,7 @@ from gtsam.symbol_shorthand import X
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from relocalize.backend import scalar
 from relocalize.backend.factors import (
     between_factor,
     checked_covariance,
@@ -50,14 +51,7 @@ from relocalize.backend.factors import (
 )
 from relocalize.backend.strategies import BackendConfig
 from relocalize.errors import ConfigError, DataError, SolverError
-from relocalize.geometry import (
-    compose,
-    compose_jacobians,
-    covariance_body_to_world,
-    covariance_world_to_body,
-    local_coordinates,
-    wrap_angle,
-)
+from relocalize.geometry import compose, compose_jacobians, covariance_body_to_world, wrap_angle
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
@@ -156,10 +150,14 @@ class BackendResult:
 class _Online:
     """The incremental smoother behind one interface: fixed-lag or plain iSAM2."""
 
-    def __init__(self, config: BackendConfig) -> None:
+    def __init__(self, config: BackendConfig, *, qr: bool = False) -> None:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(config.relinearize_threshold)
         params.relinearizeSkip = config.relinearize_skip
+        if qr:
+            # QR is slower than Cholesky but solves the poorly conditioned systems Cholesky declares
+            # indeterminate (e.g. a very tight odometry next to an uninformative heading).
+            params.setFactorization("QR")
         self.fixed_lag: gtsam.IncrementalFixedLagSmoother | None = None
         self.isam2: gtsam.ISAM2 | None = None
         if config.smoother == "fixed-lag":
@@ -363,7 +361,7 @@ class Backend:
     # ------------------------------------------------------------------ online steps
 
     def _measurement_factor(self, k: int, m: FloatArray, cov: FloatArray) -> gtsam.NonlinearFactor:
-        if np.isfinite(m[2]):
+        if math.isfinite(m[2]):
             return pose_prior_factor(X(k), m, cov, self.kernel)
         return position_prior_factor(X(k), m[:2], cov[:2, :2], self.kernel)
 
@@ -371,9 +369,9 @@ class Backend:
         self, pred: FloatArray, pred_cov_body: FloatArray, m: FloatArray, m_cov: FloatArray
     ) -> tuple[float, int]:
         """(NIS, dimension) of a measurement against a predicted pose and its body-axes covariance."""
-        p_world = covariance_body_to_world(pred_cov_body, pred[2])
-        if np.isfinite(m[2]):
-            nu = np.array([m[0] - pred[0], m[1] - pred[1], float(wrap_angle(m[2] - pred[2]))])
+        p_world = scalar.covariance_body_to_world(pred_cov_body, pred[2])
+        if math.isfinite(m[2]):
+            nu = np.array([m[0] - pred[0], m[1] - pred[1], scalar.wrap(m[2] - pred[2])])
             s = p_world + m_cov
             dim = 3
         else:
@@ -386,9 +384,9 @@ class Backend:
         """The kernel's weight of a measurement factor evaluated at ``pose``."""
         if self.kernel is None:
             return 1.0
-        if np.isfinite(m[2]):
-            e = local_coordinates(m, pose)
-            s = covariance_world_to_body(m_cov, m[2])
+        if math.isfinite(m[2]):
+            e = scalar.local_coordinates(m, pose)
+            s = scalar.covariance_world_to_body(m_cov, m[2])
         else:
             e = pose[:2] - m[:2]
             s = m_cov[:2, :2]
@@ -405,8 +403,8 @@ class Backend:
     ) -> None:
         assert self._last_pose is not None and self._last_covariance_body is not None
         prev = self._last_pose
-        pred = compose(prev, delta)
-        j1, _ = compose_jacobians(prev, delta)
+        pred = scalar.compose(prev, delta)
+        j1 = scalar.adjoint_of_inverse(delta)
         pred_cov = j1 @ self._last_covariance_body @ j1.T + delta_cov
         graph = gtsam.NonlinearFactorGraph()
         graph.add(between_factor(X(k - 1), X(k), delta, delta_cov))
@@ -461,15 +459,20 @@ class Backend:
         keys: list[int],
         error: RuntimeError,
     ) -> None:
-        """Retry a failed update on a fresh smoother anchored at the previous estimate and marginal."""
+        """Retry a failed update on a fresh smoother (QR factorization) anchored at the previous estimate
+        and marginal."""
         if self._last_pose is None or self._last_covariance_body is None or k == 0:
             raise SolverError(f"GTSAM update failed: {error}", frame=k, utime=utime) from None
+        first_line = next((ln for ln in str(error).splitlines() if ln.strip()), "")
         logger.warning(
-            "frame %d (utime %d): GTSAM update failed (%s); re-anchoring the online smoother", k, utime, error
+            "frame %d (utime %d): GTSAM update failed (%s); re-anchoring the online smoother (QR)",
+            k,
+            utime,
+            first_line,
         )
         self.counts.recoveries += 1
         anchor = k - 1
-        online = _Online(self.config)
+        online = _Online(self.config, qr=True)
         seed = gtsam.NonlinearFactorGraph()
         cov = checked_covariance(
             self._last_covariance_body, "marginal", min_variance=self.config.min_variance
@@ -496,7 +499,7 @@ class Backend:
             )
         self._last_pose, self._last_covariance_body = pose, cov_body
         self._frames.pose[k] = pose
-        self._frames.covariance[k] = covariance_body_to_world(cov_body, pose[2])
+        self._frames.covariance[k] = scalar.covariance_body_to_world(cov_body, pose[2])
 
     # ------------------------------------------------------------------ initialization
 
@@ -521,7 +524,7 @@ class Backend:
         used = False
         if m is not None and not prior.consumes_first_measurement:
             assert m_cov is not None
-            prior_body = covariance_world_to_body(prior.covariance, prior.pose[2])
+            prior_body = scalar.covariance_world_to_body(prior.covariance, prior.pose[2])
             nis, dim = self._innovation(np.asarray(prior.pose), prior_body, m, m_cov)
             self._frames.nis[0], self._frames.dimension[0] = nis, dim
             used = not (self.config.gate and nis > self._gate[dim])

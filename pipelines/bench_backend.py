@@ -1,0 +1,214 @@
+"""Back-end benchmark: a 20,000-frame replay with 100 Hz odometry (≈ 400,000 increments).
+
+Measures, on one core:
+
+- odometry accumulation (vectorised, relocalize.odometry.accumulate);
+- the online part: frames per second with the marginal covariance of the newest pose read after every
+  update, and the per-update latency over the session (p99 of the last 1,000 updates against the p99 of
+  updates 1,000–2,000: flat means ≤ 1.5×);
+- the final whole-session smoothing;
+- writing the outputs (TUM, estimates, metrics), separately;
+- in the same run, a straightforward Python implementation of PoseNet++'s loop (one gtsam compose per
+  odometry increment, covariances summed, plain iSAM2, the full estimate read back every frame) on the
+  first ``--compare-frames`` frames, against this back end on the same frames.
+
+Usage::
+
+    OMP_NUM_THREADS=1 .venv/bin/python pipelines/bench_backend.py [--frames 20000] [--compare-frames 5000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import platform
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from relocalize.backend import Backend, BackendConfig, InitialPrior, resolve_backend
+from relocalize.geometry import compose, wrap_angle
+from relocalize.odometry import AccumulatorConfig, accumulate
+from relocalize.replay import ReplayConfig, replay, write_outputs
+from relocalize.types import Measurements, Odometry, PoseSeries, Session
+
+logger = logging.getLogger("bench_backend")
+
+ODOMETRY_HZ = 100
+STEPS_PER_FRAME = 20  # 5 Hz frames
+
+
+@dataclass(frozen=True)
+class Workload:
+    session: Session
+    measurements: Measurements
+
+
+def make_workload(frames: int, seed: int) -> Workload:
+    """A long drive: 100 Hz relative odometry with per-step covariance, full-pose measurements at 5 Hz
+    (σ 2 m, 0.05 rad, 5 % gross outliers)."""
+    rng = np.random.default_rng(seed)
+    n = frames * STEPS_PER_FRAME + 1
+    dt = 1.0 / ODOMETRY_HZ
+    speed = 1.5 + 0.5 * np.sin(np.arange(n) / 3000.0)
+    omega = 0.3 * np.sin(np.arange(n) / 700.0) + 0.05 * np.sin(np.arange(n) / 97.0)
+    inc_true = np.stack([speed * dt, np.zeros(n), omega * dt], axis=1)
+    step_sigmas = np.array([0.01 * np.sqrt(dt), 0.005 * np.sqrt(dt), 0.002 * np.sqrt(dt)])
+    inc = inc_true + rng.standard_normal((n, 3)) * step_sigmas
+    step_cov = np.broadcast_to(np.diag(step_sigmas**2), (n, 3, 3)).copy()
+    utime = (1_000_000_000 + np.arange(n) * (1_000_000 // ODOMETRY_HZ)).astype(np.int64)
+    truth = np.zeros((n, 3))
+    # Integrated in blocks with the vectorised SE(2) composition would be faster; this is setup, untimed.
+    for k in range(1, n):
+        truth[k] = compose(truth[k - 1], inc_true[k])
+    odometry = Odometry(utime, inc, "relative", step_cov, covariance_source="per-step", name="odometry_rel")
+    idx = np.arange(1, frames + 1) * STEPS_PER_FRAME
+    meas_cov = np.broadcast_to(np.diag([4.0, 4.0, 0.05**2]), (frames, 3, 3)).copy()
+    meas = truth[idx] + rng.standard_normal((frames, 3)) * np.array([2.0, 2.0, 0.05])
+    outliers = rng.random(frames) < 0.05
+    meas[outliers, :2] += rng.uniform(-80, 80, (int(outliers.sum()), 2))
+    meas[:, 2] = wrap_angle(meas[:, 2])
+    gt = PoseSeries(utime, truth, name="groundtruth")
+    session = Session("bench", "ENU", {"odometry_rel": odometry}, groundtruth=gt)
+    return Workload(session, Measurements(utime[idx], meas, meas_cov))
+
+
+def bench_online(workload: Workload, config: BackendConfig, frames: int) -> dict[str, Any]:
+    """This back end, frame by frame, with the marginal read after every update."""
+    m = workload.measurements.slice(slice(0, frames))
+    odo = workload.session.odometry["odometry_rel"]
+    t0 = time.perf_counter()
+    rel = accumulate(odo, m.utime, AccumulatorConfig())
+    t_acc = time.perf_counter() - t0
+    prior = InitialPrior(m.pose[0], m.covariance[0] * 4.0, consumes_first_measurement=True)
+    backend = Backend(config, prior)
+    latency = np.empty(frames)
+    t0 = time.perf_counter()
+    for k in range(frames):
+        a = time.perf_counter()
+        backend.add_frame(
+            int(m.utime[k]),
+            rel.delta[k - 1] if k else None,
+            rel.covariance[k - 1] if k else None,
+            m.pose[k],
+            m.covariance[k],
+        )
+        backend.latest()
+        latency[k] = time.perf_counter() - a
+    t_online = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    backend.smooth()
+    t_smooth = time.perf_counter() - t0
+    out: dict[str, Any] = {
+        "frames": frames,
+        "increments": int(rel.n_increments.sum()),
+        "accumulate_s": t_acc,
+        "accumulate_increments_per_s": float(rel.n_increments.sum() / t_acc),
+        "online_s": t_online,
+        "online_frames_per_s": frames / t_online,
+        "smoothing_s": t_smooth,
+    }
+    if frames >= 3000:
+        early = float(np.percentile(latency[1000:2000], 99))
+        late = float(np.percentile(latency[-1000:], 99))
+        out.update({"p99_updates_1000_2000_ms": early * 1e3, "p99_last_1000_ms": late * 1e3, "p99_ratio": late / early})
+    return out
+
+
+def bench_posenetpp(workload: Workload, frames: int) -> dict[str, Any]:
+    """PoseNet++'s loop, straightforwardly in Python: compose per increment, plain iSAM2, full estimate."""
+    import gtsam
+    from gtsam.symbol_shorthand import X
+
+    odo = workload.session.odometry["odometry_rel"]
+    m = workload.measurements
+    assert odo.step_covariance is not None
+    isam = gtsam.ISAM2()
+    step = 0
+    t0 = time.perf_counter()
+    for k in range(frames):
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        mk = m.pose[k]
+        if k == 0:
+            noise = gtsam.noiseModel.Gaussian.Covariance(m.covariance[0] * 4.0)
+            graph.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(*mk), noise))
+            while odo.utime[step] < m.utime[0]:
+                step += 1
+            values.insert(X(0), gtsam.Pose2(*mk))
+        else:
+            delta = gtsam.Pose2()
+            cov = np.zeros((3, 3))
+            while step < len(odo) and odo.utime[step] <= m.utime[k]:
+                if odo.utime[step] > m.utime[k - 1]:
+                    delta = delta.compose(gtsam.Pose2(*odo.pose[step]))
+                    cov = cov + odo.step_covariance[step]
+                step += 1
+            graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), delta, gtsam.noiseModel.Gaussian.Covariance(cov)))
+            values.insert(X(k), last.compose(delta))
+        graph.add(gtsam.PriorFactorPose2(X(k), gtsam.Pose2(*mk), gtsam.noiseModel.Gaussian.Covariance(m.covariance[k])))
+        isam.update(graph, values)
+        estimate = isam.calculateEstimate()
+        last = estimate.atPose2(X(k))
+        isam.marginalCovariance(X(k))
+    t = time.perf_counter() - t0
+    return {"frames": frames, "online_s": t, "online_frames_per_s": frames / t}
+
+
+def bench_outputs(workload: Workload, frames: int) -> dict[str, Any]:
+    """A full replay (library call) and the writing of its outputs, timed separately."""
+    m = workload.measurements.slice(slice(0, frames))
+    t0 = time.perf_counter()
+    result = replay(workload.session, m, ReplayConfig(outputs=("tum", "estimates", "metrics")))
+    t_replay = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        write_outputs(result, d)
+        t_write = time.perf_counter() - t0
+    ate = result.metrics["trajectories"]["online"]["ate"]["translation_m"]["mean"]
+    return {"replay_s": t_replay, "write_outputs_s": t_write, "online_ate_mean_m": ate, "counts": result.counts}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=20000)
+    parser.add_argument("--compare-frames", type=int, default=5000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", help="also write the figures to this JSON file")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    workload = make_workload(args.frames, args.seed)
+    config = resolve_backend("robust", BackendConfig())
+    ours = bench_online(workload, config, args.frames)
+    ours_cmp = bench_online(workload, config, args.compare_frames)
+    theirs = bench_posenetpp(workload, args.compare_frames)
+    io = bench_outputs(workload, args.frames)
+    report = {
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "python": platform.python_version(),
+        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+        "backend": ours,
+        "compare": {
+            "frames": args.compare_frames,
+            "this_backend_frames_per_s": ours_cmp["online_frames_per_s"],
+            "posenetpp_loop_frames_per_s": theirs["online_frames_per_s"],
+            "speedup": ours_cmp["online_frames_per_s"] / theirs["online_frames_per_s"],
+        },
+        "replay_and_outputs": io,
+    }
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            f.write(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

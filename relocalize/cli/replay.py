@@ -1,0 +1,138 @@
+"""``relocalize replay SOURCE --out DIR``: replay a log through the back end and write the results.
+
+Measurements come from ``--measurements FILE`` (a measurements CSV), ``--model CKPT`` (the regressor run
+on the session's images), or else the session's own (``measurements_<date>.csv`` beside an NCLT log, or
+the MCAP measurement topic). The flags ``--prior``, ``--prior-offset``, ``--prior-sigmas``,
+``--strategy`` and ``--outputs`` are shorthands for config keys; the order of precedence is defaults ←
+``--config`` files ← these flags ← ``--set key=value``. Write negative values with ``=``, e.g.
+``--prior-offset=-5,0,0``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from relocalize.cli.info import add_source_arguments, open_from_args
+from relocalize.config import resolve
+from relocalize.errors import MissingInputError
+from relocalize.io.csvfiles import read_measurements
+from relocalize.replay import OUTPUTS, ReplayConfig, replay, write_outputs
+from relocalize.replay.config import parse_prior_mode, parse_triple
+from relocalize.types import Measurements, Session
+
+logger = logging.getLogger(__name__)
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser(
+        "replay",
+        help="replay a log through the back end (online + smoothed estimates, metrics, report)",
+        description=__doc__.split("\n\n")[1] if __doc__ else None,
+    )
+    add_source_arguments(parser)
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    src = parser.add_mutually_exclusive_group()
+    src.add_argument("--measurements", metavar="FILE", help="a measurements CSV (covariance in world axes)")
+    src.add_argument("--model", metavar="CKPT", help="a regressor checkpoint, run on the session's images")
+    parser.add_argument(
+        "--prior", metavar="MODE", help="first (default) | truth | none | X,Y,THETA (m, m, rad, world frame)"
+    )
+    parser.add_argument("--prior-offset", metavar="DX,DY,DTHETA", help="added to the prior in world axes")
+    parser.add_argument(
+        "--prior-sigmas", metavar="SX,SY,STHETA", help="prior standard deviations (m, m, rad)"
+    )
+    parser.add_argument(
+        "--strategy", metavar="NAME", help="outlier-handling preset: none | robust | gate | kernel"
+    )
+    parser.add_argument("--config", metavar="FILE", action="append", default=[], help="TOML config file(s)")
+    parser.add_argument(
+        "--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides", help="override a key"
+    )
+    parser.add_argument(
+        "--outputs", metavar="LIST", help=f"comma-separated subset of {','.join(OUTPUTS)} (default: all)"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def flag_overrides(args: argparse.Namespace) -> list[str]:
+    """The shorthand flags as ``key=value`` overrides (TOML values)."""
+    out: list[str] = []
+    if args.prior is not None:
+        parse_prior_mode(args.prior)
+        out.append(f'prior.mode="{args.prior}"')
+    if args.prior_offset is not None:
+        out.append(f"prior.offset={list(parse_triple(args.prior_offset, '--prior-offset'))}")
+    if args.prior_sigmas is not None:
+        out.append(f"prior.sigmas={list(parse_triple(args.prior_sigmas, '--prior-sigmas'))}")
+    if args.strategy is not None:
+        out.append(f'strategy="{args.strategy}"')
+    if args.outputs is not None:
+        names = [n.strip() for n in args.outputs.split(",") if n.strip()]
+        out.append("outputs=[" + ",".join(f'"{n}"' for n in names) + "]")
+    if args.no_progress:
+        out.append("progress=false")
+    return out
+
+
+def load_measurements(args: argparse.Namespace, session: Session, config: ReplayConfig) -> Measurements:
+    """The measurements the flags name (file, model or the session's own)."""
+    if args.measurements is not None:
+        sigmas = config.measurements.fallback_sigmas
+        fallback = (
+            None
+            if sigmas is None
+            else [[s * s if i == j else 0.0 for j in range(3)] for i, s in enumerate(sigmas)]
+        )
+        found = read_measurements(args.measurements, fallback_covariance=fallback)
+        for note in found.notes:
+            logger.info("%s", note)
+        return found.measurements
+    if args.model is not None:
+        from relocalize.regressor.predict import predict_session
+
+        return predict_session(session, args.model)
+    if session.measurements is None:
+        raise MissingInputError(
+            f"{args.source}: the session has no measurements; give --measurements FILE or --model CKPT"
+        )
+    return session.measurements
+
+
+def run(args: argparse.Namespace) -> int:
+    config = resolve(ReplayConfig, files=args.config, overrides=[*flag_overrides(args), *args.overrides])
+    config = config.resolved()
+    session = open_from_args(args)
+    for note in session.notes:
+        logger.info("%s: %s", session.name, note)
+    measurements = load_measurements(args, session, config)
+    result = replay(session, measurements, config)
+    out = Path(args.out)
+    write_outputs(result, out)
+    if "report" in config.outputs:
+        from relocalize.report import write_report
+
+        write_report(out)
+    _summary(result.metrics, result.counts, out)
+    return 0
+
+
+def _summary(metrics: dict[str, object], counts: dict[str, int | None], out: Path) -> None:
+    trajectories = metrics.get("trajectories")
+    parts = []
+    if isinstance(trajectories, dict):
+        for name in ("online", "smoothed", "measurements", "odometry"):
+            block = trajectories.get(name)
+            if isinstance(block, dict) and isinstance(block.get("ate"), dict):
+                mean = block["ate"].get("translation_m") or {}
+                if isinstance(mean, dict) and mean.get("mean") is not None:
+                    parts.append(f"{name} {mean['mean']:.2f} m")
+    counted = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in counts.items() if k in _SHOWN and v)
+    print(f"replay written to {out}" + (f"; mean position error: {', '.join(parts)}" if parts else ""))
+    if counted:
+        print(f"measurements: {counted}")
+
+
+_SHOWN = ("frames", "used", "down_weighted", "rejected", "dropped_outside_odometry", "recoveries")

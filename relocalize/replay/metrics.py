@@ -1,0 +1,178 @@
+"""The metrics of one replay (``metrics.json``; schema in docs/formats.md, "metrics.json").
+
+Trajectories evaluated against ground truth at the frames it covers: the online estimate, the smoothed
+trajectory, the raw measurements and odometry alone (anchored at the first ground-truth pose). For each:
+ATE (absolute translation and heading error, without alignment — the map frame is the reference — and
+after an SE(2) Umeyama alignment, as evo's ``-a``) and RPE over consecutive frames (evo's RPE with
+delta = 1 frame). On NCLT also at the ground truth's graph-node times, where it is precise. Consistency:
+NEES of the online estimate (dof 3) and NIS of each measurement (dof 3 full pose, 2 position-only), with
+two-sided 95 % χ² bounds of their means and the fraction of single values inside the per-sample bounds.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from relocalize.evaluation.alignment import align_se2
+from relocalize.evaluation.statistics import compute_statistics
+from relocalize.geometry import between, wrap_angle
+from relocalize.types import Estimates, Measurements, PoseSeries, Session, interpolate_poses
+
+FloatArray = NDArray[np.float64]
+
+SCHEMA = "relocalize.replay.metrics/1"
+#: Two-sided probability of the χ² bounds reported.
+BOUND_PROBABILITY = 0.95
+
+
+def _stats(values: FloatArray) -> dict[str, float | int] | None:
+    v = values[np.isfinite(values)]
+    return compute_statistics(v).as_dict() if v.size else None
+
+
+def _match(
+    utime: NDArray[np.int64], pose: FloatArray, reference: PoseSeries
+) -> tuple[FloatArray, FloatArray]:
+    """Rows of ``pose`` and ``reference`` at the utimes both have (exact matches)."""
+    _, i, j = np.intersect1d(utime, reference.utime, assume_unique=True, return_indices=True)
+    return pose[i], reference.pose[j]
+
+
+def trajectory_errors(est: FloatArray, ref: FloatArray) -> dict[str, Any]:
+    """ATE (raw and SE(2)-aligned) and RPE (delta 1) of associated (n, 3) poses; θ may be NaN."""
+    out: dict[str, Any] = {"n": int(est.shape[0])}
+    if est.shape[0] == 0:
+        return out
+    trans = np.linalg.norm(est[:, :2] - ref[:, :2], axis=1)
+    head = np.abs(wrap_angle(est[:, 2] - ref[:, 2]))
+    out["ate"] = {"translation_m": _stats(trans), "heading_rad": _stats(head)}
+    has_heading = bool(np.all(np.isfinite(est[:, 2])))
+    if est.shape[0] >= 3 and has_heading:
+        aligned, info = align_se2(est, ref)
+        out["ate_aligned"] = {
+            "translation_m": _stats(np.linalg.norm(aligned[:, :2] - ref[:, :2], axis=1)),
+            "alignment": info.as_dict(),
+        }
+    if est.shape[0] >= 2 and has_heading:
+        e = between(between(ref[:-1], ref[1:]), between(est[:-1], est[1:]))
+        out["rpe"] = {
+            "delta_frames": 1,
+            "translation_m": _stats(np.linalg.norm(e[:, :2], axis=1)),
+            "heading_rad": _stats(np.abs(wrap_angle(e[:, 2]))),
+        }
+    return out
+
+
+def _chi2_summary(values: FloatArray, dof: int) -> dict[str, Any] | None:
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return None
+    lo_p, hi_p = (1 - BOUND_PROBABILITY) / 2, (1 + BOUND_PROBABILITY) / 2
+    n = v.size
+    single = (float(chi2.ppf(lo_p, dof)), float(chi2.ppf(hi_p, dof)))
+    return {
+        "dof": dof,
+        "n": int(n),
+        "mean": float(np.mean(v)),
+        "median": float(np.median(v)),
+        "mean_bounds_95": [float(chi2.ppf(lo_p, n * dof) / n), float(chi2.ppf(hi_p, n * dof) / n)],
+        "sample_bounds_95": list(single),
+        "fraction_inside_95": float(np.mean((v >= single[0]) & (v <= single[1]))),
+        "fraction_above_95": float(np.mean(v > single[1])),
+    }
+
+
+def nees(online: Estimates, groundtruth: PoseSeries) -> FloatArray:
+    """(n,) NEES of the online estimate at the frames with ground truth (world axes, dof 3)."""
+    _, i, j = np.intersect1d(online.utime, groundtruth.utime, assume_unique=True, return_indices=True)
+    keep = online.valid[i]
+    i, j = i[keep], j[keep]
+    e = groundtruth.pose[j] - online.pose[i]
+    e[:, 2] = wrap_angle(e[:, 2])
+    sol = np.linalg.solve(online.covariance[i], e[..., None])[..., 0]
+    return np.asarray(np.einsum("ni,ni->n", e, sol), dtype=np.float64)
+
+
+def _at_nodes(
+    session: Session, trajectories: dict[str, PoseSeries], groundtruth: PoseSeries | None
+) -> dict[str, Any] | None:
+    nodes = session.groundtruth_node_utimes
+    if nodes is None or session.groundtruth is None or groundtruth is None or len(groundtruth) < 2:
+        return None
+    q = nodes[(nodes >= groundtruth.utime[0]) & (nodes <= groundtruth.utime[-1])]
+    if q.size == 0:
+        return None
+    ref = interpolate_poses(session.groundtruth, q)
+    out: dict[str, Any] = {"n_nodes": int(q.size)}
+    for name, series in trajectories.items():
+        if len(series) < 2 or not np.all(np.isfinite(series.pose[:, 2])):
+            continue
+        inside = (q >= series.utime[0]) & (q <= series.utime[-1])
+        if np.any(inside):
+            est = interpolate_poses(series, q[inside])
+            out[name] = trajectory_errors(est, ref[inside])
+    return out
+
+
+def compute_metrics(
+    *,
+    session: Session,
+    measurements: Measurements,
+    online: Estimates,
+    smoothed: PoseSeries,
+    odometry_only: PoseSeries,
+    groundtruth: PoseSeries | None,
+    nis: FloatArray,
+    nis_dimension: NDArray[np.int64],
+    counts: dict[str, int | None],
+    odometry_noise: dict[str, str],
+    timing_s: dict[str, float],
+) -> dict[str, Any]:
+    """The metrics.json dictionary (plain JSON types; NaN never appears, absent values are null)."""
+    trajectories = {"online": online.as_series(), "smoothed": smoothed, "odometry": odometry_only}
+    out: dict[str, Any] = {
+        "schema": SCHEMA,
+        "session": session.name,
+        "world_frame": session.world_frame,
+        "frames": len(online),
+        "first_estimate_utime": int(online.utime[online.valid][0]) if np.any(online.valid) else None,
+        "counts": counts,
+        "odometry_noise": odometry_noise,
+        "groundtruth": groundtruth is not None,
+        "trajectories": {},
+        "at_groundtruth_nodes": None,
+        "consistency": {"nees": None, "nis": {}},
+        "timing_s": timing_s,
+    }
+    if groundtruth is not None:
+        for name, series in trajectories.items():
+            out["trajectories"][name] = trajectory_errors(*_match(series.utime, series.pose, groundtruth))
+        out["trajectories"]["measurements"] = trajectory_errors(
+            *_match(measurements.utime, measurements.pose, groundtruth)
+        )
+        out["at_groundtruth_nodes"] = _at_nodes(session, trajectories, groundtruth)
+        out["consistency"]["nees"] = _chi2_summary(nees(online, groundtruth), 3)
+    for dim, name in ((3, "full_pose"), (2, "position_only")):
+        summary = _chi2_summary(nis[nis_dimension == dim], dim)
+        if summary is not None:
+            out["consistency"]["nis"][name] = summary
+    return _clean(out)
+
+
+def _clean(obj: Any) -> Any:
+    """NaN/inf → None, numpy scalars → Python, recursively."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    return obj

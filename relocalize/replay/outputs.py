@@ -1,0 +1,107 @@
+"""Writing a replay's results into its output folder (each file atomic: complete or absent).
+
+Files (DESIGN.md "Contracts"; schemas in docs/formats.md):
+
+- ``config.toml`` — always: the resolved config (strategy presets filled in);
+- ``tum``: ``trajectory_online.tum`` (from the first estimate on), ``trajectory_smoothed.tum``,
+  ``trajectory_odometry.tum`` (odometry alone, anchored at the first ground-truth pose), and
+  ``groundtruth.tum`` (ground truth at the frames, when it exists);
+- ``estimates``: ``estimates.csv`` (every frame; NaN pose fields empty before the first estimate) and
+  ``measurements.csv`` (the frames' measurements as the back end used them, world axes);
+- ``metrics``: ``metrics.json``;
+- ``mcap``: ``replay.mcap`` (session, measurements, online and smoothed estimates).
+
+``report`` is written by the CLI layer (relocalize.report sits above the replay).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+from collections.abc import Iterable
+from pathlib import Path
+
+from relocalize.config import dumps_toml, to_dict
+from relocalize.errors import ConfigError
+from relocalize.io.atomic import write_text_atomic
+from relocalize.io.csvfiles import write_estimates, write_measurements
+from relocalize.io.tum import write_tum
+from relocalize.replay.config import OUTPUTS
+from relocalize.replay.loop import ReplayResult
+
+logger = logging.getLogger(__name__)
+
+CONFIG_FILE = "config.toml"
+ONLINE_TUM = "trajectory_online.tum"
+SMOOTHED_TUM = "trajectory_smoothed.tum"
+GROUNDTRUTH_TUM = "groundtruth.tum"
+ODOMETRY_TUM = "trajectory_odometry.tum"
+ESTIMATES_CSV = "estimates.csv"
+MEASUREMENTS_CSV = "measurements.csv"
+METRICS_JSON = "metrics.json"
+REPLAY_MCAP = "replay.mcap"
+
+
+def write_config(out_dir: str | Path, result: ReplayResult) -> Path:
+    """``config.toml``: the resolved config of the replay."""
+    path = Path(out_dir) / CONFIG_FILE
+    write_text_atomic(path, dumps_toml(to_dict(result.config)))
+    return path
+
+
+def write_outputs(
+    result: ReplayResult, out_dir: str | Path, outputs: Iterable[str] | None = None
+) -> list[Path]:
+    """Write the chosen outputs (default: the config's ``outputs``) and ``config.toml`` into ``out_dir``.
+
+    ``report`` in ``outputs`` is accepted and left to the caller (the CLI calls relocalize.report).
+
+    Returns:
+        The paths written.
+
+    Raises:
+        ConfigError: an unknown output name.
+    """
+    chosen = tuple(result.config.outputs if outputs is None else outputs)
+    unknown = sorted(set(chosen) - set(OUTPUTS))
+    if unknown:
+        raise ConfigError(f"unknown output {unknown[0]!r}; expected a subset of {list(OUTPUTS)}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [write_config(out, result)]
+    if "tum" in chosen:
+        written += _write_tum(out, result)
+    if "estimates" in chosen:
+        write_estimates(out / ESTIMATES_CSV, result.online)
+        write_measurements(out / MEASUREMENTS_CSV, result.measurements)
+        written += [out / ESTIMATES_CSV, out / MEASUREMENTS_CSV]
+    if "metrics" in chosen:
+        write_text_atomic(out / METRICS_JSON, json.dumps(result.metrics, indent=2, sort_keys=False) + "\n")
+        written.append(out / METRICS_JSON)
+    if "mcap" in chosen:
+        from relocalize.io.mcap_io import write_mcap
+
+        session = dataclasses.replace(result.session, measurements=result.measurements)
+        write_mcap(out / REPLAY_MCAP, session, estimates=result.online, smoothed=result.smoothed)
+        written.append(out / REPLAY_MCAP)
+    logger.info("wrote %s", ", ".join(p.name for p in written))
+    return written
+
+
+def _write_tum(out: Path, result: ReplayResult) -> list[Path]:
+    paths = []
+    online = result.online.as_series()
+    if len(online):
+        write_tum(out / ONLINE_TUM, online)
+        paths.append(out / ONLINE_TUM)
+    if len(result.smoothed):
+        write_tum(out / SMOOTHED_TUM, result.smoothed)
+        paths.append(out / SMOOTHED_TUM)
+    if len(result.odometry_only):
+        write_tum(out / ODOMETRY_TUM, result.odometry_only)
+        paths.append(out / ODOMETRY_TUM)
+    if result.groundtruth is not None and len(result.groundtruth):
+        write_tum(out / GROUNDTRUTH_TUM, result.groundtruth)
+        paths.append(out / GROUNDTRUTH_TUM)
+    return paths

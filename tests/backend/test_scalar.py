@@ -1,0 +1,30 @@
+"""The single-pose hot-path helpers equal relocalize.geometry's vectorised formulas."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from relocalize import geometry
+from relocalize.backend import scalar
+
+
+def test_scalar_helpers_match_geometry() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        a = np.array([*rng.normal(0, 50, 2), rng.uniform(-np.pi, np.pi)])
+        b = np.array([*rng.normal(0, 5, 2), rng.uniform(-np.pi, np.pi)])
+        l = rng.normal(size=(3, 3))
+        cov = l @ l.T
+        np.testing.assert_allclose(scalar.compose(a, b), geometry.compose(a, b), atol=1e-12)
+        np.testing.assert_allclose(scalar.adjoint_of_inverse(b), geometry.compose_jacobians(a, b)[0], atol=1e-12)
+        np.testing.assert_allclose(
+            scalar.covariance_world_to_body(cov, a[2]), geometry.covariance_world_to_body(cov, a[2]), atol=1e-12
+        )
+        np.testing.assert_allclose(
+            scalar.covariance_body_to_world(cov, a[2]), geometry.covariance_body_to_world(cov, a[2]), atol=1e-12
+        )
+        np.testing.assert_allclose(scalar.local_coordinates(a, b), geometry.local_coordinates(a, b), atol=1e-9)
+        assert scalar.wrap(float(a[2] + 7.0)) == float(geometry.wrap_angle(a[2] + 7.0)) or abs(
+            scalar.wrap(float(a[2] + 7.0)) - float(geometry.wrap_angle(a[2] + 7.0))
+        ) < 1e-12
+    assert scalar.wrap(-np.pi) == np.pi
