@@ -104,6 +104,14 @@ def run(config: BenchConfig) -> dict[str, float]:
         result = accumulate(odo, q, acc)
         times.append(time.perf_counter() - t0)
     best = min(times)
+    # The same stream without a covariance: the configured noise model (as for the NCLT and nav2 fixtures).
+    bare = Odometry(odo.utime, odo.pose, "relative", None, "missing")
+    accumulate(bare, q, acc)
+    model_times = []
+    for _ in range(config.repeat):
+        t0 = time.perf_counter()
+        accumulate(bare, q, acc)
+        model_times.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     deltas, covs, used = gtsam_loop(odo, q, config.loop_increments)
     loop_s = time.perf_counter() - t0
@@ -117,6 +125,8 @@ def run(config: BenchConfig) -> dict[str, float]:
         "accumulate_best_s": best,
         "accumulate_median_s": float(np.median(times)),
         "increments_per_s": config.increments / best,
+        "model_best_s": min(model_times),
+        "model_increments_per_s": config.increments / min(model_times),
         "gtsam_loop_increments": float(used),
         "gtsam_loop_s": loop_s,
         "gtsam_loop_increments_per_s": used / loop_s,
@@ -141,6 +151,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"accumulate: {int(r['increments'])} increments into {int(r['intervals'])} intervals in "
         f"{r['accumulate_best_s'] * 1e3:.1f} ms (best of {cfg.repeat}; median "
         f"{r['accumulate_median_s'] * 1e3:.1f} ms) = {r['increments_per_s'] / 1e6:.2f} M increments/s"
+    )
+    print(
+        f"accumulate with the noise model (no log covariance): {r['model_best_s'] * 1e3:.1f} ms = "
+        f"{r['model_increments_per_s'] / 1e6:.2f} M increments/s"
     )
     print(
         f"gtsam loop: {int(r['gtsam_loop_increments'])} increments in {r['gtsam_loop_s']:.2f} s = "
