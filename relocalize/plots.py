@@ -153,6 +153,28 @@ def _every(n: int, target: int) -> int:
 # Plan views
 
 
+_SERIES_ORDER = ("groundtruth", "online", "smoothed", "odometry", "measurements")
+_NICE_SCALES = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0)
+
+
+def auto_ellipse_scale(extent_m: float, covariances: FloatArray, n_sigma: float) -> float:
+    """The smallest of 1, 2, 5, 10, … that makes the median n-σ ellipse at least 1.5 % of ``extent_m``.
+
+    Position uncertainties of a fused estimate are often centimetres on a map of hundreds of metres; a
+    stated magnification keeps their shape and changes along the route visible.
+    """
+    if covariances.shape[0] == 0 or not extent_m > 0:
+        return 1.0
+    major = np.sqrt(np.maximum(np.linalg.eigvalsh(covariances[:, :2, :2])[:, -1], 0.0))
+    typical = 2.0 * n_sigma * float(np.median(major))
+    if typical <= 0:
+        return 1.0
+    for scale in _NICE_SCALES:
+        if typical * scale >= 0.015 * extent_m:
+            return scale
+    return _NICE_SCALES[-1]
+
+
 def plot_trajectories(
     ax: Axes,
     trajectories: Mapping[str, FloatArray],
@@ -162,8 +184,9 @@ def plot_trajectories(
     covariance_of: str = "online",
     n_sigma: float = 3.0,
     ellipse_every: int | None = None,
+    ellipse_scale: float | None = 1.0,
     title: str = "Trajectory",
-) -> None:
+) -> float:
     """Plan view of trajectories with n-σ position covariance ellipses on one of them.
 
     Args:
@@ -175,9 +198,14 @@ def plot_trajectories(
         covariance_of: the series the ellipses belong to.
         n_sigma: ellipse size in standard deviations (2 or 3).
         ellipse_every: draw an ellipse every n-th frame (default: about 40 ellipses).
+        ellipse_scale: magnification of the ellipses, stated in the legend; None chooses one with
+            :func:`auto_ellipse_scale`.
         title: axes title.
+
+    Returns:
+        The ellipse magnification used.
     """
-    order = sorted(trajectories, key=lambda k: (k != "groundtruth", k))
+    order = sorted(trajectories, key=lambda k: (_SERIES_ORDER.index(k) if k in _SERIES_ORDER else 99, k))
     for key in order:
         p = to_plan(trajectories[key], world_frame)
         if p.shape[0] == 0:
@@ -193,25 +221,42 @@ def plot_trajectories(
             zorder=1 if is_gt else 3,
         )
     handles, _ = ax.get_legend_handles_labels()
+    scale = 1.0 if ellipse_scale is None else float(ellipse_scale)
     if covariance is not None and covariance_of in trajectories:
         pos = np.asarray(trajectories[covariance_of], dtype=np.float64)
         ok = np.all(np.isfinite(pos[:, :2]), axis=1) & np.all(np.isfinite(covariance[:, :2, :2]), axis=(1, 2))
         idx = np.flatnonzero(ok)
+        if ellipse_scale is None:
+            every = np.concatenate([to_plan(t, world_frame) for t in trajectories.values() if len(t)])
+            extent = float(np.max(np.ptp(every, axis=0))) if every.size else 0.0
+            scale = auto_ellipse_scale(extent, covariance[idx], n_sigma)
         idx = idx[:: ellipse_every or _every(idx.size, 40)]
         centres = to_plan(pos[idx], world_frame)
-        covs = covariance_to_plan(covariance[idx], world_frame)
+        covs = covariance_to_plan(covariance[idx], world_frame) * scale**2
+        omitted = 0
+        if scale != 1.0:
+            # Magnified, the few wide ellipses of an uninformed start would cover the map.
+            every = np.concatenate([to_plan(t, world_frame) for t in trajectories.values() if len(t)])
+            extent = float(np.max(np.ptp(every, axis=0)))
+            width = 2.0 * n_sigma * np.sqrt(np.maximum(np.linalg.eigvalsh(covs)[:, -1], 0.0))
+            keep = width <= 0.15 * extent
+            omitted = int(np.sum(~keep))
+            centres, covs = centres[keep], covs[keep]
         colour = COLORS.get(covariance_of, "#1f77b4")
         patches = [covariance_ellipse(c, s, n_sigma) for c, s in zip(centres, covs, strict=True)]
         ax.add_collection(
             PatchCollection(patches, facecolor=colour, edgecolor=colour, alpha=0.25, lw=0.8, zorder=2)
         )
         name = LABELS.get(covariance_of, covariance_of)
+        magnified = f", drawn ×{scale:g}" if scale != 1.0 else ""
+        if omitted:
+            magnified += f"; {omitted} wider than 15 % of the map left out"
         handles.append(
             Patch(
                 facecolor=colour,
                 edgecolor=colour,
                 alpha=0.35,
-                label=f"{n_sigma:g}σ position covariance ({name})",
+                label=f"{n_sigma:g}σ position covariance ({name}{magnified})",
             )
         )
     if "groundtruth" in trajectories and len(trajectories["groundtruth"]):
@@ -220,6 +265,7 @@ def plot_trajectories(
         handles.append(Line2D([], [], marker="o", color="black", ls="none", label="start"))
     _plan_finish(ax, world_frame, title)
     ax.legend(handles=handles, loc="best", fontsize="small", framealpha=0.85)
+    return scale
 
 
 def plot_measurements(
@@ -373,50 +419,55 @@ def plot_error_cdf(
     *,
     xlabel: str = "position error [m]",
     title: str = "Cumulative distribution of the position error",
-) -> None:
+    log_x: bool | None = None,
+) -> bool:
     """Empirical CDFs of non-negative errors, one curve per series, with the median marked.
 
     Args:
         errors: series key (``online``, ``smoothed``, ``measurements``, ``odometry`` or any name) →
             (N,) errors; NaNs are dropped.
+        log_x: a logarithmic error axis; None chooses it when the series' errors span more than a
+            factor 30 (a fused estimate next to raw measurements with gross outliers).
+
+    Returns:
+        Whether the error axis is logarithmic.
     """
-    top, largest = 0.0, 0.0
+    series: dict[str, FloatArray] = {}
     for key, values in errors.items():
         v = np.sort(np.asarray(values, dtype=np.float64))
         v = v[np.isfinite(v)]
-        if v.size == 0:
-            continue
+        if v.size:
+            series[key] = v
+    if not series:
+        ax.text(0.5, 0.5, "no errors to show", transform=ax.transAxes, ha="center", va="center")
+        ax.set_title(title)
+        return False
+    medians = [float(np.median(v)) for v in series.values()]
+    top = max(float(v[-1]) for v in series.values())
+    positive = [float(np.quantile(v[v > 0], 0.01)) for v in series.values() if np.any(v > 0)]
+    low = min(positive) if positive else 0.0
+    if log_x is None:
+        log_x = low > 0 and top / max(min(medians), 1e-12) > 30.0
+    for (key, v), median in zip(series.items(), medians, strict=True):
         frac = np.arange(1, v.size + 1) / v.size
-        median = float(np.median(v))
         colour = COLORS.get(key)
-        ax.step(
-            v, frac, where="post", color=colour, lw=1.6, label=f"{LABELS.get(key, key)} (median {median:.2f})"
-        )
+        label = f"{LABELS.get(key, key)} (median {median:.3g})"
+        ax.step(v, frac, where="post", color=colour, lw=1.6, label=label)
         ax.plot([median], [0.5], marker="o", ms=4, color=colour)
-        top = max(top, float(np.quantile(v, 0.99)))
-        largest = max(largest, float(v[-1]))
     ax.axhline(0.5, color="#aaaaaa", lw=0.6, ls=":")
     ax.set_ylim(0.0, 1.01)
-    ax.set_xlim(left=0.0, right=top * 1.05 if top > 0 else None)
-    if largest > top * 1.05:
-        # A few huge errors (a kidnap, a divergence) would squash every curve to the left edge.
-        ax.text(
-            0.99,
-            0.02 + 0.0,
-            f"axis cut at the largest 99th percentile; max {largest:.1f}",
-            transform=ax.transAxes,
-            ha="right",
-            va="bottom",
-            fontsize="x-small",
-            color="#666666",
-        )
-        ax.legend(loc="center right", fontsize="small", framealpha=0.85)
+    if log_x:
+        ax.set_xscale("log")
+        ax.set_xlim(0.8 * low, 1.25 * top)
+        ax.grid(True, which="minor", axis="x", color="#eeeeee", lw=0.5)
     else:
-        ax.legend(loc="lower right", fontsize="small", framealpha=0.85)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("fraction of frames")
-    ax.grid(True, color="#dddddd", lw=0.6)
+        ax.set_xlim(0.0, 1.05 * top if top > 0 else 1.0)
+    ax.set_xlabel(xlabel + (" (log scale)" if log_x else ""))
+    ax.set_ylabel("fraction of frames with a smaller error")
+    ax.grid(True, which="major", color="#dddddd", lw=0.6)
     ax.set_title(title)
+    ax.legend(loc="lower right", fontsize="small", framealpha=0.85)
+    return bool(log_x)
 
 
 def chi2_bounds(dof: int, *, confidence: float = 0.95, samples: int = 1) -> tuple[float, float]:
@@ -437,6 +488,7 @@ def plot_consistency(
     label: str = "NEES",
     title: str | None = None,
     color: str = COLORS["online"],
+    xlabel: str | None = "time [s]",
 ) -> None:
     """NEES or NIS per frame on a log scale, with per-frame and windowed-mean χ² bounds.
 
@@ -447,7 +499,8 @@ def plot_consistency(
         time_s: (N,) seconds.
         values: (N,) NEES/NIS (dimensionless); non-finite values are dropped.
         dof: the dimension of the error (3 for a pose, 2 for a position).
-        window: frames in the running mean.
+        window: frames in the (centred) running mean.
+        xlabel: the time axis label; None leaves it off (upper panels of a stack).
     """
     t = np.asarray(time_s, dtype=np.float64)
     v = np.asarray(values, dtype=np.float64)
@@ -468,7 +521,14 @@ def plot_consistency(
     if v.size >= window > 1:
         kernel = np.ones(window) / window
         mean = np.convolve(v, kernel, mode="valid")
-        ax.plot(t[window - 1 :], mean, color=color, lw=1.8, label=f"{label} mean of {window} frames")
+        centre = window // 2  # a centred window: the mean sits on the frames it averages
+        ax.plot(
+            t[centre : centre + mean.size],
+            mean,
+            color=color,
+            lw=1.8,
+            label=f"{label} mean of {window} frames",
+        )
         lo_w, hi_w = chi2_bounds(dof, confidence=confidence, samples=window)
         ax.axhspan(
             lo_w, hi_w, color="#2ca02c", alpha=0.18, lw=0, label=f"{100 * confidence:g} % bounds of the mean"
@@ -479,7 +539,8 @@ def plot_consistency(
     ax.axhline(hi1, color="#2ca02c", lw=0.9, ls="--")
     ax.axhline(dof, color="#555555", lw=0.8, ls=":", label=f"expected value {dof}")
     ax.set_yscale("log")
-    ax.set_xlabel("time [s]")
+    if xlabel:
+        ax.set_xlabel(xlabel)
     ax.set_ylabel(f"{label} (dimensionless, log scale)")
     ax.grid(True, which="major", color="#dddddd", lw=0.6)
     ax.set_title(title or f"{label} with χ²({dof}) bounds")

@@ -387,7 +387,13 @@ def _figure_trajectory(folder: ReplayFolder) -> Figure:
     if folder.odometry is not None:
         traj["odometry"] = folder.odometry.pose
     plots.plot_trajectories(
-        ax, traj, world_frame=folder.world_frame, covariance=cov, n_sigma=ELLIPSE_N_SIGMA, title="Trajectory"
+        ax,
+        traj,
+        world_frame=folder.world_frame,
+        covariance=cov,
+        n_sigma=ELLIPSE_N_SIGMA,
+        ellipse_scale=None,
+        title="Trajectory",
     )
     return fig
 
@@ -492,6 +498,7 @@ def _figure_consistency(folder: ReplayFolder, errors: Mapping[str, ErrorSeries])
             label="NEES",
             title=titles[key],
             color=plots.COLORS[key],
+            xlabel="time [s]" if key == keys[-1] else None,
         )
     return fig
 
@@ -542,9 +549,7 @@ def _fmt(value: Any) -> str:
     if isinstance(value, float):
         if not math.isfinite(value):
             return str(value)
-        if value != 0 and (abs(value) >= 1e5 or abs(value) < 1e-3):
-            return f"{value:.3g}"
-        return f"{value:.3f}"
+        return f"{value:.4g}"
     if isinstance(value, list):
         return "[" + ", ".join(_fmt(v) for v in value) + "]"
     return str(value).replace("|", "\\|")
@@ -864,7 +869,8 @@ def _config(text: str | None) -> dict[str, Any]:
 
 
 _CAPTIONS: Mapping[str, str] = {
-    "trajectory": "Trajectory in plan view, with the online estimate's 3σ position covariance ellipses.",
+    "trajectory": "Trajectory in plan view, with the online estimate's 3σ position covariance ellipses "
+    "(magnified as the legend states when they would be too small to see).",
     "measurements": "What the back end did with each measurement.",
     "error_over_time": "Online error over time with the ±3σ band the estimator claims.",
     "error_cdf": "Cumulative distribution of the position error of each series.",

@@ -117,12 +117,17 @@ def test_error_over_time_marks_the_points_outside_the_band() -> None:
 
 def test_error_cdf_reaches_one_and_marks_the_median() -> None:
     _fig, (ax,) = plots.new_figure()
-    plots.plot_error_cdf(ax, {"online": [1.0, 2.0, 3.0, 4.0], "measurements": [10.0, 20.0, np.nan]})
+    log = plots.plot_error_cdf(ax, {"online": [1.0, 2.0, 3.0, 4.0], "measurements": [10.0, 20.0, np.nan]})
     labels = ax.get_legend_handles_labels()[1]
-    assert "fused, online (median 2.50)" in labels
-    assert "measurements only (median 15.00)" in labels
+    assert "fused, online (median 2.5)" in labels
+    assert "measurements only (median 15)" in labels
     step = ax.get_lines()[0]
     assert step.get_ydata()[-1] == pytest.approx(1.0)
+    assert not log and ax.get_xscale() == "linear"
+    # Gross outliers next to a precise estimate: the error axis turns logarithmic.
+    _fig, (ax,) = plots.new_figure()
+    assert plots.plot_error_cdf(ax, {"online": [0.1, 0.2, 0.3], "measurements": [1.0, 5.0, 200.0]})
+    assert ax.get_xscale() == "log" and "log scale" in ax.get_xlabel()
 
 
 def test_chi2_bounds_match_known_values_and_shrink_with_the_window() -> None:
@@ -188,3 +193,20 @@ def test_heatmap_log_scale_colours_by_decade() -> None:
     plots.plot_heatmap(ax, [[1.0, 10.0, 100.0]], ["a"], ["x", "y", "z"], log_scale=True)
     image = ax.get_images()[0]
     assert float(image.norm(10.0)) == pytest.approx(0.5)
+
+
+def test_auto_ellipse_scale_magnifies_tiny_ellipses_and_says_so() -> None:
+    tiny = np.tile(np.diag([0.01**2, 0.01**2, 1e-6]), (50, 1, 1))  # 3σ ellipse 6 cm across
+    assert plots.auto_ellipse_scale(300.0, tiny, 3.0) == 100.0  # 6 m ≥ 1.5 % of 300 m
+    assert plots.auto_ellipse_scale(300.0, tiny * 1e4, 3.0) == 1.0
+    route = _circle_route()
+    _fig, (ax,) = plots.new_figure()
+    scale = plots.plot_trajectories(
+        ax, {"groundtruth": route, "online": route}, covariance=tiny.repeat(4, axis=0), ellipse_scale=None
+    )
+    assert scale == 10.0  # the route spans 40 m: 0.06 m × 10 ≥ 1.5 % of it
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any("drawn ×10" in t for t in labels)
+    ellipses = next(c for c in ax.collections if isinstance(c, PatchCollection))
+    width = np.ptp(ellipses.get_paths()[0].vertices[:, 0])
+    assert width == pytest.approx(2 * 3 * 0.01 * 10, rel=0.02)

@@ -112,7 +112,7 @@ def test_report_tabulates_metrics_json_and_draws_every_figure(tmp_path: Path) ->
     row = _table_row(text, "ate.rmse_m")
     assert [float(c) for c in row[1:]] == pytest.approx([values[k] for k in header[1:]], abs=5e-4)
     rpe = _table_row(text, "rpe.trans_rmse_m")
-    assert rpe[1:] == ["0.250", "0.125", "–", "–"]
+    assert rpe[1:] == ["0.25", "0.125", "–", "–"]
     # Status counts from estimates.csv.
     assert _table_row(text, "rejected")[1] == "10"
     assert _table_row(text, "down-weighted")[1] == "5"
@@ -290,13 +290,11 @@ def test_replay_metrics_schema_gives_the_error_table_consistency_and_noise(tmp_p
     assert _table_row(text, "frames evaluated")[1:] == ["297"] * 4
     assert "At the 12 ground-truth graph nodes" in text
     nees = _table_row(text, "NEES, online estimate")
-    assert nees[3] == "41.500" and nees[5] == "25.0 %"
+    assert nees[3] == "41.5" and nees[5] == "25.0 %"
     assert _table_row(text, "NIS, full pose measurements")[5] == "95.0 %"
     assert _table_row(text, "dropped_outside_odometry")[1] == "0"
     assert "- odometry covariance: odometry covariance from the log (per-step)" in text
-    assert (
-        "- measurement covariance: each measurement's own (world axes), × 2.000, floors σ ≥ 0.500 m" in text
-    )
+    assert "- measurement covariance: each measurement's own (world axes), × 2, floors σ ≥ 0.5 m" in text
     assert "- back end kernel: cauchy" in text and "- strategy: robust" in text
     assert "Position error computed from the files" not in text
     assert '"schema": "relocalize.replay.metrics/1"' in text  # the whole file, folded
