@@ -16,6 +16,7 @@ utime, symmetric PSD), detect cumulative/per-step, project and floor. Best of ``
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import tempfile
@@ -51,7 +52,8 @@ def make_session(rows: int, seed: int) -> Session:
     utime = 1_326_030_975_726_043 + np.cumsum(rng.integers(8_000, 12_000, rows)).astype(np.int64)
     speed = np.abs(1.0 + 0.3 * np.sin(np.arange(rows) / 500.0)) * 0.01
     heading = np.cumsum(rng.normal(0, 2e-3, rows)) + 0.3
-    xy = np.cumsum(np.stack([speed * np.cos(heading), speed * np.sin(heading)], 1), axis=0) + (76.0, 108.0)
+    start = np.array([76.0, 108.0])
+    xy = start + np.cumsum(np.stack([speed * np.cos(heading), speed * np.sin(heading)], 1), axis=0)
     pose = np.column_stack([xy, wrap_angle(heading)])
     step = np.zeros((rows, 3, 3))
     step[:, 0, 0] = (0.05 * speed) ** 2
@@ -76,13 +78,16 @@ def write_dense_cumulative(path: Path, utime: np.ndarray, seed: int) -> None:
             f.write(f"{int(utime[k])}," + ",".join(f"{v:.17g}" for v in row) + "\n")
 
 
-def _best(fn: Callable[[], object], repeat: int) -> float:
-    times = []
+def _best(fn: Callable[[], object], repeat: int) -> tuple[float, float]:
+    """Best wall-clock and best CPU (process) time of ``repeat`` calls, in seconds. On a shared machine
+    the CPU time is the figure that does not depend on what else runs."""
+    wall, cpu = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return min(wall), min(cpu)
 
 
 def run(config: BenchIoConfig) -> dict[str, float]:
@@ -96,14 +101,14 @@ def run(config: BenchIoConfig) -> dict[str, float]:
         folder = root / "sensor_data" / "bench"
         mu, cov = folder / ODOMETRY_100HZ, folder / ODOMETRY_COV_100HZ
         sizes = mu.stat().st_size + cov.stat().st_size
-        read_s = _best(lambda: read_odometry_100hz(mu, cov), config.repeat)
+        read_s, read_cpu = _best(lambda: read_odometry_100hz(mu, cov), config.repeat)
         odo, _ = read_odometry_100hz(mu, cov)
         if not np.array_equal(odo.pose, session.odometry["odometry_100hz"].pose):
             raise SystemExit("benchmark: the poses read back differ from those written")
         dense = folder / "dense_cov.csv"
         write_dense_cumulative(dense, session.odometry["odometry_100hz"].utime, config.seed)
         dense_size = mu.stat().st_size + dense.stat().st_size
-        dense_s = _best(lambda: read_odometry_100hz(mu, dense), config.repeat)
+        dense_s, dense_cpu = _best(lambda: read_odometry_100hz(mu, dense), config.repeat)
         odo_dense, _ = read_odometry_100hz(mu, dense)
         if odo_dense.covariance_source != "cumulative":
             raise SystemExit("benchmark: the dense growing covariance was not detected as cumulative")
@@ -111,8 +116,10 @@ def run(config: BenchIoConfig) -> dict[str, float]:
         "rows": float(config.rows),
         "write_s": write_s,
         "read_project_s": read_s,
+        "read_project_cpu_s": read_cpu,
         "project_mb": sizes / 1e6,
         "read_dense_s": dense_s,
+        "read_dense_cpu_s": dense_cpu,
         "dense_mb": dense_size / 1e6,
     }
 
@@ -125,9 +132,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     r = run(BenchIoConfig(rows=args.rows, repeat=args.repeat, seed=args.seed))
     print(f"python {platform.python_version()}, numpy {np.__version__}, {int(r['rows'])} rows")
-    print(f"write_session (mu + cov):                 {r['write_s']:.2f} s")
-    print(f"read, project-written cov ({r['project_mb']:.0f} MB):     {r['read_project_s']:.2f} s")
-    print(f"read, dense cumulative cov ({r['dense_mb']:.0f} MB):    {r['read_dense_s']:.2f} s")
+    print(f"write_session (mu + cov): {r['write_s']:.2f} s wall")
+    print(
+        f"read, project-written cov ({r['project_mb']:.0f} MB): {r['read_project_s']:.2f} s wall, "
+        f"{r['read_project_cpu_s']:.2f} s CPU"
+    )
+    print(
+        f"read, dense cumulative cov ({r['dense_mb']:.0f} MB): {r['read_dense_s']:.2f} s wall, "
+        f"{r['read_dense_cpu_s']:.2f} s CPU"
+    )
+    print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     return 0
 
 

@@ -25,13 +25,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from relocalize.errors import ConfigError, DataError, InputFormatError, MissingInputError
-from relocalize.geometry import between, nearest_psd, wrap_angle, yaw_from_rpy
+from relocalize.geometry import between, nearest_psd, symmetrize, wrap_angle, yaw_from_rpy
 from relocalize.io.atomic import atomic_write, write_bytes_atomic
 from relocalize.io.csvfiles import read_events, read_measurements, write_events, write_measurements
 from relocalize.io.textio import (
-    parse_numeric_table,
+    parse_numeric_file,
     psd_mask,
-    read_text,
     require_finite,
     require_psd,
     utime_column,
@@ -205,7 +204,7 @@ def _planar_heading(roll: FloatArray, pitch: FloatArray, yaw: FloatArray) -> Flo
 
 def _read_pose_rows(path: Path, what: str) -> tuple[IntArray, FloatArray]:
     """A 7-column pose file (no NaN allowed) as utime (N,) and rows (N, 6)."""
-    table = parse_numeric_table(path, read_text(path, what), POSE_COLUMNS)
+    table = parse_numeric_file(path, POSE_COLUMNS, what)
     utime = utime_column(path, table[:, 0])
     require_finite(path, table, POSE_COLUMNS)
     return utime, table[:, 1:]
@@ -236,7 +235,7 @@ def planar_from_triu(triu: FloatArray) -> FloatArray:
 
 def _read_cov_rows(path: Path, what: str) -> tuple[IntArray, FloatArray]:
     """A 22-column covariance file as utime (N,) and the (N, 21) upper triangles (finite)."""
-    table = parse_numeric_table(path, read_text(path, what), COV_COLUMNS)
+    table = parse_numeric_file(path, COV_COLUMNS, what)
     utime = utime_column(path, table[:, 0])
     require_finite(path, table, COV_COLUMNS)
     return utime, table[:, 1:]
@@ -252,7 +251,7 @@ def read_groundtruth(path: str | Path, *, name: str = "groundtruth") -> tuple[Po
         (poses, number of NaN rows dropped).
     """
     p = Path(path)
-    table = parse_numeric_table(p, read_text(p, "ground-truth file"), POSE_COLUMNS)
+    table = parse_numeric_file(p, POSE_COLUMNS, "ground-truth file")
     utime = utime_column(p, table[:, 0])
     nan_rows = np.isnan(table[:, 1:]).any(axis=1)
     keep = ~nan_rows
@@ -376,8 +375,7 @@ def floor_covariances(
     if not (floor_m2 > 0 and floor_rad2 > 0 and np.isfinite(floor_m2) and np.isfinite(floor_rad2)):
         raise ConfigError(f"variance floors must be positive, got {floor_m2!r} m², {floor_rad2!r} rad²")
     d = _floor_matrix(floor_m2, floor_rad2)
-    scaled = covariance / d[:, None] / d[None, :]
-    sym = 0.5 * (scaled + np.swapaxes(scaled, -1, -2))
+    sym = symmetrize(covariance) / np.outer(d, d)
     changed = ~psd_mask(sym - np.eye(3))
     not_psd = changed.copy()
     not_psd[changed] = ~psd_mask(sym[changed])

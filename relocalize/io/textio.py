@@ -117,6 +117,34 @@ def parse_numeric_table(
     return np.asarray(table, dtype=np.float64)
 
 
+def parse_numeric_file(path: str | Path, columns: Sequence[str], what: str = "file") -> FloatArray:
+    """:func:`parse_numeric_table` of a file, letting numpy's C parser read the file itself (no copy of
+    the text in Python); the text is decoded and checked line by line only when that parser refuses it.
+
+    Raises:
+        MissingInputError: the file is absent.
+        InputFormatError: as :func:`parse_numeric_table`, or text that is not UTF-8.
+    """
+    data = read_bytes(path, what)
+    ncols = len(columns)
+    if not data or data.isspace():
+        raise InputFormatError(path, f"empty file; expected rows of {ncols} comma-separated numbers")
+    nlines = data.count(b"\n") + (0 if data.endswith(b"\n") else 1)
+    table = None
+    if b"\r" not in data and b"\x00" not in data:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                table = np.loadtxt(
+                    Path(path), delimiter=",", dtype=np.float64, comments=None, ndmin=2, encoding="utf-8-sig"
+                )
+        except (ValueError, TypeError, OverflowError, IndexError, UnicodeDecodeError):
+            table = None
+    if table is not None and table.shape == (nlines, ncols):
+        return np.asarray(table, dtype=np.float64)
+    return parse_numeric_table(path, decode_text(path, data), columns)
+
+
 def _locate_numeric_error(
     path: str | Path, lines: list[str], columns: Sequence[str], first_line: int
 ) -> None:
@@ -296,7 +324,12 @@ def psd_mask(covariance: FloatArray, tol: float = 0.0) -> NDArray[np.bool_]:
         for j in range(i + 1, k):
             ok &= d[:, i] * d[:, j] - c[:, i, j] * c[:, j, i] >= -tol * scale**2
     if k == 3:
-        ok &= np.linalg.det(c) >= -tol * scale**3
+        det = (
+            c[:, 0, 0] * (c[:, 1, 1] * c[:, 2, 2] - c[:, 1, 2] * c[:, 2, 1])
+            - c[:, 0, 1] * (c[:, 1, 0] * c[:, 2, 2] - c[:, 1, 2] * c[:, 2, 0])
+            + c[:, 0, 2] * (c[:, 1, 0] * c[:, 2, 1] - c[:, 1, 1] * c[:, 2, 0])
+        )
+        ok &= det >= -tol * scale**3
     return np.asarray(ok)
 
 
