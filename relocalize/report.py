@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from relocalize import plots
-from relocalize.errors import InputFormatError, MissingInputError
+from relocalize.errors import InputFormatError, MissingInputError, RelocalizeError
 from relocalize.geometry import wrap_angle
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import read_estimates, read_events, read_measurements
@@ -137,10 +137,26 @@ def read_replay_folder(out_dir: str | Path) -> ReplayFolder:
 def _find_measurements(root: Path, notes: list[str]) -> Measurements | None:
     candidates = sorted(root.glob("measurements*.csv"))
     if not candidates:
-        return None
+        return _measurements_from_mcap(root / "replay.mcap", notes)
     if len(candidates) > 1:
         notes.append(f"Several measurements files; {candidates[0].name} used.")
     return read_measurements(candidates[0]).measurements
+
+
+def _measurements_from_mcap(path: Path, notes: list[str]) -> Measurements | None:
+    """The frames' measurements from the replay's MCAP, when no measurements CSV lies beside it."""
+    if not path.is_file():
+        return None
+    from relocalize.io.mcap_io import read_mcap
+
+    try:
+        session = read_mcap(path)
+    except RelocalizeError as e:
+        notes.append(f"Measurements could not be read from {path.name}: {e}")
+        return None
+    if session.measurements is not None:
+        notes.append(f"Measurements read from {path.name} (no measurements CSV in the folder).")
+    return session.measurements
 
 
 def _find_events(root: Path, notes: list[str]) -> Events | None:

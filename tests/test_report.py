@@ -298,3 +298,22 @@ def test_replay_metrics_schema_gives_the_error_table_consistency_and_noise(tmp_p
     assert "- back end kernel: cauchy" in text and "- strategy: robust" in text
     assert "Position error computed from the files" not in text
     assert '"schema": "relocalize.replay.metrics/1"' in text  # the whole file, folded
+
+
+def test_measurements_come_from_replay_mcap_when_no_csv_lies_beside_it(tmp_path: Path) -> None:
+    from relocalize.io.csvfiles import read_measurements
+    from relocalize.io.mcap_io import write_mcap
+    from relocalize.types import Odometry, Session
+
+    run = tmp_path / "run"
+    _write_folder(run)
+    measurements = read_measurements(run / "measurements.csv").measurements
+    (run / "measurements.csv").unlink()
+    utime, truth = _truth()
+    odometry = Odometry(utime, truth, "absolute")
+    session = Session("2012-01-08", "NED", {"odometry_100hz": odometry}, measurements=measurements)
+    write_mcap(run / "replay.mcap", session, include_images=False)
+    folder = report.read_replay_folder(run)
+    assert folder.measurements is not None
+    assert np.allclose(folder.measurements.pose, measurements.pose)
+    assert any("read from replay.mcap" in n for n in folder.notes)
