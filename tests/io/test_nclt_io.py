@@ -482,3 +482,32 @@ def test_writer_refuses_what_the_layout_cannot_hold(tmp_path: Path) -> None:
     bad = ImageStream(utime[:1], 5, lambda i: np.zeros((4, 4), np.uint8))
     with pytest.raises(DataError, match=r"must be an \(H, W, 3\) uint8"):
         write_session(tmp_path, Session(DATE, "NED", {"a": a}, images={5: bad}))
+
+
+def test_any_safe_session_name_round_trips(tmp_path: Path) -> None:
+    """The project's layout names folders after the session, date-shaped or not."""
+    utime, pose = _trajectory(10, 4)
+    write_session(tmp_path, Session("campus-a", "NED", {"o": Odometry(utime, pose, "relative")}))
+    r = read_session(tmp_path)
+    assert r.name == "campus-a"
+    np.testing.assert_array_equal(r.odometry["odometry_rel"].pose, pose)
+
+
+def test_open_source_dispatches_on_the_kind_of_path(tmp_path: Path) -> None:
+    from relocalize.errors import ConfigError
+    from relocalize.io.source import open_source
+
+    write_session(tmp_path / "log", make_session(images=False))
+    assert open_source(tmp_path / "log").name == DATE
+    with pytest.raises(ConfigError, match="apply to MCAP files"):
+        open_source(tmp_path / "log", odometry_topic="/odom")
+    (tmp_path / "x.bag").write_bytes(b"")
+    with pytest.raises(InputFormatError, match=r"expected an NCLT root folder or a \.mcap file"):
+        open_source(tmp_path / "x.bag")
+    with pytest.raises(MissingInputError, match="no such file or folder"):
+        open_source(tmp_path / "none.mcap")
+    (tmp_path / "x.mcap").write_bytes(b"not an mcap file")
+    with pytest.raises(ConfigError, match="a session date applies to NCLT folders"):
+        open_source(tmp_path / "x.mcap", DATE)
+    with pytest.raises(InputFormatError):
+        open_source(tmp_path / "x.mcap")
