@@ -66,7 +66,7 @@ class ModelConfig:
     gp_latents: int = 2
     gp_inducing_fraction: float = 0.1
     gp_min_inducing: int = 16
-    gp_max_inducing: int = 512
+    gp_max_inducing: int = 256
     gp_feature_dim: int = 32
 
 

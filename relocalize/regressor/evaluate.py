@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -79,8 +80,12 @@ def time_distribution(
     batch_size: int = 64,
     mc_mode: McMode | None = None,
     repeats: int = 1,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> float:
-    """Seconds per image of the head's predictive distribution on preloaded frames (best of ``repeats``)."""
+    """Seconds per image of the head's predictive distribution on preloaded frames (best of ``repeats``).
+
+    ``clock`` is wall time by default; ``time.process_time`` gives the CPU time this process used, which
+    a shared machine's other load does not inflate."""
     predict_resized(
         model,
         images[: min(8, len(images))],
@@ -93,11 +98,11 @@ def time_distribution(
     for _ in range(repeats):
         if device.type == "cuda":
             torch.cuda.synchronize()
-        t0 = time.perf_counter()
+        t0 = clock()
         predict_resized(model, images, input_config, device=device, batch_size=batch_size, mc_mode=mc_mode)
         if device.type == "cuda":
             torch.cuda.synchronize()
-        best = min(best, (time.perf_counter() - t0) / images.shape[0])
+        best = min(best, (clock() - t0) / images.shape[0])
     return best
 
 

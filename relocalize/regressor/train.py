@@ -440,3 +440,56 @@ def _payload(
         "history_json": json.dumps(history),
         "complete": complete,
     }
+
+
+def derive_head(
+    checkpoint_path: str | Path,
+    head: str,
+    val_data: PoseImageSet,
+    out_path: str | Path,
+    *,
+    overrides: dict[str, Any] | None = None,
+) -> tuple[float, float]:
+    """A new checkpoint with another inference head on the same trained weights, calibrated on ``val_data``.
+
+    ``fixed`` and ``mc-dropout`` are trained identically (PoseNet's L2 with dropout active in training),
+    so one training serves both: Bayesian PoseNet is a PoseNet sampled with its dropout kept on.
+
+    Args:
+        checkpoint_path: a finished ``fixed`` or ``mc-dropout`` checkpoint.
+        head: ``fixed`` or ``mc-dropout``.
+        overrides: ``model`` fields to change (e.g. ``{"mc_samples": 40}``).
+
+    Returns:
+        The calibration scales (position, heading) fitted on ``val_data``.
+    """
+    import dataclasses
+
+    data = load_checkpoint(checkpoint_path)
+    source, config = model_from_checkpoint(data, where=str(checkpoint_path))
+    pair = {"fixed", "mc-dropout"}
+    if config.model.head not in pair or head not in pair:
+        raise ModelError(f"{checkpoint_path}: only fixed ↔ mc-dropout share their training, not {head!r}")
+    model_cfg = dataclasses.replace(config.model, head=head, **(overrides or {}))  # type: ignore[arg-type]
+    new_config = dataclasses.replace(config, model=model_cfg)
+    device = select_device(config.train.device)
+    model = PoseRegressor(new_config, num_inducing=1)
+    model.load_state_dict(source.state_dict())
+    model.to(device)
+    scales = _finish(model, load_split(val_data, new_config), new_config, device)
+    history = json.loads(data.get("history_json", "[]"))
+    save_checkpoint(
+        out_path,
+        {
+            "config_json": config_to_json(new_config),
+            "num_inducing": 0,
+            "model_state": _state(model),
+            "epoch": int(data.get("epoch", 0)),
+            "best_epoch": int(data.get("best_epoch", 0)),
+            "best_score": float(data.get("best_score", float("nan"))),
+            "bad_epochs": 0,
+            "history_json": json.dumps(history),
+            "complete": True,
+        },
+    )
+    return scales

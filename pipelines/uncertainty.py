@@ -1,0 +1,180 @@
+"""Uncertainty study on the synthetic world: train each head, calibrate, evaluate on an unseen session.
+
+The chain: synthetic NCLT-layout root (written once if absent) → training sessions (several lighting /
+season conditions) → one training per trained head (``fixed`` and ``mc-dropout`` share one: Bayesian
+PoseNet samples the dropout of the same PoseNet) → calibration on the validation session → evaluation on
+the test session (different lighting and season) → a markdown table and one JSON report per head.
+
+Usage::
+
+    .venv/bin/python pipelines/uncertainty.py --root out/synth-regressor --out out/uncertainty \\
+        [--train 2012-01-08,2012-04-29,2012-06-15,2012-09-28] [--val 2012-02-04] [--test 2012-10-28] \\
+        [--heads fixed,mc-dropout,svgp,heteroscedastic] [--frame-stride 2] [--threads 2] [--set k=v ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import logging
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from relocalize.config import resolve
+from relocalize.regressor.config import RegressorConfig
+from relocalize.regressor.datasets import open_dataset
+from relocalize.regressor.device import set_threads
+from relocalize.regressor.evaluate import evaluate_model, format_report
+from relocalize.regressor.train import derive_head, train_model
+
+logger = logging.getLogger("uncertainty")
+
+TRAIN_DATES = "2012-01-08,2012-04-29,2012-06-15,2012-09-28"
+VAL_DATES = "2012-02-04"
+TEST_DATE = "2012-10-28"
+
+
+def ensure_root(root: Path, dates: Sequence[str], seed: int) -> None:
+    """Write the synthetic sessions that are missing under ``root`` (NCLT layout)."""
+    missing = [d for d in dates if not (root / f"groundtruth_{d}.csv").is_file()]
+    if missing:
+        from relocalize.synth.session import write_synthetic_root
+
+        logger.info("writing synthetic sessions %s under %s", missing, root)
+        write_synthetic_root(root, sessions=missing, seed=seed)
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    set_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    train_dates, val_dates = args.train.split(","), args.val.split(",")
+    ensure_root(Path(args.root), [*train_dates, *val_dates, args.test], args.seed)
+    base = resolve(RegressorConfig, overrides=[f"train.seed={args.seed}", *args.overrides])
+    stride = args.frame_stride
+    train_data = open_dataset("nclt", args.root, train_dates, camera=base.input.camera, frame_stride=stride)
+    val_data = open_dataset("nclt", args.root, val_dates, camera=base.input.camera, frame_stride=stride)
+    test_data = open_dataset("nclt", args.root, [args.test], camera=base.input.camera, frame_stride=1)
+    logger.info("frames: %d train, %d validation, %d test", len(train_data), len(val_data), len(test_data))
+    reports: dict[str, Any] = {}
+    train_seconds: dict[str, float] = {}
+    heads = args.heads.split(",")
+    for head in heads:
+        ckpt = out / f"{head}.pt"
+        if head == "mc-dropout" and "fixed" in train_seconds:
+            derive_head(out / "fixed.pt", "mc-dropout", val_data, ckpt)
+            train_seconds[head] = train_seconds["fixed"]
+        else:
+            config = resolve(
+                RegressorConfig,
+                base=None,
+                overrides=[f"train.seed={args.seed}", f'model.head="{head}"', *args.overrides],
+            )
+            result = train_model(train_data, val_data, config, ckpt, progress=not args.no_progress)
+            train_seconds[head] = result.seconds
+            logger.info("%s: trained in %.0f s (%d epochs)", head, result.seconds, result.epochs_run)
+        report = evaluate_model(ckpt, test_data, device="cpu" if args.threads else "auto")
+        report["training_seconds"] = train_seconds[head]
+        reports[head] = report
+        (out / f"{head}.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
+        print(format_report(report), flush=True)
+    summary = {
+        "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "machine": args.machine,
+        "train": train_dates,
+        "val": val_dates,
+        "test": args.test,
+        "frames": {"train": len(train_data), "val": len(val_data), "test": len(test_data)},
+        "load_average_1min": os.getloadavg()[0],
+        "reports": reports,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    return summary
+
+
+def markdown(summary: dict[str, Any], command: str) -> str:
+    f = summary["frames"]
+    lines = [
+        f"### Regressor uncertainty study on the synthetic world ({summary['date']})",
+        "",
+        f"Command: `{command}`  ",
+        f"Machine: {summary['machine']}. Train sessions {', '.join(summary['train'])} ({f['train']} frames), "
+        f"validation / calibration {', '.join(summary['val'])} ({f['val']}), test {summary['test']} "
+        f"({f['test']} frames, unseen lighting and season). Small CNN, 64×256 upright Cam5 frames.",
+        "",
+        "| head | median pos (m) | mean pos (m) | median θ (°) | mean θ (°) | ANEES raw | ANEES cal. "
+        "| median NEES cal. | coverage 68/95/99 % (cal.) | Spearman σ–err (pos / θ) | ms / image "
+        "| train s |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|---|---:|---:|",
+    ]
+    for head, r in summary["reports"].items():
+        cal, raw = r["calibrated"], r["uncalibrated"]
+        rho = (
+            f"{r.get('spearman_position_sigma_vs_error', float('nan')):.2f} / "
+            f"{r.get('spearman_heading_sigma_vs_error', float('nan')):.2f}"
+        )
+        ms = r["seconds_per_image"] * 1e3
+        if head == "mc-dropout":
+            full, eff = r["seconds_per_image_full"] * 1e3, r["seconds_per_image_efficient"] * 1e3
+            ms_text = f"{full:.2f} full, {eff:.2f} eff."
+        else:
+            ms_text = f"{ms:.2f}"
+        lines.append(
+            f"| {head} | {r['position_error_median_m']:.2f} | {r['position_error_mean_m']:.2f} | "
+            f"{r['heading_error_median_deg']:.2f} | {r['heading_error_mean_deg']:.2f} | "
+            f"{raw['pose_nees_mean']:.2f} | {cal['pose_nees_mean']:.2f} | {cal['pose_nees_median']:.2f} | "
+            f"{cal['pose_coverage_68']:.2f} / {cal['pose_coverage_95']:.2f} / "
+            f"{cal['pose_coverage_99']:.2f} | "
+            f"{rho} | {ms_text} | {r['training_seconds']:.0f} |"
+        )
+    lines += [
+        "",
+        "χ²₃: mean 3, median 2.37. Coverage = fraction of test frames inside the 68/95/99 % χ²₃ region of "
+        "their calibrated covariance. Gamma fits of the per-image uncertainty (trace of the position "
+        "covariance, m²): "
+        + "; ".join(
+            f"{h} k={r.get('gamma_shape', float('nan')):.2f}, "
+            f"scale={r.get('gamma_scale', float('nan')):.3g} m²"
+            for h, r in summary["reports"].items()
+        )
+        + f". Load average at the end: {summary['load_average_1min']:.1f}.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--root", default="out/synth-regressor", help="synthetic NCLT-layout root")
+    parser.add_argument("--out", default="out/uncertainty")
+    parser.add_argument("--train", default=TRAIN_DATES)
+    parser.add_argument("--val", default=VAL_DATES)
+    parser.add_argument("--test", default=TEST_DATE)
+    parser.add_argument("--heads", default="fixed,mc-dropout,svgp,heteroscedastic")
+    parser.add_argument("--frame-stride", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    parser.add_argument("--machine", default="2-core shared VM, Python 3.11")
+    parser.add_argument("--markdown", help="also write the markdown block here")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    started = time.perf_counter()
+    summary = run(args)
+    command = "python pipelines/uncertainty.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    text = markdown(summary, command.strip())
+    print(text)
+    if args.markdown:
+        Path(args.markdown).write_text(text, encoding="utf-8")
+    logger.info("done in %.0f s", time.perf_counter() - started)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
