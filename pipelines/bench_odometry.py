@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import os
 import platform
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,45 +93,62 @@ def gtsam_loop(odometry: Odometry, utime: IntArray, limit: int) -> tuple[FloatAr
     return np.array(deltas), np.array(covs), used
 
 
+@dataclass(frozen=True)
+class Timing:
+    """Best wall-clock and best process (CPU) time of repeated calls, in seconds."""
+
+    wall_s: float
+    cpu_s: float
+    median_wall_s: float
+
+
+def _time(fn: Callable[[], object], repeat: int) -> Timing:
+    fn()  # warm-up
+    wall, cpu = [], []
+    for _ in range(repeat):
+        w0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - w0)
+    return Timing(min(wall), min(cpu), float(np.median(wall)))
+
+
 def run(config: BenchConfig) -> dict[str, float]:
     odo = make_stream(config.increments, config.seed)
     q = make_queries(odo, config.intervals, config.seed)
     # No floors, so that the covariances can be compared with the loop's (floors cost nothing extra).
     acc = AccumulatorConfig(noise=OdometryNoiseConfig(min_position_sigma_m=0.0, min_heading_sigma_rad=0.0))
-    result: RelativePoses = accumulate(odo, q, acc)  # warm-up
-    times = []
-    for _ in range(config.repeat):
-        t0 = time.perf_counter()
-        result = accumulate(odo, q, acc)
-        times.append(time.perf_counter() - t0)
-    best = min(times)
+    result: RelativePoses = accumulate(odo, q, acc)
+    logged = _time(lambda: accumulate(odo, q, acc), config.repeat)
     # The same stream without a covariance: the configured noise model (as for the NCLT and nav2 fixtures).
     bare = Odometry(odo.utime, odo.pose, "relative", None, "missing")
-    accumulate(bare, q, acc)
-    model_times = []
-    for _ in range(config.repeat):
-        t0 = time.perf_counter()
-        accumulate(bare, q, acc)
-        model_times.append(time.perf_counter() - t0)
-    t0 = time.perf_counter()
+    model = _time(lambda: accumulate(bare, q, acc), config.repeat)
+    w0, c0 = time.perf_counter(), time.process_time()
     deltas, covs, used = gtsam_loop(odo, q, config.loop_increments)
-    loop_s = time.perf_counter() - t0
+    loop_cpu = time.process_time() - c0
+    loop_wall = time.perf_counter() - w0
     n = len(deltas)
     err_mean = float(np.max(np.abs(deltas - result.delta[:n]))) if n else float("nan")
     raw = result.covariance[:n]
     err_cov = float(np.max(np.abs(covs - raw) / np.maximum(np.abs(raw), 1e-12))) if n else float("nan")
+    inc = float(config.increments)
     return {
-        "increments": float(config.increments),
+        "increments": inc,
         "intervals": float(len(result)),
-        "accumulate_best_s": best,
-        "accumulate_median_s": float(np.median(times)),
-        "increments_per_s": config.increments / best,
-        "model_best_s": min(model_times),
-        "model_increments_per_s": config.increments / min(model_times),
+        "accumulate_best_s": logged.wall_s,
+        "accumulate_median_s": logged.median_wall_s,
+        "accumulate_cpu_s": logged.cpu_s,
+        "increments_per_s": inc / logged.wall_s,
+        "increments_per_cpu_s": inc / logged.cpu_s,
+        "model_best_s": model.wall_s,
+        "model_increments_per_s": inc / model.wall_s,
+        "model_increments_per_cpu_s": inc / model.cpu_s,
         "gtsam_loop_increments": float(used),
-        "gtsam_loop_s": loop_s,
-        "gtsam_loop_increments_per_s": used / loop_s,
-        "speedup": (config.increments / best) / (used / loop_s),
+        "gtsam_loop_s": loop_wall,
+        "gtsam_loop_increments_per_s": used / loop_wall,
+        "gtsam_loop_increments_per_cpu_s": used / loop_cpu,
+        "speedup": (inc / logged.wall_s) / (used / loop_wall),
+        "speedup_cpu": (inc / logged.cpu_s) / (used / loop_cpu),
         "max_abs_mean_difference": err_mean,
         "max_rel_covariance_difference": err_cov,
     }
@@ -145,21 +163,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=BenchConfig.seed)
     args = parser.parse_args(argv)
     cfg = BenchConfig(args.increments, args.intervals, args.repeat, args.loop_increments, args.seed)
+    load_before = os.getloadavg()[0]
     r = run(cfg)
-    print(f"python {platform.python_version()}, numpy {np.__version__}")
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}; load average "
+        f"{load_before:.1f} → {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
+        "(per CPU-second figures are less sensitive to a busy machine)"
+    )
     print(
         f"accumulate: {int(r['increments'])} increments into {int(r['intervals'])} intervals in "
         f"{r['accumulate_best_s'] * 1e3:.1f} ms (best of {cfg.repeat}; median "
-        f"{r['accumulate_median_s'] * 1e3:.1f} ms) = {r['increments_per_s'] / 1e6:.2f} M increments/s"
+        f"{r['accumulate_median_s'] * 1e3:.1f} ms) = {r['increments_per_s'] / 1e6:.2f} M increments/s "
+        f"({r['increments_per_cpu_s'] / 1e6:.2f} M per CPU-second)"
     )
     print(
         f"accumulate with the noise model (no log covariance): {r['model_best_s'] * 1e3:.1f} ms = "
-        f"{r['model_increments_per_s'] / 1e6:.2f} M increments/s"
+        f"{r['model_increments_per_s'] / 1e6:.2f} M increments/s "
+        f"({r['model_increments_per_cpu_s'] / 1e6:.2f} M per CPU-second)"
     )
     print(
         f"gtsam loop: {int(r['gtsam_loop_increments'])} increments in {r['gtsam_loop_s']:.2f} s = "
-        f"{r['gtsam_loop_increments_per_s'] / 1e3:.1f} k increments/s; accumulate is "
-        f"{r['speedup']:.0f}x faster"
+        f"{r['gtsam_loop_increments_per_s'] / 1e3:.1f} k increments/s "
+        f"({r['gtsam_loop_increments_per_cpu_s'] / 1e3:.1f} k per CPU-second); accumulate is "
+        f"{r['speedup']:.0f}x faster ({r['speedup_cpu']:.0f}x in CPU time)"
     )
     print(
         f"agreement: max |Δ mean| {r['max_abs_mean_difference']:.1e}, "
