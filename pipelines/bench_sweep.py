@@ -22,7 +22,10 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
+import os
 import platform
+import resource
 import subprocess
 import sys
 import time
@@ -52,7 +55,8 @@ class BenchSweepConfig:
     Attributes:
         out: output folder.
         duration_s: synthetic route duration of the throughput session (≈ 4.9 measurement frames / s).
-        runs: replays per throughput measurement.
+        runs: replays per throughput measurement, split into ``rounds`` alternating rounds.
+        rounds: rounds of the throughput measurement.
         workers: worker counts to compare (the ratio is last / first).
         ray: also time the Ray executor at the largest worker count (when Ray is installed).
         memory_duration_s: route duration of the short session of the memory measurement.
@@ -63,6 +67,7 @@ class BenchSweepConfig:
     out: str = "out/bench_sweep"
     duration_s: float = 410.0
     runs: int = 24
+    rounds: int = 2
     workers: tuple[int, ...] = (1, 2)
     ray: bool = True
     memory_duration_s: float = 40.0
@@ -90,32 +95,61 @@ def throughput_spec(root: Path, runs: int) -> dict[str, Any]:
 
 
 def time_sweep(doc: dict[str, Any], out: Path, executor: Executor) -> dict[str, float]:
-    """Run a sweep into a fresh folder; wall time and replays per minute."""
+    """Run a sweep into a fresh folder: wall time, the workers' CPU time and the load around it.
+
+    The workers' CPU time is that of this process's finished children (a local pool's workers, joined
+    when the sweep ends; for Ray, the services ``ray.init`` started, reaped at shutdown).
+    """
     spec = parse_spec(doc)
+    load0 = os.getloadavg()[0]
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     summary = run_sweep(spec, out, executor=executor)
     wall = time.perf_counter() - t0
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if summary.failed:
         raise RuntimeError(f"{summary.failed} of {summary.ran} benchmark runs failed; see {summary.results}")
-    return {"runs": summary.ran, "wall_s": wall, "replays_per_min": 60.0 * summary.ran / wall}
+    cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    return {"runs": summary.ran, "wall_s": wall, "cpu_s": cpu, "load": (load0 + os.getloadavg()[0]) / 2}
+
+
+def _total(parts: list[dict[str, float]]) -> dict[str, float]:
+    runs = sum(p["runs"] for p in parts)
+    wall = sum(p["wall_s"] for p in parts)
+    cpu = sum(p["cpu_s"] for p in parts)
+    return {
+        "runs": runs,
+        "wall_s": wall,
+        "replays_per_min": 60.0 * runs / wall,
+        "cpu_s_per_replay": cpu / runs,
+        "load": sum(p["load"] for p in parts) / len(parts),
+    }
 
 
 def throughput(root: Path, cfg: BenchSweepConfig, out: Path) -> dict[str, Any]:
-    """Replays per minute for each worker count (and Ray), measured one after the other."""
-    doc = throughput_spec(root, cfg.runs)
-    results: dict[str, Any] = {}
-    for n in cfg.workers:
-        logger.info("throughput: %d local workers", n)
-        results[f"local-{n}"] = time_sweep(doc, out / f"local-{n}", LocalExecutor(n))
+    """Replays per minute for each worker count (and Ray).
+
+    The runs are split into ``rounds`` rounds; each round times every executor once, in alternating
+    order, so that a load from other users of the machine that drifts during the benchmark falls on
+    every executor alike.
+    """
+    per_round = max(1, cfg.runs // cfg.rounds)
+    doc = throughput_spec(root, per_round)
+    kinds: list[tuple[str, Any]] = [(f"local-{n}", n) for n in cfg.workers]
     if cfg.ray:
         try:
             import ray  # noqa: F401
         except ImportError:
             logger.info("ray is not installed; skipping the Ray executor")
         else:
-            n = max(cfg.workers)
-            logger.info("throughput: ray with %d CPUs", n)
-            results[f"ray-{n}"] = time_sweep(doc, out / f"ray-{n}", make_executor("ray", workers=n))
+            kinds.append((f"ray-{max(cfg.workers)}", max(cfg.workers)))
+    parts: dict[str, list[dict[str, float]]] = {k: [] for k, _ in kinds}
+    for r in range(cfg.rounds):
+        for key, n in kinds if r % 2 == 0 else list(reversed(kinds)):
+            logger.info("throughput round %d: %s", r + 1, key)
+            ex = LocalExecutor(n) if key.startswith("local") else make_executor("ray", workers=n)
+            parts[key].append(time_sweep(doc, out / f"{key}-round{r + 1}", ex))
+    results: dict[str, Any] = {k: _total(v) for k, v in parts.items()}
     first, last = min(cfg.workers), max(cfg.workers)
     results["ratio"] = (
         results[f"local-{last}"]["replays_per_min"] / results[f"local-{first}"]["replays_per_min"]
@@ -162,21 +196,35 @@ def markdown(
         f"machine: 2-core shared VM, Python {platform.python_version()}.",
         "",
         f"Throughput: {cfg.runs} replays of a synthetic {frames}-frame session (100 Hz odometry, "
-        "prior = truth + 0–5 m, default strategy), one thread per worker, timed one after the other in one "
-        "invocation; the time includes worker start-up and loading the session once per worker.",
+        "prior = truth + 0–5 m, default strategy), one thread per worker, timed in "
+        f"{cfg.rounds} rounds of alternating order in one invocation; the times include worker start-up and "
+        "loading the session once per worker. The load average is the whole machine's (other users "
+        "included): above 2, the workers shared the 2 cores with other processes. Worker CPU time is user + "
+        "system time of the pool's processes (start-up included); for Ray, of the Ray services started "
+        "by the driver (its workers and daemons).",
         "",
-        "| executor | workers | wall [s] | replays / min |",
-        "|---|---|---|---|",
+        "| executor | workers | replays | wall [s] | replays / min | worker CPU s / replay | "
+        "replays / min if the workers had their cores | mean load average |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for key, r in tp.items():
         if key == "ratio":
             continue
         kind, n = key.split("-")
-        lines.append(f"| {kind} | {n} | {r['wall_s']:.1f} | {r['replays_per_min']:.1f} |")
+        cpu = r["cpu_s_per_replay"]
+        cpu_text = f"{cpu:.2f}" if cpu > 0 else "n/a"
+        ideal = f"{60.0 * int(n) / cpu:.0f}" if cpu > 0 else "n/a"
+        lines.append(
+            f"| {kind} | {n} | {r['runs']} | {r['wall_s']:.1f} | {r['replays_per_min']:.1f} | "
+            f"{cpu_text} | {ideal} | {r['load']:.1f} |"
+        )
+    lo, hi = tp[f"local-{min(cfg.workers)}"], tp[f"local-{max(cfg.workers)}"]
+    cpu_ratio = lo["cpu_s_per_replay"] / hi["cpu_s_per_replay"] if hi["cpu_s_per_replay"] > 0 else math.nan
     lines += [
         "",
-        f"Speed-up from {min(cfg.workers)} to {max(cfg.workers)} local workers: **{tp['ratio']:.2f}×** "
-        "(target ≥ 1.7×).",
+        f"Speed-up from {min(cfg.workers)} to {max(cfg.workers)} local workers (wall clock): "
+        f"**{tp['ratio']:.2f}×** (target ≥ 1.7×); CPU time per replay, {min(cfg.workers)} vs "
+        f"{max(cfg.workers)} workers: {cpu_ratio:.2f} (1.00 = parallel workers do not slow each other).",
         "",
         f"Memory: sweeps of a {memory_frames}-frame session with 2 local workers, each in a fresh process; "
         "peak resident memory (getrusage):",
