@@ -93,6 +93,7 @@ class BackendCounts:
     rejected_before_initialization: int = 0
     recoveries: int = 0
     initialized_at_frame: int | None = None
+    window_held_frames: int | None = None
 
     def as_dict(self) -> dict[str, int | None]:
         return dict(self.__dict__)
@@ -160,8 +161,9 @@ class _Online:
             params.setFactorization("QR")
         self.fixed_lag: gtsam.IncrementalFixedLagSmoother | None = None
         self.isam2: gtsam.ISAM2 | None = None
+        self.lag = float(config.lag_frames)
         if config.smoother == "fixed-lag":
-            self.fixed_lag = gtsam.IncrementalFixedLagSmoother(float(config.lag_frames), params)
+            self.fixed_lag = gtsam.IncrementalFixedLagSmoother(self.lag, params)
             self.smoother: gtsam.IncrementalFixedLagSmoother | gtsam.ISAM2 = self.fixed_lag
         else:
             self.isam2 = gtsam.ISAM2(params)
@@ -176,6 +178,12 @@ class _Online:
         else:
             assert self.isam2 is not None
             self.isam2.update(graph, values)
+
+    def set_lag(self, frames: float) -> None:
+        """Change the fixed-lag window (frames); no effect on plain iSAM2."""
+        self.lag = frames
+        if self.fixed_lag is not None:
+            self.fixed_lag.setSmootherLag(frames)
 
     def estimate(self, k: int) -> tuple[FloatArray, FloatArray]:
         """(3,) pose and (3, 3) marginal covariance on the pose's own (body) axes."""
@@ -500,6 +508,39 @@ class Backend:
         self._last_pose, self._last_covariance_body = pose, cov_body
         self._frames.pose[k] = pose
         self._frames.covariance[k] = scalar.covariance_body_to_world(cov_body, pose[2])
+        self._hold_window(k, cov_body)
+
+    def _hold_window(self, k: int, cov_body: FloatArray) -> None:
+        """Keep every frame in the fixed-lag window while the newest heading is still unobservable.
+
+        Marginalizing a frame freezes its linearization point; a frame linearized at a heading that the
+        motion has not yet determined (an uninformative initial heading) would lock that error in. So the
+        window is held open until the newest heading's σ falls below ``hold_heading_sigma_rad`` (or for
+        at most ``hold_max_frames`` frames), then shrinks back to ``lag_frames``: the old frames are then
+        marginalized at a well-determined linearization point. Bounded work: the hold ends by itself.
+        """
+        if self._online.fixed_lag is None:
+            return
+        sigma = math.sqrt(max(float(cov_body[2, 2]), 0.0))
+        held = self._online.lag > self.config.lag_frames
+        uncertain = sigma > self.config.hold_heading_sigma_rad
+        started = self.counts.initialized_at_frame if self.counts.initialized_at_frame is not None else k
+        if uncertain and not held and k - started < self.config.hold_max_frames:
+            if k == started:
+                logger.info(
+                    "frame %d: heading σ %.2f rad; holding the window open until it is observable", k, sigma
+                )
+                self.counts.window_held_frames = 0
+                self._online.set_lag(float(self.config.hold_max_frames))
+        elif held and (not uncertain or k - started >= self.config.hold_max_frames):
+            logger.info(
+                "frame %d: heading σ %.3f rad; fixed-lag window back to %d frames",
+                k,
+                sigma,
+                self.config.lag_frames,
+            )
+            self.counts.window_held_frames = k - started
+            self._online.set_lag(float(self.config.lag_frames))
 
     # ------------------------------------------------------------------ initialization
 

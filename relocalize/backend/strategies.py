@@ -46,6 +46,10 @@ class BackendConfig:
         smoother: ``fixed-lag`` (gtsam.IncrementalFixedLagSmoother, bounded work per update) or ``isam2``
             (plain iSAM2 over the whole session; work grows with the session).
         lag_frames: the fixed-lag smoother's window, in measurement frames.
+        hold_heading_sigma_rad: while the newest pose's heading σ exceeds this (an uninformative initial
+            heading not yet settled by motion), no frame leaves the fixed-lag window, so none is
+            marginalized at an undetermined linearization point.
+        hold_max_frames: the longest such hold, in frames (bounds the work of a hold).
         relinearize_threshold: iSAM2 relinearization threshold (tangent-space units).
         relinearize_skip: iSAM2 checks for relinearization every this many updates.
         final_smoothing: ``batch`` (Levenberg–Marquardt on the whole graph, all factors kept) or ``none``.
@@ -66,6 +70,8 @@ class BackendConfig:
     down_weight_below: float = 0.5
     smoother: SmootherKind = "fixed-lag"
     lag_frames: int = 50
+    hold_heading_sigma_rad: float = 0.1
+    hold_max_frames: int = 1000
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 1
     final_smoothing: FinalSmoothing = "batch"
