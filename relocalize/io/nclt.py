@@ -831,6 +831,12 @@ def _write_lines(path: Path, lines: Iterable[str]) -> None:
         f.write("".join(chunk))
 
 
+def _require_finite_covariance(name: str, covariance: FloatArray) -> None:
+    bad = np.flatnonzero(~np.isfinite(covariance).all(axis=(1, 2)))
+    if bad.size:
+        raise DataError(f"{name}: covariance of row {int(bad[0])} is not finite; it cannot be written")
+
+
 def _write_odometry(folder: Path, odometry: Mapping[str, Odometry]) -> None:
     by_kind: dict[str, Odometry] = {}
     for name, stream in odometry.items():
@@ -844,6 +850,8 @@ def _write_odometry(folder: Path, odometry: Mapping[str, Odometry]) -> None:
         mu_name, cov_name = (
             (ODOMETRY_100HZ, ODOMETRY_COV_100HZ) if kind == "absolute" else (ODOMETRY_REL, ODOMETRY_COV_REL)
         )
+        if stream.step_covariance is not None:
+            _require_finite_covariance(stream.name, stream.step_covariance)
         _write_lines(folder / mu_name, _six_dof_lines(stream.utime, stream.pose))
         if stream.step_covariance is not None:
             _write_lines(folder / cov_name, _cov_lines(stream.utime, stream.step_covariance))
@@ -912,7 +920,9 @@ def write_session(root: str | Path, session: Session, *, progress: bool = False)
         node_cov = session.groundtruth_node_covariance
         if node_cov is None or np.shape(node_cov) != (node_utime.size, 3, 3):
             raise DataError(f"session {name}: groundtruth_node_covariance must be ({node_utime.size}, 3, 3)")
-        _write_lines(base / f"cov_{name}.csv", _cov_lines(node_utime, np.asarray(node_cov, dtype=np.float64)))
+        node_cov = np.asarray(node_cov, dtype=np.float64)
+        _require_finite_covariance("groundtruth_node_covariance", node_cov)
+        _write_lines(base / f"cov_{name}.csv", _cov_lines(node_utime, node_cov))
     if session.measurements is not None:
         write_measurements(base / f"measurements_{name}.csv", session.measurements)
     if session.events is not None:

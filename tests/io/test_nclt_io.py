@@ -479,6 +479,12 @@ def test_writer_refuses_what_the_layout_cannot_hold(tmp_path: Path) -> None:
         write_session(tmp_path, Session(DATE, "NED", {}))
     with pytest.raises(DataError, match="cannot be a file name"):
         write_session(tmp_path, Session("../x", "NED", {"a": a}))
+    cov = np.zeros((5, 3, 3))
+    cov[2, 0, 0] = np.nan
+    with pytest.raises(DataError, match="covariance of row 2 is not finite"):
+        write_session(
+            tmp_path, Session(DATE, "NED", {"a": Odometry(utime, pose, "absolute", cov, "per-step")})
+        )
     bad = ImageStream(utime[:1], 5, lambda i: np.zeros((4, 4), np.uint8))
     with pytest.raises(DataError, match=r"must be an \(H, W, 3\) uint8"):
         write_session(tmp_path, Session(DATE, "NED", {"a": a}, images={5: bad}))
