@@ -33,9 +33,11 @@ class WorldConfig:
     field_blocks: tuple[int, int] = (2, 3)
     """Size (blocks north, blocks east) of the open featureless field; (0, 0) for none."""
     alias_pairs: int = 2
-    """Number of look-alike copies: each copies two adjacent blocks (buildings, textures, trees)."""
+    """Number of look-alike copies of a group of blocks (buildings, textures, trees, poles)."""
+    alias_group_blocks: tuple[int, int] = (2, 2)
+    """Size (blocks north, blocks east) of a look-alike group."""
     trees_per_block: float = 3.0
-    poles_per_road_m: float = 1.0 / 35.0
+    poles_per_road_m: float = 1.0 / 30.0
     removed_edge_fraction: float = 0.12
     """Fraction of grid road edges removed (keeping the network connected, every node on a loop)."""
     texels_per_m: float = 6.0

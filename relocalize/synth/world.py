@@ -135,8 +135,13 @@ class World:
         d_alias, i_alias = _segment_distance(p, self.facade_start[alias], self.facade_vector[alias])
         d_other, _ = _segment_distance(p, self.facade_start[~alias], self.facade_vector[~alias])
         lim = self.config.alias_distance_m
-        mask = (d_alias <= lim) & (d_other > lim)
-        return np.asarray(mask), np.flatnonzero(alias)[i_alias]
+        idx = np.flatnonzero(alias)[i_alias]
+        # the twin place must look the same too: no other facade near it either
+        d_twin, _ = _segment_distance(
+            p + self.facade_alias_offset[idx], self.facade_start[~alias], self.facade_vector[~alias]
+        )
+        mask = (d_alias <= lim) & (d_other > lim) & (d_twin > lim)
+        return np.asarray(mask), idx
 
     def is_aliased(self, xy: FloatArray) -> BoolArray:
         """(P,) True where every facade within ``alias_distance_m`` belongs to a look-alike block (and
@@ -262,7 +267,8 @@ class _BlockContent:
     polygons: list[FloatArray]
     heights: list[float]
     textures: list[list[NDArray[np.float32]]]
-    trees: FloatArray  # (K, 3): x, y, crown radius
+    trees: FloatArray  # (K, 5): x, y, crown radius, trunk height, crown top
+    poles: FloatArray  # (K, 3): x, y, height
 
 
 def _grid(config: WorldConfig) -> tuple[int, int, float, float]:
@@ -349,31 +355,57 @@ def _block_content(rng: np.random.Generator, config: WorldConfig, bx: float, by:
             d, _ = _segment_distance(cand, starts, vecs)
             ok &= d > 3.0
         cand = cand[ok][:n_trees]
-        trees = np.column_stack([cand, rng.uniform(1.6, 2.8, size=cand.shape[0])])
-    return _BlockContent(polys, heights, textures, trees)
+        h_trunk = rng.uniform(1.8, 3.0, size=cand.shape[0])
+        trees = np.column_stack(
+            [
+                cand,
+                rng.uniform(1.6, 2.8, size=cand.shape[0]),
+                h_trunk,
+                h_trunk + rng.uniform(2.5, 5.0, cand.shape[0]),
+            ]
+        )
+    return _BlockContent(polys, heights, textures, trees, _block_poles(rng, config, bx, by))
+
+
+def _block_poles(rng: np.random.Generator, config: WorldConfig, bx: float, by: float) -> FloatArray:
+    """(K, 3) poles (x, y, height) along the four sides of a block, just off the road's edge."""
+    m = config.road_width_m / 2.0 + 0.6
+    out = []
+    for length, place in (
+        (bx, lambda s: (s, m)),
+        (bx, lambda s: (s, by - m)),
+        (by, lambda s: (m, s)),
+        (by, lambda s: (bx - m, s)),
+    ):
+        n = int(rng.poisson(config.poles_per_road_m * length / 2.0))
+        for s in rng.uniform(m + 2.0, length - m - 2.0, n):
+            out.append((*place(float(s)), float(rng.uniform(4.5, 7.0))))
+    return np.array(out, dtype=np.float64).reshape(-1, 3)
 
 
 def _choose_alias_blocks(
-    rng: np.random.Generator, free: set[tuple[int, int]], pairs: int
+    rng: np.random.Generator, free: set[tuple[int, int]], pairs: int, shape: tuple[int, int]
 ) -> list[tuple[tuple[int, int], tuple[int, int]]]:
-    """Pick ``pairs`` (source, target) origins of 1×2 block groups (blocks (i, j) and (i, j+1))."""
-    out: list[tuple[tuple[int, int], tuple[int, int]]] = []
+    """Pick ``pairs`` (source, target) origins of block groups of ``shape`` (rows, columns of blocks)."""
+
+    def group(b: tuple[int, int]) -> set[tuple[int, int]]:
+        return {(b[0] + i, b[1] + j) for i in range(shape[0]) for j in range(shape[1])}
+
     avail = set(free)
-    starts = sorted(b for b in avail if (b[0], b[1] + 1) in avail)
-    order = rng.permutation(len(starts))
+    starts = sorted(b for b in avail if group(b) <= avail)
     chosen: list[tuple[int, int]] = []
-    for k in order:
+    for k in rng.permutation(len(starts)):
         b = starts[int(k)]
-        group = {b, (b[0], b[1] + 1)}
         # keep the groups apart so that the twins are truly different places
-        if group <= avail and all(abs(b[0] - c[0]) + abs(b[1] - c[1]) >= 3 for c in chosen):
+        far = all(abs(b[0] - c[0]) + abs(b[1] - c[1]) >= shape[0] + shape[1] for c in chosen)
+        if group(b) <= avail and far:
             chosen.append(b)
-            avail -= group
+            avail -= group(b)
         if len(chosen) == 2 * pairs:
             break
-    for k in range(len(chosen) // 2):
-        out.append((chosen[2 * k], chosen[2 * k + 1]))
-    return out
+    if len(chosen) < 2 * pairs:
+        logger.warning("world: room for %d look-alike pairs only (asked for %d)", len(chosen) // 2, pairs)
+    return [(chosen[2 * k], chosen[2 * k + 1]) for k in range(len(chosen) // 2)]
 
 
 def _graph(
@@ -477,11 +509,12 @@ def make_world(config: WorldConfig | None = None, seed: int = 0) -> World:
     blocks = {(i, j) for i in range(rows) for j in range(cols)}
     if field is not None:
         blocks -= {(i, j) for i in range(field[0], field[0] + fr) for j in range(field[1], field[1] + fc)}
-    alias = _choose_alias_blocks(rng, blocks, cfg.alias_pairs)
+    alias = _choose_alias_blocks(rng, blocks, cfg.alias_pairs, cfg.alias_group_blocks)
     copy_of: dict[tuple[int, int], tuple[int, int]] = {}
     for src, dst in alias:
-        for dj in (0, 1):
-            copy_of[(dst[0], dst[1] + dj)] = (src[0], src[1] + dj)
+        for di in range(cfg.alias_group_blocks[0]):
+            for dj in range(cfg.alias_group_blocks[1]):
+                copy_of[(dst[0] + di, dst[1] + dj)] = (src[0] + di, src[1] + dj)
     alias_blocks = set(copy_of) | set(copy_of.values())
     content: dict[tuple[int, int], _BlockContent] = {}
     for b in sorted(blocks):
@@ -523,6 +556,7 @@ def _assemble(
     total = 0
     buildings: list[FloatArray] = []
     trees: list[FloatArray] = []
+    poles: list[FloatArray] = []
     twin_of = {**copy_of, **{v: k for k, v in copy_of.items()}}
     for b in sorted(content):
         c = content[b]
@@ -550,13 +584,17 @@ def _assemble(
                 tex_w.append(w)
                 tex_h.append(h)
         if c.trees.shape[0]:
-            trees.append(c.trees + np.array([origin[0], origin[1], 0.0]))
+            trees.append(c.trees + np.array([origin[0], origin[1], 0.0, 0.0, 0.0]))
+        if c.poles.shape[0]:
+            poles.append(c.poles + np.array([origin[0], origin[1], 0.0]))
     fv = np.array(vecs)
     length = np.linalg.norm(fv, axis=1)
     normal = np.column_stack([fv[:, 1], -fv[:, 0]]) / length[:, None]
-    tree_arr = np.concatenate(trees) if trees else np.zeros((0, 3))
-    objects = _objects(rng, cfg, tree_arr, nodes, edges, walkway)
+    tree_arr = np.concatenate(trees) if trees else np.zeros((0, 5))
+    pole_arr = np.concatenate(poles) if poles else np.zeros((0, 3))
+    objects = _objects(tree_arr, pole_arr)
     gclass, gnoise = _ground(cfg, seed, nodes, edges, walkway, buildings)
+    _copy_ground(gclass, gnoise, copy_of, block_size, cfg.ground_resolution_m)
     field_rect = None
     if field is not None:
         fi, fj, fr, fc = field
@@ -593,43 +631,44 @@ def _assemble(
     )
 
 
+def _copy_ground(
+    gclass: NDArray[np.uint8],
+    gnoise: NDArray[np.float32],
+    copy_of: dict[tuple[int, int], tuple[int, int]],
+    block_size: tuple[float, float],
+    res: float,
+) -> None:
+    """Give each look-alike block the ground (class and texture) of its source block, in place."""
+    bx, by = round(block_size[0] / res), round(block_size[1] / res)
+    for (di, dj), (si, sj) in copy_of.items():
+        dst = (slice(di * bx, (di + 1) * bx), slice(dj * by, (dj + 1) * by))
+        src = (slice(si * bx, (si + 1) * bx), slice(sj * by, (sj + 1) * by))
+        if gclass[dst].shape == gclass[src].shape:
+            gclass[dst] = gclass[src]
+            gnoise[dst] = gnoise[src]
+
+
 def _objects(
-    rng: np.random.Generator,
-    cfg: WorldConfig,
-    trees: FloatArray,
-    nodes: FloatArray,
-    edges: IntArray,
-    walkway: BoolArray,
+    trees: FloatArray, poles: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray, IntArray, NDArray[np.float32]]:
-    """Billboards: each tree is a trunk and a crown; poles stand beside the roads with a lamp on top."""
-    xy, rad, z, kind, col = [], [], [], [], []
-    for x, y, r in trees:
-        h_trunk = float(rng.uniform(1.8, 3.0))
-        h_top = h_trunk + float(rng.uniform(2.5, 5.0))
+    """Billboards: each tree is a trunk and a crown; each pole carries a lamp on top."""
+    xy: list[tuple[float, float]] = []
+    rad: list[float] = []
+    z: list[tuple[float, float]] = []
+    kind: list[int] = []
+    col: list[tuple[float, float, float]] = []
+    for x, y, r, h_trunk, h_top in trees:
         xy += [(x, y), (x, y)]
         rad += [0.25, r]
         z += [(0.0, h_trunk + 0.5), (h_trunk, h_top)]
         kind += [OBJ_TRUNK, OBJ_CROWN]
         col += [(0.33, 0.24, 0.16), (0.18, 0.42, 0.16)]
-    for k, (a, b) in enumerate(edges):
-        if walkway[k]:
-            continue
-        pa, pb = nodes[a], nodes[b]
-        length = float(np.linalg.norm(pb - pa))
-        n = int(rng.poisson(cfg.poles_per_road_m * length))
-        if n == 0:
-            continue
-        d = (pb - pa) / length
-        side = np.where(rng.random(n) < 0.5, -1.0, 1.0)
-        s = rng.uniform(4.0, length - 4.0, n)
-        pts = pa + s[:, None] * d + (side * (cfg.road_width_m / 2.0 + 0.6))[:, None] * np.array([-d[1], d[0]])
-        for p in pts:
-            height = float(rng.uniform(4.5, 7.0))
-            xy += [tuple(p), tuple(p)]
-            rad += [0.12, 0.35]
-            z += [(0.0, height), (height, height + 0.5)]
-            kind += [OBJ_POLE, OBJ_LAMP]
-            col += [(0.35, 0.36, 0.38), (0.9, 0.88, 0.7)]
+    for x, y, height in poles:
+        xy += [(x, y), (x, y)]
+        rad += [0.12, 0.35]
+        z += [(0.0, height), (height, height + 0.5)]
+        kind += [OBJ_POLE, OBJ_LAMP]
+        col += [(0.35, 0.36, 0.38), (0.9, 0.88, 0.7)]
     if not xy:
         return (
             np.zeros((0, 2)),
@@ -678,5 +717,5 @@ def _ground(
         cv2.fillPoly(cls, [pts], GROUND_BUILDING)
     noise = value_noise(np.random.default_rng([seed, 3]), (nr, nc), (max(nr // 8, 2), max(nc // 8, 2)))
     fine = np.random.default_rng([seed, 4]).random((nr, nc))
-    gnoise = (0.85 + 0.25 * noise + 0.1 * fine).astype(np.float32)
+    gnoise = (0.88 + 0.2 * noise + 0.04 * fine).astype(np.float32)
     return cls, gnoise

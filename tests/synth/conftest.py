@@ -9,7 +9,9 @@ import pytest
 from relocalize.synth.config import CameraConfig, RouteConfig, SynthConfig, WorldConfig
 from relocalize.synth.world import World, make_world
 
-SMALL_WORLD = WorldConfig(extent_x_m=112.5, extent_y_m=187.5, field_blocks=(2, 2), alias_pairs=1)
+SMALL_WORLD = WorldConfig(
+    extent_x_m=112.5, extent_y_m=187.5, field_blocks=(2, 2), alias_pairs=1, alias_group_blocks=(1, 2)
+)
 SMALL = SynthConfig(
     world=SMALL_WORLD,
     camera=CameraConfig(height_px=16, width_px=64),
