@@ -517,3 +517,37 @@ def test_open_source_dispatches_on_the_kind_of_path(tmp_path: Path) -> None:
         open_source(tmp_path / "x.mcap", DATE)
     with pytest.raises(InputFormatError):
         open_source(tmp_path / "x.mcap")
+
+
+def test_differencing_model_matches_monte_carlo() -> None:
+    """The model behind step_noise_from_cumulative: simulate poses_k = pose_{k−1} ∘ δ_k ∘ Exp(ε_k) with
+    ε_k ~ N(0, Q_k) on the end axes; the sample covariance of the integrated pose on the odometry frame's
+    axes follows Σ_k = F_k Σ_{k−1} F_kᵀ + A(θ_k)ᵀ Q_k A(θ_k), and differencing it returns Q_k."""
+    rng = np.random.default_rng(21)
+    n, samples = 12, 20_000
+    steps = np.column_stack([np.full(n, 1.0), np.full(n, 0.1), np.linspace(0.3, -0.4, n)])
+    q = _random_spd(rng, n, np.array([0.03, 0.02, 0.01]))
+    q[0] = 0.0
+    nominal = np.zeros((n, 3))
+    for k in range(1, n):
+        nominal[k] = g.compose(nominal[k - 1], steps[k])
+    poses = np.zeros((samples, 3))
+    sample_cov = np.zeros((n, 3, 3))
+    for k in range(1, n):
+        eps = rng.multivariate_normal(np.zeros(3), q[k], samples)
+        poses = g.compose(g.compose(poses, steps[k]), g.expmap(eps))
+        d = poses - nominal[k]
+        d[:, 2] = g.wrap_angle(d[:, 2])
+        sample_cov[k] = d.T @ d / samples
+    cum = np.zeros((n, 3, 3))
+    f = nclt.propagation_jacobian(nominal)
+    q_world = g.covariance_body_to_world(q, nominal[:, 2])
+    for k in range(1, n):
+        cum[k] = f[k - 1] @ cum[k - 1] @ f[k - 1].T + q_world[k]
+    scale = np.sqrt(np.einsum("kii->ki", cum))
+    np.testing.assert_allclose(
+        sample_cov[1:] / scale[1:, :, None] / scale[1:, None, :],
+        cum[1:] / scale[1:, :, None] / scale[1:, None, :],
+        atol=0.06,
+    )
+    np.testing.assert_allclose(nclt.step_noise_from_cumulative(nominal, cum)[1:], q[1:], atol=1e-12)
