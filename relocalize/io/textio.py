@@ -362,6 +362,7 @@ def require_psd(
     eig = np.linalg.eigvalsh(0.5 * (c + c.T)) if np.all(np.isfinite(c)) else c.diagonal()
     raise InputFormatError(
         path,
-        f"{what} is not symmetric positive semi-definite (eigenvalues {np.array2string(eig, precision=3)})",
+        f"{what} is not symmetric positive semi-definite (eigenvalues {np.array2string(eig, precision=3)}, "
+        f"relative tolerance {tol:g})",
         line=int(lines[i]),
     )
