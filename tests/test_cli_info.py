@@ -55,7 +55,7 @@ def test_info_prints_what_the_log_holds(tmp_path: Path, capsys: pytest.CaptureFi
     assert "covariance: per-step" in out
     assert "ground truth: 81 rows" in out and "largest gaps 1.210" in out
     assert "coverage of odometry_100hz's span: 39.5%" in out
-    assert "camera 5: 3 rows" in out
+    assert "camera 5: 3 frames" in out
     assert "1 position-only, 4 full pose" in out
     assert "events: 1 (teleport 1)" in out
     assert "notes:" in out and "groundtruth: 81 rows, 0 NaN rows dropped" in out

@@ -54,18 +54,18 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def stream_line(utime: NDArray[np.int64], n_gaps: int = 3) -> str:
+def stream_line(utime: NDArray[np.int64], n_gaps: int = 3, unit: str = "rows") -> str:
     """Rows, mean rate, time span and the largest gaps of a stream of (N,) µs times."""
     n = int(utime.size)
     if n == 0:
-        return "0 rows"
+        return f"0 {unit}"
     if n == 1:
-        return f"1 row at utime {int(utime[0])}"
+        return f"1 {unit.rstrip('s')} at utime {int(utime[0])}"
     span_s = (int(utime[-1]) - int(utime[0])) / 1e6
     rate = (n - 1) / span_s if span_s > 0 else float("inf")
     gaps = np.sort(np.diff(utime))[::-1][:n_gaps] / 1e6
     return (
-        f"{n} rows, {rate:.3g} Hz, utime {int(utime[0])} .. {int(utime[-1])} ({span_s:.3f} s), "
+        f"{n} {unit}, {rate:.3g} Hz, utime {int(utime[0])} .. {int(utime[-1])} ({span_s:.3f} s), "
         f"largest gaps {', '.join(f'{g:.3f}' for g in gaps)} s"
     )
 
@@ -102,7 +102,7 @@ def describe(session: Session, max_gt_gap_s: float = 1.0) -> str:
     if session.images:
         out.append("images:")
         for k, stream in sorted(session.images.items()):
-            out.append(f"  camera {k}: {stream_line(stream.utime)}")
+            out.append(f"  camera {k}: {stream_line(stream.utime, unit='frames')}")
     else:
         out.append("images: none")
     m = session.measurements

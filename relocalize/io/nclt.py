@@ -588,6 +588,7 @@ def read_odometry_relative(
         what="planar (x, y, yaw) covariance",
         tol=config.psd_tolerance,
     )
+    notes.append(f"{ODOMETRY_COV_REL}: per-step covariances of the relative increments")
     step = _floor_steps(planar, slice(None), config, ODOMETRY_COV_REL, notes)
     return Odometry(utime, pose, "relative", step, "per-step", name="odometry_rel"), tuple(notes)
 
