@@ -551,3 +551,23 @@ def test_differencing_model_matches_monte_carlo() -> None:
         atol=0.06,
     )
     np.testing.assert_allclose(nclt.step_noise_from_cumulative(nominal, cum)[1:], q[1:], atol=1e-12)
+
+
+def test_a_file_found_twice_is_an_error(tmp_path: Path) -> None:
+    _write(tmp_path / f"a/groundtruth_{DATE}.csv", _gt_text())
+    _write(tmp_path / f"b/groundtruth_{DATE}.csv", _gt_text())
+    _write(tmp_path / f"sensor_data/{DATE}/odometry_mu.csv", _gt_text())
+    with pytest.raises(InputFormatError, match=r"groundtruth_2012-01-08\.csv found more than once"):
+        read_session(tmp_path)
+
+
+def test_measurements_beside_the_log_use_the_configured_fallback(tmp_path: Path) -> None:
+    _write(tmp_path / f"sensor_data/{DATE}/odometry_mu.csv", _gt_text())
+    header = "utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt\n"
+    _write(tmp_path / f"measurements_{DATE}.csv", header + f"{T0},1,2,,,,,,,\n{T0 + 5},1,2,0.1,1,0,0,1,0,1\n")
+    with pytest.raises(InputFormatError, match="no fallback covariance configured"):
+        read_session(tmp_path)
+    s = read_session(tmp_path, config=NcltReadConfig(measurement_fallback_sigmas=(3.0, 4.0, 0.5)))
+    assert s.measurements is not None
+    np.testing.assert_array_equal(s.measurements.covariance[0, :2, :2], np.diag([9.0, 16.0]))
+    assert any("1 rows had an empty covariance and took the fallback" in n for n in s.notes)
