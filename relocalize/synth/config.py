@@ -32,7 +32,7 @@ class WorldConfig:
     two_building_probability: float = 0.35
     field_blocks: tuple[int, int] = (2, 3)
     """Size (blocks north, blocks east) of the open featureless field; (0, 0) for none."""
-    alias_pairs: int = 2
+    alias_pairs: int = 1
     """Number of look-alike copies of a group of blocks (buildings, textures, trees, poles)."""
     alias_group_blocks: tuple[int, int] = (2, 2)
     """Size (blocks north, blocks east) of a look-alike group."""

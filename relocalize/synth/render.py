@@ -123,6 +123,11 @@ class Renderer:
         palette[GROUND_WALKWAY] = (0.62, 0.6, 0.56)
         palette[GROUND_BUILDING] = (0.4, 0.4, 0.4)
         self.palette = palette * self.ground_light
+        # ground colour raster with a one-cell grass border (for rays that leave the campus)
+        cls = np.pad(world.ground_class, 1, constant_values=GROUND_GRASS)
+        noise = np.pad(world.ground_noise, 1, constant_values=1.0)
+        self.ground_rgb = (self.palette[cls] * noise[..., None]).reshape(-1, 3).astype(np.float32)
+        self._noise_bank: F32 | None = None
         self._ground_geometry()
         self.sky = self._sky_rows()
         self.object_colour = world.object_colour.copy()
@@ -137,6 +142,7 @@ class Renderer:
         depth = self.camera.mount_height_m / np.maximum(-tan_low, 1e-6)
         self.ground_dist = (depth[:, None] / self.cos_col[None, :]).astype(np.float32)
         self.ground_fog = np.exp(-self.ground_dist / self.camera.fog_distance_m).astype(np.float32)
+        self.ground_haze = (self.haze[None, None, :] * (1.0 - self.ground_fog[..., None])).astype(np.float32)
 
     def _sky_rows(self) -> F32:
         """(horizon_row, 3) sky colour by elevation (without the sun glow)."""
@@ -180,9 +186,18 @@ class Renderer:
         scale = np.asarray(c.tint, dtype=np.float32) * np.float32(255.0 * c.brightness)
         img *= scale
         if noise_rng is not None and cam.sensor_noise_dn > 0:
-            img += noise_rng.standard_normal(img.shape, dtype=np.float32) * np.float32(cam.sensor_noise_dn)
+            img += self._noise(noise_rng, img.size).reshape(img.shape)
+        img += np.float32(0.5)  # so that the truncation below rounds
         np.clip(img, 0.0, 255.0, out=img)
-        return np.rint(img).astype(np.uint8)
+        return img.astype(np.uint8)
+
+    def _noise(self, rng: np.random.Generator, size: int) -> F32:
+        """``size`` Gaussian sensor-noise values: a random window into a fixed bank (fast and seeded)."""
+        if self._noise_bank is None or self._noise_bank.size < 2 * size:
+            bank = np.random.default_rng(12345).standard_normal(max(2 * size, 1 << 20), dtype=np.float32)
+            self._noise_bank = bank * np.float32(self.camera.sensor_noise_dn)
+        start = int(rng.integers(0, self._noise_bank.size - size))
+        return self._noise_bank[start : start + size]
 
     # ----------------------------------------------------------------------------------------------
 
@@ -234,24 +249,28 @@ class Renderer:
             cos_ang = np.cos(el)[None, :, None] * np.cos(c.sun_elevation_rad) * np.cos(
                 phi - c.sun_azimuth_rad
             )[:, None, :] + np.sin(el)[None, :, None] * np.sin(c.sun_elevation_rad)
-            glow = (1.0 - c.overcast) * 0.6 * np.maximum(cos_ang, 0.0) ** 24
-            img[:, :hr] += glow[..., None].astype(np.float32)
-        res = w.config.ground_resolution_m
+            x2 = np.square(np.maximum(cos_ang, 0.0).astype(np.float32))
+            x8 = np.square(np.square(x2))
+            glow = np.float32((1.0 - c.overcast) * 0.6) * x8 * np.square(x8)  # cos²⁴
+            img[:, :hr] += glow[..., None]
+        res = np.float32(w.config.ground_resolution_m)
         gd = self.ground_dist[None]
-        gx = o[:, 0, None, None] + gd * rx[:, None, :].astype(np.float32)
-        gy = o[:, 1, None, None] + gd * ry[:, None, :].astype(np.float32)
         nr, nc = w.ground_class.shape
-        i = np.floor(gx / res).astype(np.int64)
-        j = np.floor(gy / res).astype(np.int64)
-        outside = (i < 0) | (i >= nr) | (j < 0) | (j >= nc)
-        np.clip(i, 0, nr - 1, out=i)
-        np.clip(j, 0, nc - 1, out=j)
-        flat = i * nc + j
-        cls = np.where(outside, GROUND_GRASS, w.ground_class.ravel()[flat])
-        noise = w.ground_noise.ravel()[flat]
-        col = self.palette[cls] * noise[..., None]
-        fog = self.ground_fog[None, :, :, None]
-        img[:, hr:] = col * fog + self.haze * (1.0 - fog)
+        # one extra cell all round (grass) takes every ray that leaves the campus
+        i = (
+            np.floor((o[:, 0, None, None] + gd * rx[:, None, :].astype(np.float32)) / res).astype(np.int64)
+            + 1
+        )
+        j = (
+            np.floor((o[:, 1, None, None] + gd * ry[:, None, :].astype(np.float32)) / res).astype(np.int64)
+            + 1
+        )
+        np.clip(i, 0, nr + 1, out=i)
+        np.clip(j, 0, nc + 1, out=j)
+        col = self.ground_rgb[i * (nc + 2) + j]
+        col *= self.ground_fog[None, :, :, None]
+        col += self.ground_haze[None]
+        img[:, hr:] = col
 
     def _walls(self, img: F32, dwall: F32, seg: NDArray[np.int64], t_hit: F32) -> None:
         w = self.world
