@@ -565,7 +565,7 @@ def _fmt(value: Any) -> str:
     if isinstance(value, float):
         if not math.isfinite(value):
             return str(value)
-        return f"{value:.4g}"
+        return f"{value:.6g}"
     if isinstance(value, list):
         return "[" + ", ".join(_fmt(v) for v in value) + "]"
     return str(value).replace("|", "\\|")
@@ -638,7 +638,11 @@ def _number(value: Any, factor: float = 1.0) -> str:
         return "–"
     if isinstance(value, int) and factor == 1.0:
         return str(value)
-    return _fmt(float(value) * factor)
+    v = float(value) * factor
+    if not math.isfinite(v):
+        return str(v)
+    # Fixed decimals line the columns up; very small or large values keep three significant digits.
+    return f"{v:.3f}" if v == 0 or 0.01 <= abs(v) < 1e5 else f"{v:.3g}"
 
 
 def _series_table(block: Mapping[str, Any]) -> list[str]:
@@ -661,6 +665,7 @@ def _section_replay_metrics(folder: ReplayFolder) -> list[str]:
         lines += ["The replay had no ground truth: no errors were computed.", ""]
     else:
         lines += [
+            *_headline(trajectories, m.get("consistency") or {}),
             "Every series at the measurement frames; ATE without alignment (the map frame is the "
             "reference) and after an SE(2) alignment; RPE between consecutive frames.",
             "",
@@ -678,6 +683,39 @@ def _section_replay_metrics(folder: ReplayFolder) -> list[str]:
             ]
     lines += _consistency_table(m.get("consistency") or {})
     return lines
+
+
+def _headline(trajectories: Mapping[str, Any], consistency: Mapping[str, Any]) -> list[str]:
+    """One sentence a reader looks for first: the fused error against what it was fused from."""
+    rmse = {
+        s: v
+        for s in SERIES
+        if isinstance(v := _get(trajectories.get(s), ("ate", "translation_m", "rmse")), (int, float))
+    }
+    if "online" not in rmse:
+        return []
+    parts = [f"**Position RMSE: online {rmse['online']:.3g} m**"]
+    parts += [
+        f"{plots.LABELS[s]} {rmse[s]:.3g} m" for s in ("smoothed", "measurements", "odometry") if s in rmse
+    ]
+    lines = ["; ".join(parts) + "."]
+    nees = consistency.get("nees")
+    if isinstance(nees, Mapping) and isinstance(nees.get("mean"), (int, float)):
+        bounds = nees.get("mean_bounds_95") or [None, None]
+        hi = bounds[1] if isinstance(bounds[1], (int, float)) else None
+        verdict = ""
+        if hi is not None:
+            lo = bounds[0] if isinstance(bounds[0], (int, float)) else 0.0
+            if nees["mean"] > hi:
+                verdict = ": the online covariance is over-confident"
+            elif nees["mean"] < lo:
+                verdict = ": the online covariance is over-cautious"
+            else:
+                verdict = ": consistent"
+        lines.append(
+            f"Mean NEES of the online estimate {nees['mean']:.3g} (expected {nees.get('dof', 3)}){verdict}."
+        )
+    return [" ".join(lines), ""]
 
 
 def _consistency_table(consistency: Mapping[str, Any]) -> list[str]:
@@ -761,7 +799,7 @@ def _section_metrics(folder: ReplayFolder) -> list[str]:
     if table:
         lines += _table(
             ["metric", *present],
-            [[m, *(_fmt(row[s]) if s in row else "–" for s in present)] for m, row in table.items()],
+            [[m, *(_number(row[s]) if s in row else "–" for s in present)] for m, row in table.items()],
         )
         lines.append("")
     numeric_rest = {k: v for k, v in rest.items() if not isinstance(v, str)}

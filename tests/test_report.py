@@ -112,7 +112,7 @@ def test_report_tabulates_metrics_json_and_draws_every_figure(tmp_path: Path) ->
     row = _table_row(text, "ate.rmse_m")
     assert [float(c) for c in row[1:]] == pytest.approx([values[k] for k in header[1:]], abs=5e-4)
     rpe = _table_row(text, "rpe.trans_rmse_m")
-    assert rpe[1:] == ["0.25", "0.125", "–", "–"]
+    assert rpe[1:] == ["0.250", "0.125", "–", "–"]
     # Status counts from estimates.csv.
     assert _table_row(text, "rejected")[1] == "10"
     assert _table_row(text, "down-weighted")[1] == "5"
@@ -289,8 +289,10 @@ def test_replay_metrics_schema_gives_the_error_table_consistency_and_noise(tmp_p
     assert float(_table_row(text, "ATE heading RMSE [deg]")[1]) == pytest.approx(np.degrees(0.01), abs=1e-3)
     assert _table_row(text, "frames evaluated")[1:] == ["297"] * 4
     assert "At the 12 ground-truth graph nodes" in text
+    assert "**Position RMSE: online 1.25 m**; fused, smoothed 0.5 m; measurements only 6 m" in text
+    assert "online estimate 41.5 (expected 3): the online covariance is over-confident" in text
     nees = _table_row(text, "NEES, online estimate")
-    assert nees[3] == "41.5" and nees[5] == "25.0 %"
+    assert nees[3] == "41.500" and nees[5] == "25.0 %"
     assert _table_row(text, "NIS, full pose measurements")[5] == "95.0 %"
     assert _table_row(text, "dropped_outside_odometry")[1] == "0"
     assert "- odometry covariance: odometry covariance from the log (per-step)" in text
