@@ -102,16 +102,18 @@ class OdometryNoiseConfig:
     """Odometry error model: systematic parts (not in the stated covariance) and white noise (in it).
 
     The white noise of the increment ending at row k is ξ ~ N(0, Q_k) applied on the right of the
-    (biased) true increment, so Q_k is on the end pose's body axes. Q_k has σ_forward = a·|dx| + floor,
-    σ_lateral = b·|dx| + floor, σ_θ = c·|dθ| + d·|dx| + floor and correlation ρ between lateral and θ.
+    (biased) true increment, so Q_k is on the end pose's body axes. Variances grow linearly with the
+    distance and the angle of the step (so the stated uncertainty of a path grows with √distance):
+    σ²_forward = a²·|dx| + floor², σ²_lateral = b²·|dx| + floor², σ²_θ = c²·|dθ| + d²·|dx| + floor²,
+    with correlation ρ between lateral and θ.
     """
 
-    forward_sigma_per_m: float = 0.02
-    lateral_sigma_per_m: float = 0.01
-    heading_sigma_per_rad: float = 0.02
-    heading_sigma_per_m: float = 0.002
-    floor_sigma_m: float = 2e-5
-    floor_sigma_rad: float = 2e-5
+    forward_sigma_m_per_sqrt_m: float = 0.05
+    lateral_sigma_m_per_sqrt_m: float = 0.03
+    heading_sigma_rad_per_sqrt_rad: float = 0.02
+    heading_sigma_rad_per_sqrt_m: float = 0.003
+    floor_sigma_m: float = 1e-4
+    floor_sigma_rad: float = 1e-4
     lateral_heading_correlation: float = 0.5
     white: bool = True
     scale_bias_sigma: float = 0.01

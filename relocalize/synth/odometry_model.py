@@ -7,9 +7,10 @@ For the increment δ_k from row k−1 to row k (true, on the body axes at k−1)
 where δ'_k carries the systematic errors — a per-session scale error s on the translation, a turn-scale
 error s_θ and a gyro bias b_k (a random walk) on the rotation, and slips (bursts of lateral and yaw
 motion that did not happen) — and ξ_k is white noise on the right of the increment, hence on the end
-pose's body axes, with the anisotropic, correlated Q_k of :class:`OdometryNoiseConfig`. The stated
-``step_covariance`` is Q_k: honest for the white part, blind to the systematic part (as real odometry
-covariances are). The integrated poses start at identity in the odometry frame.
+pose's body axes, with the anisotropic, correlated Q_k of
+:class:`~relocalize.synth.config.OdometryNoiseConfig`. The stated ``step_covariance`` is Q_k: honest
+for the white part, blind to the systematic part (as real odometry covariances are). The integrated
+poses start at identity in the odometry frame.
 """
 
 from __future__ import annotations
@@ -57,9 +58,13 @@ def step_covariance(increments: FloatArray, config: OdometryNoiseConfig) -> Floa
     d = np.asarray(increments, dtype=np.float64)
     dist = np.hypot(d[:, 0], d[:, 1])
     turn = np.abs(d[:, 2])
-    s_f = config.forward_sigma_per_m * dist + config.floor_sigma_m
-    s_l = config.lateral_sigma_per_m * dist + config.floor_sigma_m
-    s_t = config.heading_sigma_per_rad * turn + config.heading_sigma_per_m * dist + config.floor_sigma_rad
+    s_f = np.sqrt(config.forward_sigma_m_per_sqrt_m**2 * dist + config.floor_sigma_m**2)
+    s_l = np.sqrt(config.lateral_sigma_m_per_sqrt_m**2 * dist + config.floor_sigma_m**2)
+    s_t = np.sqrt(
+        config.heading_sigma_rad_per_sqrt_rad**2 * turn
+        + config.heading_sigma_rad_per_sqrt_m**2 * dist
+        + config.floor_sigma_rad**2
+    )
     q = np.zeros((d.shape[0], 3, 3))
     q[:, 0, 0] = s_f**2
     q[:, 1, 1] = s_l**2
@@ -155,3 +160,39 @@ def _systematic(
         out[rows, 1] += rng.normal(0.0, config.slip_lateral_m_s) * dt[rows]
         out[rows, 2] += rng.normal(0.0, config.slip_heading_rad_s) * dt[rows]
     return out, OdometryErrors(scale, turn_scale, b0, n_slips)
+
+
+def window_nees(
+    true_poses: FloatArray, odometry_poses: FloatArray, step_cov: FloatArray, starts: IntArray, length: int
+) -> FloatArray:
+    """NEES of the odometry's relative pose over windows [s, s + length] against the truth.
+
+    The window's covariance is Σ = Σ_k H_k Q_k H_kᵀ, H_k the compose Jacobian of acc_k ∘ rest_k with
+    respect to acc_k (the per-step recursion Σ ← J₁ Σ J₁ᵀ + Q unrolled), on the window's end axes; the
+    error is Log(true_rel⁻¹ ∘ odometry_rel).
+
+    Args:
+        true_poses: (N, 3) true poses at the odometry rows.
+        odometry_poses: (N, 3) odometry poses.
+        step_cov: (N, 3, 3) per-step covariances.
+        starts: (M,) first row of each window.
+        length: rows per window.
+
+    Returns:
+        (M,) NEES values (3 degrees of freedom).
+    """
+    from relocalize.geometry import compose_jacobians, logmap
+
+    out = np.empty(len(starts))
+    for w, s in enumerate(np.asarray(starts, dtype=np.int64)):
+        end = int(s) + length
+        ks = np.arange(int(s) + 1, end + 1)
+        h, _ = compose_jacobians(
+            between(odometry_poses[s], odometry_poses[ks]), between(odometry_poses[ks], odometry_poses[end])
+        )
+        sigma = np.einsum("kij,kjl,kml->im", h, step_cov[ks], h)
+        e = logmap(
+            between(between(true_poses[s], true_poses[end]), between(odometry_poses[s], odometry_poses[end]))
+        )
+        out[w] = float(e @ np.linalg.solve(sigma, e))
+    return out

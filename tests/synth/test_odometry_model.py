@@ -13,10 +13,10 @@ from relocalize.synth.routes import drive
 # Large, anisotropic, correlated noise so that a wrong covariance rotation shows in the NEES.
 NOISY = white_odometry(
     OdometryNoiseConfig(
-        forward_sigma_per_m=0.15,
-        lateral_sigma_per_m=0.04,
-        heading_sigma_per_rad=0.08,
-        heading_sigma_per_m=0.03,
+        forward_sigma_m_per_sqrt_m=0.15,
+        lateral_sigma_m_per_sqrt_m=0.04,
+        heading_sigma_rad_per_sqrt_rad=0.08,
+        heading_sigma_rad_per_sqrt_m=0.03,
         lateral_heading_correlation=0.7,
     )
 )
