@@ -175,6 +175,12 @@ def auto_ellipse_scale(extent_m: float, covariances: FloatArray, n_sigma: float)
     return _NICE_SCALES[-1]
 
 
+def _extent(points: FloatArray) -> float:
+    """The larger side (m) of the bounding box of (N, 2) points, NaN rows (line breaks) ignored."""
+    ok = points[np.all(np.isfinite(points), axis=1)]
+    return float(np.max(np.ptp(ok, axis=0))) if ok.size else 0.0
+
+
 def plot_trajectories(
     ax: Axes,
     trajectories: Mapping[str, FloatArray],
@@ -185,6 +191,7 @@ def plot_trajectories(
     n_sigma: float = 3.0,
     ellipse_every: int | None = None,
     ellipse_scale: float | None = 1.0,
+    teleports: tuple[FloatArray, FloatArray] | None = None,
     title: str = "Trajectory",
 ) -> float:
     """Plan view of trajectories with n-σ position covariance ellipses on one of them.
@@ -192,7 +199,8 @@ def plot_trajectories(
     Args:
         ax: where to draw.
         trajectories: series key (``groundtruth``, ``online``, ``smoothed``, ``odometry`` or any name) →
-            (N, ≥2) world positions in metres. Ground truth is drawn first, as a dark line under the others.
+            (N, ≥2) world positions in metres; a NaN row breaks the line (e.g. at a teleport). Ground truth
+            is drawn first, as a dark line under the others.
         world_frame: ``"NED"`` or ``"ENU"``; decides which world axis is drawn horizontally.
         covariance: (N, 3, 3) world-axes covariance of ``trajectories[covariance_of]``, or None.
         covariance_of: the series the ellipses belong to.
@@ -200,6 +208,8 @@ def plot_trajectories(
         ellipse_every: draw an ellipse every n-th frame (default: about 40 ellipses).
         ellipse_scale: magnification of the ellipses, stated in the legend; None chooses one with
             :func:`auto_ellipse_scale`.
+        teleports: (K, ≥2) true positions just before and (K, ≥2) just after each teleport, drawn as
+            dashed arrows; or None.
         title: axes title.
 
     Returns:
@@ -228,7 +238,7 @@ def plot_trajectories(
         idx = np.flatnonzero(ok)
         if ellipse_scale is None:
             every = np.concatenate([to_plan(t, world_frame) for t in trajectories.values() if len(t)])
-            extent = float(np.max(np.ptp(every, axis=0))) if every.size else 0.0
+            extent = _extent(every)
             scale = auto_ellipse_scale(extent, covariance[idx], n_sigma)
         idx = idx[:: ellipse_every or _every(idx.size, 40)]
         centres = to_plan(pos[idx], world_frame)
@@ -237,7 +247,7 @@ def plot_trajectories(
         if scale != 1.0:
             # Magnified, the few wide ellipses of an uninformed start would cover the map.
             every = np.concatenate([to_plan(t, world_frame) for t in trajectories.values() if len(t)])
-            extent = float(np.max(np.ptp(every, axis=0)))
+            extent = _extent(every)
             width = 2.0 * n_sigma * np.sqrt(np.maximum(np.linalg.eigvalsh(covs)[:, -1], 0.0))
             keep = width <= 0.15 * extent
             omitted = int(np.sum(~keep))
@@ -259,6 +269,16 @@ def plot_trajectories(
                 label=f"{n_sigma:g}σ position covariance ({name}{magnified})",
             )
         )
+    if teleports is not None and len(teleports[0]):
+        for a, b in zip(to_plan(teleports[0], world_frame), to_plan(teleports[1], world_frame), strict=True):
+            ax.annotate(
+                "",
+                xy=(float(b[0]), float(b[1])),
+                xytext=(float(a[0]), float(a[1])),
+                arrowprops={"arrowstyle": "->", "color": COLORS["event"], "ls": "--", "lw": 1.2},
+                zorder=4,
+            )
+        handles.append(Line2D([], [], color=COLORS["event"], ls="--", label="teleport (odometry unaware)"))
     if "groundtruth" in trajectories and len(trajectories["groundtruth"]):
         start = to_plan(trajectories["groundtruth"][0], world_frame)
         ax.plot(*start, marker="o", ms=7, color="black", ls="none", zorder=4)

@@ -391,7 +391,7 @@ def _figure_trajectory(folder: ReplayFolder) -> Figure:
     traj: dict[str, FloatArray] = {}
     cov = None
     if folder.groundtruth is not None:
-        traj["groundtruth"] = folder.groundtruth.pose
+        traj["groundtruth"] = _broken_at_events(folder.groundtruth, folder.events)
     if folder.estimates is not None:
         v = folder.estimates.valid
         traj["online"] = folder.estimates.pose[v]
@@ -409,9 +409,19 @@ def _figure_trajectory(folder: ReplayFolder) -> Figure:
         covariance=cov,
         n_sigma=ELLIPSE_N_SIGMA,
         ellipse_scale=None,
+        teleports=None if folder.events is None else (folder.events.pose_from, folder.events.pose_to),
         title="Trajectory",
     )
     return fig
+
+
+def _broken_at_events(series: PoseSeries, events: Events | None) -> FloatArray:
+    """(N + k, 3) poses with a NaN row before each of the k teleports, so no line crosses the map."""
+    if events is None or len(events) == 0:
+        return series.pose
+    at = np.unique(np.searchsorted(series.utime, events.utime))
+    at = at[(at > 0) & (at < len(series))]
+    return np.insert(series.pose, at, np.nan, axis=0)
 
 
 def _figure_status(folder: ReplayFolder) -> Figure:
@@ -426,7 +436,7 @@ def _figure_status(folder: ReplayFolder) -> Figure:
         if all(r >= 0 for r in rows):
             positions = folder.measurements.pose[rows, :2]
             what = "measured position"
-    gt = folder.groundtruth.pose if folder.groundtruth is not None else None
+    gt = _broken_at_events(folder.groundtruth, folder.events) if folder.groundtruth is not None else None
     plots.plot_measurements(
         ax,
         positions,

@@ -210,3 +210,18 @@ def test_auto_ellipse_scale_magnifies_tiny_ellipses_and_says_so() -> None:
     ellipses = next(c for c in ax.collections if isinstance(c, PatchCollection))
     width = np.ptp(ellipses.get_paths()[0].vertices[:, 0])
     assert width == pytest.approx(2 * 3 * 0.01 * 10, rel=0.02)
+
+
+def test_teleports_are_arrows_and_nan_rows_break_the_line() -> None:
+    route = _circle_route()
+    broken = np.insert(route, 100, np.nan, axis=0)
+    _fig, (ax,) = plots.new_figure()
+    plots.plot_trajectories(
+        ax, {"groundtruth": broken}, teleports=(route[[99]], route[[100]]), world_frame="NED"
+    )
+    arrows = [t for t in ax.texts if getattr(t, "arrow_patch", None) is not None]
+    assert len(arrows) == 1
+    assert arrows[0].xy == pytest.approx((route[100, 1], route[100, 0]))  # east horizontal
+    assert "teleport (odometry unaware)" in [t.get_text() for t in ax.get_legend().get_texts()]
+    gt_line = ax.get_lines()[0]
+    assert np.isnan(np.asarray(gt_line.get_xdata(), dtype=float)[100])
