@@ -49,6 +49,7 @@ from relocalize.backend.factors import (
     pose_prior_factor,
     position_prior_factor,
 )
+from relocalize.backend.kidnap import KidnapDeclaration, KidnapDetector
 from relocalize.backend.strategies import BackendConfig
 from relocalize.errors import ConfigError, DataError, SolverError
 from relocalize.geometry import compose, compose_jacobians, covariance_body_to_world, wrap_angle
@@ -94,6 +95,7 @@ class BackendCounts:
     recoveries: int = 0
     initialized_at_frame: int | None = None
     window_held_frames: int | None = None
+    kidnaps_declared: int = 0
 
     def as_dict(self) -> dict[str, int | None]:
         return dict(self.__dict__)
@@ -215,6 +217,7 @@ class Backend:
         self.counts = BackendCounts()
         self._last_pose: FloatArray | None = None
         self._last_covariance_body: FloatArray | None = None
+        self._detector = KidnapDetector(config.kidnap) if config.detect_kidnaps else None
 
     # ------------------------------------------------------------------ public
 
@@ -424,11 +427,38 @@ class Backend:
             use = not (self.config.gate and nis > self._gate[dim])
             if use:
                 graph.add(self._measurement_factor(k, m, m_cov))
+        if self._detector is not None:
+            nis_k, dim_k = self._frames.nis[k], self._frames.dimension[k]
+            declared = self._detector.observe(k, delta, delta_cov, m, m_cov, nis_k, dim_k)
+            if declared is not None:
+                self._relocalize(k, utime, declared)
+                return
         values = gtsam.Values()
         values.insert(X(k), pose2(pred))
         self._update(k, utime, graph, values, [k])
         self._store(k)
         self._classify(k, m, m_cov, use)
+
+    def _relocalize(self, k: int, utime: int, declared: KidnapDeclaration) -> None:
+        """A declared kidnap at frame k: no odometry link into X(k) (the odometry across the kidnap is
+        not informative), X(k) starts from the detector's fit of the consistent run, fusion resumes."""
+        logger.info(
+            "frame %d (utime %d): kidnap declared (run of %d measurements, χ² %.1f / %d dof); re-localized",
+            k,
+            utime,
+            len(declared.run_frames),
+            declared.chi2,
+            declared.dof,
+        )
+        cov = checked_covariance(declared.covariance, "kidnap fit", min_variance=self.config.min_variance)
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(pose_prior_factor(X(k), declared.pose, cov, None))
+        values = gtsam.Values()
+        values.insert(X(k), pose2(declared.pose))
+        self._update(k, utime, graph, values, [k])
+        self._store(k)
+        self.counts.kidnaps_declared += 1
+        self._frames.status[k] = "kidnap"
 
     def _classify(self, k: int, m: FloatArray | None, m_cov: FloatArray | None, used: bool) -> None:
         if m is None:
@@ -583,6 +613,8 @@ class Backend:
             self.counts.used += 1
         else:
             self._classify(0, m, m_cov, used)
+        if self._detector is not None:
+            self._detector.observe(0, None, None, m, m_cov, self._frames.nis[0], self._frames.dimension[0])
 
     def _try_global_initialization(self) -> None:
         """``--prior none``: initialize once the latest measurements agree with odometry.

@@ -13,17 +13,21 @@ Presets:
   outliers before they reach the graph; the kernel softens the moderate ones that pass the gate.
 - ``gate``: χ² gating at p = 0.999, Gaussian factors for what passes.
 - ``kernel``: the Cauchy kernel alone, no gating.
+- ``detect``: ``robust`` plus kidnap detection and recovery (:mod:`relocalize.backend.kidnap`): a run of
+  gated measurements that agree with each other once odometry is taken into account is declared a
+  kidnap; the odometry link into it is cut and the pose restarts from those measurements.
 
-The kidnap work adds ``detect``. Why ``robust`` is the default is measured in docs/results.md.
+Why ``robust`` is the default is measured in docs/results.md.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from relocalize.backend.factors import DEFAULT_KERNEL_THRESHOLDS, KERNELS
+from relocalize.backend.kidnap import KidnapConfig, check_kidnap_config
 from relocalize.errors import ConfigError
 
 SmootherKind = Literal["fixed-lag", "isam2"]
@@ -61,6 +65,8 @@ class BackendConfig:
         init_probability: χ² probability of that consistency test.
         init_min_travel_m: ``--prior none`` with position-only measurements: the window must span at least
             this distance (the heading is unobservable without motion).
+        detect_kidnaps: run the kidnap detector (None: the strategy's; only ``detect`` turns it on).
+        kidnap: the detector's thresholds (:class:`~relocalize.backend.kidnap.KidnapConfig`).
     """
 
     kernel: str | None = None
@@ -81,6 +87,8 @@ class BackendConfig:
     init_window: int = 3
     init_probability: float = 0.99
     init_min_travel_m: float = 5.0
+    detect_kidnaps: bool | None = None
+    kidnap: KidnapConfig = field(default_factory=KidnapConfig)
 
 
 #: The presets: outlier-handling keys per strategy name.
@@ -89,6 +97,7 @@ STRATEGIES: dict[str, dict[str, Any]] = {
     "robust": {"kernel": "cauchy", "gate": True, "gate_probability": 0.9999},
     "gate": {"kernel": "none", "gate": True, "gate_probability": 0.999},
     "kernel": {"kernel": "cauchy", "gate": False, "gate_probability": 0.999},
+    "detect": {"kernel": "cauchy", "gate": True, "gate_probability": 0.9999, "detect_kidnaps": True},
 }
 DEFAULT_STRATEGY = "robust"
 
@@ -107,6 +116,8 @@ def resolve_backend(strategy: str, config: BackendConfig) -> BackendConfig:
         if getattr(config, key) is None:
             changes[key] = value
     out = dataclasses.replace(config, **changes)
+    if out.detect_kidnaps is None:
+        out = dataclasses.replace(out, detect_kidnaps=False)
     if out.kernel not in KERNELS:
         raise ConfigError(f"backend.kernel: unknown kernel {out.kernel!r}; expected one of {list(KERNELS)}")
     if out.kernel_threshold is None and out.kernel != "none":
@@ -134,3 +145,4 @@ def _check(c: BackendConfig) -> None:
         raise ConfigError(f"backend.final_smoothing must be batch or none, got {c.final_smoothing!r}")
     if not c.min_variance > 0:
         raise ConfigError(f"backend.min_variance must be > 0, got {c.min_variance}")
+    check_kidnap_config(c.kidnap)

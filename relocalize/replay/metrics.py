@@ -119,6 +119,14 @@ def _at_nodes(
     return out
 
 
+def declared_kidnaps(online: Estimates) -> list[dict[str, Any]]:
+    """The frames whose status is ``kidnap``: utime, frame index and the re-localized pose (x, y, θ)."""
+    rows = [i for i, st in enumerate(online.status) if st == "kidnap"]
+    return [
+        {"utime": int(online.utime[i]), "frame": i, "pose": [float(v) for v in online.pose[i]]} for i in rows
+    ]
+
+
 def compute_metrics(
     *,
     session: Session,
@@ -142,6 +150,7 @@ def compute_metrics(
         "frames": len(online),
         "first_estimate_utime": int(online.utime[online.valid][0]) if np.any(online.valid) else None,
         "counts": counts,
+        "kidnaps_declared": declared_kidnaps(online),
         "odometry_noise": odometry_noise,
         "groundtruth": groundtruth is not None,
         "trajectories": {},

@@ -22,6 +22,8 @@ import logging
 from collections.abc import Iterable
 from pathlib import Path
 
+import numpy as np
+
 from relocalize.config import dumps_toml, to_dict
 from relocalize.errors import ConfigError
 from relocalize.io.atomic import write_text_atomic
@@ -29,6 +31,7 @@ from relocalize.io.csvfiles import write_estimates, write_measurements
 from relocalize.io.tum import write_tum
 from relocalize.replay.config import OUTPUTS
 from relocalize.replay.loop import ReplayResult
+from relocalize.types import Events
 
 logger = logging.getLogger(__name__)
 
@@ -41,6 +44,8 @@ ESTIMATES_CSV = "estimates.csv"
 MEASUREMENTS_CSV = "measurements.csv"
 METRICS_JSON = "metrics.json"
 REPLAY_MCAP = "replay.mcap"
+#: Event kind of a kidnap the back end declared (``/relocalize/events`` in replay.mcap).
+KIDNAP_DECLARED = "kidnap-declared"
 
 
 def write_config(out_dir: str | Path, result: ReplayResult) -> Path:
@@ -82,11 +87,33 @@ def write_outputs(
     if "mcap" in chosen:
         from relocalize.io.mcap_io import write_mcap
 
-        session = dataclasses.replace(result.session, measurements=result.measurements)
+        session = dataclasses.replace(
+            result.session, measurements=result.measurements, events=with_declared_kidnaps(result)
+        )
         write_mcap(out / REPLAY_MCAP, session, estimates=result.online, smoothed=result.smoothed)
         written.append(out / REPLAY_MCAP)
     logger.info("wrote %s", ", ".join(p.name for p in written))
     return written
+
+
+def with_declared_kidnaps(result: ReplayResult) -> Events | None:
+    """The session's events plus one ``kidnap-declared`` event per frame with status ``kidnap``.
+
+    A declared kidnap's ``pose_from`` is the online estimate of the frame before it (the track that was
+    abandoned), ``pose_to`` the re-localized estimate; both are estimates, not true poses.
+    """
+    online = result.online
+    rows = [i for i, st in enumerate(online.status) if st == "kidnap" and i > 0]
+    base = result.session.events
+    if not rows:
+        return base
+    events = base if base is not None else Events.empty()
+    utime = np.concatenate([events.utime, online.utime[rows]])
+    kinds = (*events.kind, *([KIDNAP_DECLARED] * len(rows)))
+    pose_from = np.concatenate([events.pose_from, online.pose[[i - 1 for i in rows]]])
+    pose_to = np.concatenate([events.pose_to, online.pose[rows]])
+    order = np.argsort(utime, kind="stable")
+    return Events(utime[order], tuple(kinds[i] for i in order), pose_from[order], pose_to[order])
 
 
 def _write_tum(out: Path, result: ReplayResult) -> list[Path]:
