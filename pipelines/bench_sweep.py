@@ -98,7 +98,7 @@ def time_sweep(doc: dict[str, Any], out: Path, executor: Executor) -> dict[str, 
     """Run a sweep into a fresh folder: wall time, the workers' CPU time and the load around it.
 
     The workers' CPU time is that of this process's finished children (a local pool's workers, joined
-    when the sweep ends; for Ray, the services ``ray.init`` started, reaped at shutdown).
+    when the sweep ends); Ray's workers are not among them.
     """
     spec = parse_spec(doc)
     load0 = os.getloadavg()[0]
@@ -148,7 +148,10 @@ def throughput(root: Path, cfg: BenchSweepConfig, out: Path) -> dict[str, Any]:
         for key, n in kinds if r % 2 == 0 else list(reversed(kinds)):
             logger.info("throughput round %d: %s", r + 1, key)
             ex = LocalExecutor(n) if key.startswith("local") else make_executor("ray", workers=n)
-            parts[key].append(time_sweep(doc, out / f"{key}-round{r + 1}", ex))
+            part = time_sweep(doc, out / f"{key}-round{r + 1}", ex)
+            if not key.startswith("local"):
+                part["cpu_s"] = 0.0  # Ray's workers are not this process's children: not measured
+            parts[key].append(part)
     results: dict[str, Any] = {k: _total(v) for k, v in parts.items()}
     first, last = min(cfg.workers), max(cfg.workers)
     results["ratio"] = (
@@ -200,8 +203,8 @@ def markdown(
         f"{cfg.rounds} rounds of alternating order in one invocation; the times include worker start-up and "
         "loading the session once per worker. The load average is the whole machine's (other users "
         "included): above 2, the workers shared the 2 cores with other processes. Worker CPU time is user + "
-        "system time of the pool's processes (start-up included); for Ray, of the Ray services started "
-        "by the driver (its workers and daemons).",
+        "system time of the pool's processes (start-up included); Ray's workers are not children of the "
+        "driver, so theirs is not measured.",
         "",
         "| executor | workers | replays | wall [s] | replays / min | worker CPU s / replay | "
         "replays / min if the workers had their cores | mean load average |",

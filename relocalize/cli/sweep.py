@@ -51,9 +51,22 @@ def run(args: argparse.Namespace) -> int:
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     executor = make_executor(args.executor, workers=workers, address=args.address)
     summary = run_sweep(spec, args.out, executor=executor, resume=args.resume, progress=not args.no_progress)
+    if "report" in spec.output_kinds:
+        write_run_reports(args.out, spec.output_runs)
     print(summary.results)
     print(
         f"{summary.ran} runs in {summary.wall_s:.1f} s ({summary.failed} failed), "
         f"{summary.skipped} already done, {summary.total} in the sweep"
     )
     return 0
+
+
+def write_run_reports(out_dir: Path, run_ids: tuple[str, ...]) -> None:
+    """``report.md`` and figures for the chosen runs that wrote their files (``[outputs] kinds`` has
+    ``report``); a report needs estimates and metrics, so ask for those kinds too."""
+    from relocalize.report import write_report
+
+    for rid in run_ids:
+        folder = out_dir / "runs" / rid
+        if folder.is_dir() and not (folder / "report.md").exists():
+            write_report(folder, title=f"sweep run {rid}")

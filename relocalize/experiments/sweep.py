@@ -478,9 +478,13 @@ def validate_spec(spec: SweepSpec, cls: ConfigClass, *, where: str = "sweep spec
         raise ConfigError(
             f"{where}: sweep.measurements holds {SEED_PLACEHOLDER} but there is no {SEED_AXIS} axis"
         )
-    for kind in spec.output_kinds:
-        if not isinstance(kind, str) or not kind:
-            raise ConfigError(f"{where}: outputs.kinds holds {kind!r}")
+    if spec.output_kinds and "outputs" in keys:
+        try:
+            _check_config(from_dict(cls, deep_merge(spec.base, {"outputs": list(spec.output_kinds)})))
+        except ConfigError as e:
+            raise ConfigError(f"{where}: outputs.kinds: {e}") from None
+    if spec.output_runs and not spec.output_kinds:
+        raise ConfigError(f"{where}: outputs.runs needs outputs.kinds (which files those runs write)")
 
 
 def _check_config(config: Any) -> None:

@@ -61,3 +61,19 @@ def test_cli_names_an_unknown_key_before_running(
     err = capsys.readouterr().err
     assert "unknown axis backend.kernal" in err
     assert not out.exists()
+
+
+def test_cli_writes_files_and_a_report_only_for_the_chosen_run(root: Path, tmp_path: Path) -> None:
+    from relocalize.experiments.sweep import expand, load_spec
+
+    spec = write_spec(tmp_path / "s.toml", root, "prior_offset_m = [0.0, 20.0]")
+    chosen = next(iter(expand(load_spec(spec)))).run_id
+    text = spec.read_text(encoding="utf-8")
+    spec.write_text(
+        text + f'[outputs]\nruns = ["{chosen}"]\nkinds = ["tum", "estimates", "metrics", "report"]\n'
+    )
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec), "--out", str(out), "--executor", "serial", "--no-progress"]) == 0
+    assert [p.name for p in (out / "runs").iterdir()] == [chosen]
+    files = {p.name for p in (out / "runs" / chosen).iterdir()}
+    assert {"estimates.csv", "metrics.json", "trajectory_online.tum", "report.md"} <= files

@@ -223,5 +223,7 @@ def test_the_real_replay_config_validates_keys_and_values_up_front() -> None:
     bad = {**doc, "axes": {"strategy": ["robust", "nope"]}}
     with pytest.raises(ConfigError, match=r"axis strategy value 'nope'.*unknown strategy"):
         parse_spec(bad, config_cls=cls)
+    with pytest.raises(ConfigError, match=r"outputs\.kinds.*tumm"):
+        parse_spec({**doc, "outputs": {"runs": ["x"], "kinds": ["tumm"]}}, config_cls=cls)
     with pytest.raises(ConfigError, match=r"unknown axis measurements\.scale"):
         parse_spec({**doc, "axes": {"measurements.scale": [1.0]}}, config_cls=cls)
