@@ -23,8 +23,9 @@ class InputConfig:
 
     The default is the synthetic world's native 64×256 upright frame, uncropped: a horizontal crop shift
     is a heading change (0.4° per pixel there), so jitter is photometric (``brightness_jitter``: random
-    gain 1 ± j and offset ± j/2 per training image, in [0, 1] units). For torchvision backbones on NCLT /
-    Cambridge / 7-Scenes use e.g. resize_short=256 with 224×224 crops.
+    gain 1 ± j and offset ± j/2 per training image, in [0, 1] units, and a per-channel gain
+    1 ± ``colour_jitter`` for tints and seasons). For torchvision backbones on NCLT / Cambridge / 7-Scenes
+    use e.g. resize_short=256 with 224×224 crops.
     """
 
     resize_short: int = 64
@@ -34,6 +35,7 @@ class InputConfig:
     frame_stride: int = 1
     max_frames: int | None = None
     brightness_jitter: float = 0.2
+    colour_jitter: float = 0.08
 
 
 @dataclass(frozen=True)
@@ -78,7 +80,8 @@ class TrainConfig:
         beta: PoseNet's weight of the (cos θ, sin θ) L2 term against the normalised-position L2 term.
         loss: ``posenet`` (β-weighted L2) or ``kendall`` (learned homoscedastic weights, Kendall & Cipolla
             2017).
-        lr: Adam learning rate of the CNN; ``lr_gp``: of the GP's parameters (``svgp``).
+        lr: Adam learning rate of the CNN; ``lr_gp``: of the GP's parameters (``svgp``); ``lr_schedule``
+            ``cosine`` anneals both to 2 % over ``epochs`` (set per epoch, so a resumed run matches).
         holdout_fraction: fraction of the training frames held out (as contiguous blocks) for early
             stopping, the ``fixed`` covariance and calibration when no validation sessions are given.
         patience: epochs without validation improvement before stopping early.
@@ -93,6 +96,7 @@ class TrainConfig:
     batch_size: int = 64
     lr: float = 2e-3
     lr_gp: float = 1e-2
+    lr_schedule: Literal["cosine", "constant"] = "cosine"
     weight_decay: float = 1e-4
     beta: float = 1.0
     loss: LossName = "posenet"

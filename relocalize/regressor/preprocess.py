@@ -98,7 +98,8 @@ def to_network_input(
         mean, std: (3,) per-channel statistics in [0, 1] units.
         crop: (h, w) output size.
         offsets: (B, 2) top-left crop corners; centred when None.
-        photometric: per-image (gain, offset), each (B,), applied in [0, 1] units before normalising.
+        photometric: per-image, per-channel (gain, offset), each (B, 3), applied in [0, 1] units before
+            normalising.
     """
     _, h, w, _ = images.shape
     ch, cw = crop
@@ -113,18 +114,21 @@ def to_network_input(
     x = x.permute(0, 3, 1, 2).to(torch.float32).div_(255.0)
     if photometric is not None:
         gain, offset = photometric
-        x = (x * gain.view(-1, 1, 1, 1) + offset.view(-1, 1, 1, 1)).clamp_(0.0, 1.0)
+        x = (x * gain.view(-1, 3, 1, 1) + offset.view(-1, 3, 1, 1)).clamp_(0.0, 1.0)
     return (x - mean.view(1, 3, 1, 1)) / std.view(1, 3, 1, 1)
 
 
 def photometric_jitter(
-    n: int, amount: float, generator: np.random.Generator, device: torch.device
+    n: int, amount: float, generator: np.random.Generator, device: torch.device, colour: float = 0.0
 ) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """Per-image gain 1 ± amount and offset ± amount/2 ((n,) each), or None when amount is 0."""
-    if amount <= 0:
+    """Per-image gain 1 ± amount (times a per-channel 1 ± colour) and offset ± amount/2, each (n, 3);
+    None when both amounts are 0."""
+    if amount <= 0 and colour <= 0:
         return None
-    gain = 1.0 + amount * (2 * generator.random(n) - 1)
-    offset = 0.5 * amount * (2 * generator.random(n) - 1)
+    gain = (1.0 + amount * (2 * generator.random((n, 1)) - 1)) * (
+        1.0 + colour * (2 * generator.random((n, 3)) - 1)
+    )
+    offset = np.repeat(0.5 * amount * (2 * generator.random((n, 1)) - 1), 3, axis=1)
     return (
         torch.as_tensor(gain, dtype=torch.float32, device=device),
         torch.as_tensor(offset, dtype=torch.float32, device=device),

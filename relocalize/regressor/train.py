@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -186,6 +187,16 @@ def _loss(
     return base
 
 
+def _set_learning_rates(optimizer: torch.optim.Optimizer, config: RegressorConfig, epoch: int) -> None:
+    """Cosine annealing from the configured rates to 2 % of them at the last epoch."""
+    t = config.train
+    factor = 1.0
+    if t.lr_schedule == "cosine" and t.epochs > 1:
+        factor = 0.02 + 0.98 * 0.5 * (1.0 + math.cos(math.pi * epoch / (t.epochs - 1)))
+    for group, base in zip(optimizer.param_groups, (t.lr, t.lr_gp), strict=False):
+        group["lr"] = base * factor
+
+
 def _train_epoch(
     model: PoseRegressor,
     data: LoadedSplit,
@@ -204,6 +215,7 @@ def _train_epoch(
     crop = (config.input.crop_height, config.input.crop_width)
     size = data.images.shape[1:3]
     amp = use_amp(device, t.amp)
+    _set_learning_rates(optimizer, config, epoch)
     model.train()
     total, count = 0.0, 0
     batches = range(0, n, t.batch_size)
@@ -214,7 +226,9 @@ def _train_epoch(
             continue
         offsets = crop_offsets(idx.size, (size[0], size[1]), crop, random=True, generator=rng)
         images = torch.from_numpy(data.images[idx]).to(device)
-        jitter = photometric_jitter(idx.size, config.input.brightness_jitter, rng, device)
+        jitter = photometric_jitter(
+            idx.size, config.input.brightness_jitter, rng, device, config.input.colour_jitter
+        )
         x = to_network_input(images, model.image_mean, model.image_std, crop, offsets, jitter)
         target = model.targets(torch.as_tensor(data.pose[idx], dtype=torch.float32, device=device))
         with torch.autocast(device_type=device.type, enabled=amp):

@@ -99,8 +99,9 @@ def test_resume_continues_the_same_run(
     tmp_path: Path, toy_train: PoseImageSet, toy_val: PoseImageSet
 ) -> None:
     small_train = toy_train.subset(np.arange(128))
-    cfg5 = tiny_config("heteroscedastic", epochs=4, heteroscedastic_warmup_epochs=1)
-    cfg3 = tiny_config("heteroscedastic", epochs=2, heteroscedastic_warmup_epochs=1)
+    # A constant rate: with cosine annealing the schedule depends on the planned epochs.
+    cfg5 = tiny_config("heteroscedastic", epochs=4, heteroscedastic_warmup_epochs=1, lr_schedule="constant")
+    cfg3 = tiny_config("heteroscedastic", epochs=2, heteroscedastic_warmup_epochs=1, lr_schedule="constant")
     straight = train_model(small_train, toy_val, cfg5, tmp_path / "a.pt", progress=False)
     train_model(small_train, toy_val, cfg3, tmp_path / "b.pt", progress=False)
     resumed = train_model(small_train, toy_val, cfg5, tmp_path / "b.pt", resume=True, progress=False)
