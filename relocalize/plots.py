@@ -378,18 +378,32 @@ def plot_error_over_time(
     """
     t = np.asarray(time_s, dtype=np.float64)
     e = np.asarray(error, dtype=np.float64)
+    series = [
+        (np.asarray(t_o, dtype=np.float64), np.asarray(e_o, dtype=np.float64))
+        for t_o, e_o in (others or {}).values()
+    ]
+    top = max(
+        (float(np.nanmax(np.abs(v))) for _, v in [(t, e), *series] if np.any(np.isfinite(v))), default=0.0
+    )
     if sigma is not None:
         s = n_sigma * np.asarray(sigma, dtype=np.float64)
-        low = -s if signed else np.zeros_like(s)
-        ax.fill_between(
+        if np.any(np.isfinite(s)):
+            top = max(top, float(np.nanpercentile(s, 90)))
+        # The band is drawn clipped so that the axes scale to the errors, not to a band that is huge
+        # while the estimator is still uninformed; the limits stay automatic (a caller may go log).
+        cap = 1.15 * top if top > 0 else np.inf
+        shown = np.minimum(s, cap)
+        band = ax.fill_between(
             t,
-            low,
-            s,
+            -shown if signed else np.zeros_like(shown),
+            shown,
             color=color,
             alpha=0.18,
             lw=0,
             label=f"±{n_sigma:g}σ claimed" if signed else f"{n_sigma:g}σ claimed",
         )
+        if not signed:
+            band.sticky_edges.y.append(0.0)
         outside = np.abs(e) > s
         if np.any(outside):
             frac = float(np.mean(outside[np.isfinite(s)])) if np.any(np.isfinite(s)) else 0.0
@@ -405,25 +419,10 @@ def plot_error_over_time(
                 zorder=3,
             )
     ax.plot(t, e, color=color, lw=1.0, label=label)
-    for key, (t_o, e_o) in (others or {}).items():
-        ax.plot(
-            np.asarray(t_o, dtype=np.float64),
-            np.asarray(e_o, dtype=np.float64),
-            lw=0.9,
-            alpha=0.9,
-            color=COLORS.get(key),
-            label=LABELS.get(key, key),
-        )
-    # Scale to the error, not to a band that is huge while the estimator is still uninformed.
-    top = float(np.nanmax(np.abs(e))) if np.any(np.isfinite(e)) else 1.0
-    if sigma is not None and np.any(np.isfinite(s)):
-        top = max(top, float(np.nanpercentile(s, 90)))
-    top = 1.15 * top if top > 0 else 1.0
+    for key, (t_o, e_o) in zip((others or {}).keys(), series, strict=True):
+        ax.plot(t_o, e_o, lw=0.9, alpha=0.9, color=COLORS.get(key), label=LABELS.get(key, key))
     if signed:
         ax.axhline(0.0, color="#888888", lw=0.6)
-        ax.set_ylim(-top, top)
-    else:
-        ax.set_ylim(0.0, top)
     if xlabel:
         ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)

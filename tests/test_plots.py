@@ -225,3 +225,17 @@ def test_teleports_are_arrows_and_nan_rows_break_the_line() -> None:
     assert "teleport (odometry unaware)" in [t.get_text() for t in ax.get_legend().get_texts()]
     gt_line = ax.get_lines()[0]
     assert np.isnan(np.asarray(gt_line.get_xdata(), dtype=float)[100])
+
+
+def test_error_axes_follow_the_errors_and_survive_a_switch_to_log() -> None:
+    t = np.linspace(0.0, 100.0, 200)
+    early_band = 0.1 + 50.0 * np.exp(-t)  # an uninformed start must not set the scale
+    _fig, (ax,) = plots.new_figure()
+    plots.plot_error_over_time(
+        ax, t, np.abs(np.sin(t / 10)), early_band, signed=False, others={"smoothed": (t, np.full(200, 3.0))}
+    )
+    low, high = ax.get_ylim()
+    assert low == 0.0 and 3.0 < high < 5.0  # the compared series is inside, the early band is cut
+    ax.set_yscale("log")
+    low, high = ax.get_ylim()
+    assert 0.0 < low < 0.1 and high > 3.0
