@@ -118,8 +118,8 @@ class OdometryNoiseConfig:
     white: bool = True
     scale_bias_sigma: float = 0.01
     """Per-session scale error of the wheel odometry, 1σ (fraction of distance)."""
-    turn_scale_bias_sigma: float = 0.01
-    """Per-session scale error of the turn rate, 1σ."""
+    turn_scale_bias_sigma: float = 0.003
+    """Per-session scale error of the turn rate, 1σ (NCLT integrates a fibre-optic gyro: small)."""
     heading_drift_sigma_rad_s: float = 2e-4
     """Per-session gyro bias, 1σ (0.0002 rad/s ≈ 0.7°/min)."""
     heading_drift_walk_rad_s_sqrt_s: float = 1e-5
