@@ -406,7 +406,13 @@ class SerialExecutor:
 
 
 def init_worker() -> None:
-    """Worker start-up: one thread for every thread pool the worker may use."""
+    """Worker start-up: one thread for every thread pool the worker may use; quiet logging.
+
+    The worker process belongs to the runner: its log records are dropped (a handler that does
+    nothing keeps Python's last-resort stderr handler from interleaving them with the progress bar).
+    A failed run's reason is in its row; replay that run alone to see its log.
+    """
+    logging.getLogger().addHandler(logging.NullHandler())
     os.environ.update(SINGLE_THREAD_ENV)
     torch = sys.modules.get("torch")
     if torch is not None:
