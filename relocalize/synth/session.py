@@ -112,7 +112,7 @@ def split_dates(config: SynthConfig, dates: Sequence[str]) -> tuple[tuple[str, .
     return tuple(d for d in dates if d not in test), test
 
 
-def session_conditions(date: str, seed: int) -> Conditions:
+def session_conditions(date: str, seed: int, config: ConditionsConfig | None = None) -> Conditions:
     """Lighting and season of a session: season from the month, lighting drawn from (seed, date)."""
     month = _parse_date(date).month
     rng = np.random.default_rng([seed, _key(date), 20])
@@ -133,7 +133,7 @@ def session_conditions(date: str, seed: int) -> Conditions:
         elevation = rng.uniform(0.35, 0.7)
     overcast = float(
         rng.uniform(0.6, 1.0)
-        if rng.random() < ConditionsConfig().overcast_probability
+        if rng.random() < (config or ConditionsConfig()).overcast_probability
         else rng.uniform(0.0, 0.3)
     )
     tint = tuple(float(v) for v in 1.0 + rng.uniform(-0.06, 0.06, 3))
@@ -339,7 +339,7 @@ def make_session(
     )
     frame_utime = _frame_times(gt_utime, jumps, cfg, np.random.default_rng([seed, _key(date), 13]))
     frame_pose = _held_interpolation(gt_utime, truth, jumps, frame_utime)
-    conditions = session_conditions(date, seed)
+    conditions = session_conditions(date, seed, cfg.conditions)
     renderer = Renderer(world, cc, conditions)
     occ = OccluderModel(world, cfg.conditions, np.random.default_rng([seed, _key(date), 14]))
     t_s = (frame_utime - t0) / 1e6

@@ -123,3 +123,15 @@ def test_cli_writes_a_root(tmp_path: Path) -> None:
     assert (tmp_path / "groundtruth_2012-01-08.csv").is_file()
     assert (tmp_path / "measurements_2012-01-08.csv").is_file()
     assert (tmp_path / "synthetic.toml").is_file()
+
+
+def test_mcap_copy_reads_back(tmp_path: Path) -> None:
+    from relocalize.io.mcap_io import read_mcap
+
+    cfg = small_config(duration_s=4.0)
+    write_synthetic_root(tmp_path, cfg, ["2012-02-04"], seed=1, mcap=True)
+    s = read_mcap(tmp_path / "2012-02-04.mcap")
+    nclt = read_session(tmp_path, "2012-02-04")
+    assert s.groundtruth is not None and nclt.groundtruth is not None
+    assert np.array_equal(s.groundtruth.utime, nclt.groundtruth.utime)
+    assert np.allclose(s.groundtruth.pose, nclt.groundtruth.pose)
