@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from relocalize.backend import DEFAULT_STRATEGY
+from relocalize.backend import DEFAULT_STRATEGY, STRATEGIES
 from relocalize.config import resolve
 from relocalize.experiments.runner import make_executor, read_results, run_sweep
 from relocalize.experiments.sweep import RunTask, expand, parse_spec
@@ -53,6 +53,8 @@ from relocalize.types import interpolate_poses
 logger = logging.getLogger("prior_sweep")
 
 SYNTH_DATE = "2012-01-08"
+#: Strategies compared by default (those the back end has).
+STUDY_STRATEGIES = ("none", "robust", "gate", "kernel", "detect")
 #: PoseNet++ Table II priors, as (name, dx m, dy m, dθ rad) offsets from the true start pose.
 TABLE2_PRIORS: tuple[tuple[str, float, float, float], ...] = (
     ("good", 0.0, 0.0, 0.0),
@@ -94,7 +96,7 @@ class PriorSweepConfig:
     seed: int = 0
     executor: str = "local"
     workers: int = 2
-    strategies: tuple[str, ...] = ("none", "robust", "gate", "kernel")
+    strategies: tuple[str, ...] = tuple(s for s in STUDY_STRATEGIES if s in STRATEGIES)
     offsets_m: tuple[float, ...] = (0.0, 10.0, 30.0, 100.0, 300.0, 1000.0)
     sigmas_m: tuple[float, ...] = (1.0, 10.0, 100.0, 1000.0)
     heading_offsets_deg: tuple[float, ...] = (0.0, 180.0)

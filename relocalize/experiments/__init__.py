@@ -1,4 +1,4 @@
-"""Experiments built on the replay: prior-sensitivity sweeps (spec, runner, executors, result store).
+"""Experiments built on the replay; here, prior-sensitivity sweeps (spec, runner, executors, result store).
 
 - :mod:`relocalize.experiments.sweep`: the sweep spec (TOML), its validation and lazy expansion into
   :class:`~relocalize.experiments.sweep.RunTask` objects with stable ids.
