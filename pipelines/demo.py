@@ -7,8 +7,8 @@ Everything runs from the clone, with no dataset and no network:
 2. ``read``: the session read back through the NCLT reader, summarised as ``relocalize info`` does
    (``OUT/session_info.txt``);
 3. ``replay``: odometry and measurements fused by the back end; the replay's outputs in ``OUT``
-   (trajectories, estimates, metrics, config, ``replay.mcap``), plus the frames' measurements and the
-   odometry-only trajectory for the report's comparisons;
+   (online, smoothed and odometry-only trajectories, estimates, the frames' measurements, metrics,
+   config, ``replay.mcap``);
 4. ``report``: ``OUT/report.md`` with its PNG figures.
 
     .venv/bin/python pipelines/demo.py --out out/demo [--seed 0] [--duration-s 600]
@@ -32,9 +32,7 @@ from pathlib import Path
 from relocalize.cli.info import describe
 from relocalize.errors import RelocalizeError
 from relocalize.io.atomic import write_text_atomic
-from relocalize.io.csvfiles import write_measurements
 from relocalize.io.nclt import read_session
-from relocalize.io.tum import write_tum
 from relocalize.replay import ReplayConfig, ReplayResult, replay, write_outputs
 from relocalize.report import write_report
 from relocalize.synth.config import SynthConfig
@@ -115,12 +113,7 @@ def fuse(state: DemoState) -> None:
     if session is None or session.measurements is None:
         raise RelocalizeError("the replay step needs a session with measurements (run the read step first)")
     result = replay(session, session.measurements, ReplayConfig(strategy=state.config.strategy))
-    out = state.config.out_dir
-    write_outputs(result, out)
-    # Per-frame inputs of the comparisons the report draws (CDF, measurement consistency, status map).
-    write_measurements(out / "measurements.csv", result.measurements)
-    if len(result.odometry_only):
-        write_tum(out / "trajectory_odometry.tum", result.odometry_only)
+    write_outputs(result, state.config.out_dir)
     state.result = result
 
 
