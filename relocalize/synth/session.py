@@ -295,6 +295,29 @@ def _held_interpolation(gt_utime: IntArray, gt_pose: FloatArray, jumps: list[int
     return out
 
 
+def validate_config(config: SynthConfig) -> None:
+    """Refuse values that cannot make a session (one clear error naming the key)."""
+    checks = [
+        ("route.duration_s", config.route.duration_s > 0),
+        ("route.gt_rate_hz", config.route.gt_rate_hz > 0),
+        ("route.speed_m_s", 0 < config.route.speed_m_s[0] <= config.route.speed_m_s[1]),
+        ("camera.rate_hz", 0 < config.camera.rate_hz < config.route.gt_rate_hz),
+        ("camera.height_px", config.camera.height_px > 1),
+        ("camera.width_px", config.camera.width_px > 1),
+        ("camera.hfov_deg", 0 < config.camera.hfov_deg < 180),
+        ("camera.drop_probability", 0 <= config.camera.drop_probability < 1),
+        ("kidnap.count", config.kidnap.count >= 0),
+        ("world.extent_x_m", config.world.extent_x_m >= 2 * config.world.block_m),
+        ("world.extent_y_m", config.world.extent_y_m >= 2 * config.world.block_m),
+    ]
+    for key, ok in checks:
+        if not ok:
+            raise ConfigError(f"synthetic config: {key} is out of range")
+    for cam in config.camera.cameras:
+        if cam not in (1, 2, 3, 4, 5):
+            raise ConfigError(f"synthetic config: camera.cameras holds {cam}; the ring has cameras 1..5")
+
+
 def make_session(
     world: World,
     date: str,
@@ -317,6 +340,8 @@ def make_session(
         stream with per-step covariances, lazily rendered camera streams, events (teleports) and notes.
     """
     cfg = config or SynthConfig()
+    validate_config(cfg)
+    _parse_date(date)
     rc, cc = cfg.route, cfg.camera
     truth, jumps, kinds = _drive_pieces(world, cfg, date, seed)
     rng = np.random.default_rng([seed, _key(date), 11])
@@ -446,6 +471,7 @@ def write_synthetic_root(
     from relocalize.io.nclt import write_session
 
     cfg = config or SynthConfig()
+    validate_config(cfg)
     dates = session_dates(cfg, sessions)
     base = Path(root)
     world = make_world(cfg.world, seed)

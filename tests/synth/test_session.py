@@ -135,3 +135,14 @@ def test_mcap_copy_reads_back(tmp_path: Path) -> None:
     assert s.groundtruth is not None and nclt.groundtruth is not None
     assert np.array_equal(s.groundtruth.utime, nclt.groundtruth.utime)
     assert np.allclose(s.groundtruth.pose, nclt.groundtruth.pose)
+
+
+def test_bad_config_values_are_refused(small_world: World) -> None:
+    from relocalize.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"camera\.cameras"):
+        make_session(small_world, "2012-01-08", replace(TINY, camera=replace(TINY.camera, cameras=(0,))))
+    with pytest.raises(ConfigError, match=r"route\.duration_s"):
+        make_session(small_world, "2012-01-08", small_config(duration_s=-1.0))
+    with pytest.raises(ConfigError, match="not a date"):
+        make_session(small_world, "yesterday", TINY)
