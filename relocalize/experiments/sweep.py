@@ -33,7 +33,8 @@ keys per run (e.g. a prior offset distance and bearing become ``prior.offset``).
 derived axis names that say so; everything handed to the replay is in metres and radians.
 
 A ``range`` has ``start`` and ``stop`` (both included) and either ``num`` (evenly spaced, or
-geometrically with ``log = true``) or ``step``. In random mode a list axis is drawn uniformly from its
+geometrically with ``log = true``) or ``step``; with integer start, stop and step its values are
+integers. In random mode a list axis is drawn uniformly from its
 values and a range without ``num``/``step`` uniformly from [start, stop] (log-uniformly with
 ``log = true``); a range with them is drawn from its grid values.
 
@@ -113,6 +114,7 @@ class Range:
         num: number of evenly spaced values (geometric with ``log``), or None.
         step: spacing of the values, or None; at most one of ``num`` and ``step``.
         log: geometric spacing (``num``) or log-uniform sampling (random mode).
+        integer: the values are integers (``start``, ``stop`` and ``step`` all are).
     """
 
     start: float
@@ -120,13 +122,16 @@ class Range:
     num: int | None = None
     step: float | None = None
     log: bool = False
+    integer: bool = False
 
     @property
     def discrete(self) -> bool:
         return self.num is not None or self.step is not None
 
-    def values(self) -> tuple[float, ...]:
+    def values(self) -> tuple[float, ...] | tuple[int, ...]:
         """The grid values, start to stop inclusive."""
+        if self.integer and self.step is not None:
+            return tuple(range(int(self.start), int(self.stop) + 1, int(self.step)))
         if self.num is not None:
             if self.log:
                 return tuple(float(v) for v in np.geomspace(self.start, self.stop, self.num))
@@ -136,7 +141,7 @@ class Range:
             return tuple(float(self.start + i * self.step) for i in range(n))
         raise ConfigError(f"range {self.start}..{self.stop} needs num or step in grid mode")
 
-    def sample(self, rng: np.random.Generator) -> float:
+    def sample(self, rng: np.random.Generator) -> float | int:
         """One draw: from the grid values when discrete, else uniform (log-uniform) in [start, stop]."""
         if self.discrete:
             vals = self.values()
@@ -403,7 +408,8 @@ def _parse_range(t: Mapping[str, Any], where: str, mode: str) -> Range:
     log = t.get("log", False)
     if not isinstance(log, bool):
         raise ConfigError(f"{where}: log must be true or false, got {log!r}")
-    r = Range(float(t["start"]), float(t["stop"]), num, None if step is None else float(step), log)
+    integer = step is not None and all(isinstance(t[k], int) for k in ("start", "stop", "step"))
+    r = Range(float(t["start"]), float(t["stop"]), num, None if step is None else float(step), log, integer)
     if r.stop < r.start:
         raise ConfigError(f"{where}: stop {r.stop} is below start {r.start}")
     if log and r.start <= 0:
@@ -674,7 +680,9 @@ def spec_document(spec: SweepSpec) -> dict[str, Any]:
             axes[a.name] = [list(v) if isinstance(v, tuple) else v for v in a.values]
         else:
             assert a.range is not None
-            r = {k: v for k, v in dataclasses.asdict(a.range).items() if v is not None}
+            r = {k: v for k, v in dataclasses.asdict(a.range).items() if v is not None and k != "integer"}
+            if a.range.integer:
+                r.update(start=int(a.range.start), stop=int(a.range.stop), step=int(a.range.step or 1))
             axes[a.name] = r
     doc: dict[str, Any] = {"sweep": sweep, "base": dict(spec.base), "axes": axes}
     if spec.output_runs or spec.output_kinds:

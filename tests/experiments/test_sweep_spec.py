@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,6 +76,8 @@ def test_ranges_num_step_and_log() -> None:
     assert Range(1.0, 1000.0, num=4, log=True).values() == pytest.approx((1.0, 10.0, 100.0, 1000.0))
     ts = tasks(spec({"measurement_covariance_scale": {"start": 0.5, "stop": 2.0, "step": 0.5}}))
     assert [t.config["measurement_covariance_scale"] for t in ts] == [0.5, 1.0, 1.5, 2.0]
+    seeds = [t.config["seed"] for t in tasks(spec({"seed": {"start": 0, "stop": 4, "step": 2}}))]
+    assert seeds == [0, 2, 4] and all(type(v) is int for v in seeds)
 
 
 def test_base_is_merged_under_the_axes_and_nested_keys_work() -> None:
@@ -227,3 +230,15 @@ def test_the_real_replay_config_validates_keys_and_values_up_front() -> None:
         parse_spec({**doc, "outputs": {"runs": ["x"], "kinds": ["tumm"]}}, config_cls=cls)
     with pytest.raises(ConfigError, match=r"unknown axis measurements\.scale"):
         parse_spec({**doc, "axes": {"measurements.scale": [1.0]}}, config_cls=cls)
+
+
+def test_expansion_is_lazy_so_memory_does_not_grow_with_the_sweep() -> None:
+    big = {
+        "seed": {"start": 0, "stop": 999, "step": 1},
+        "measurement_covariance_scale": {"start": 1, "stop": 2, "num": 1000},
+    }
+    s = parse(spec({**big, "odometry_covariance_scale": {"start": 1, "stop": 2, "num": 1000}}))
+    assert s.total_runs() == 10**9
+    first = list(itertools.islice(expand(s, config_cls=FakeReplayConfig), 3))
+    assert [t.index for t in first] == [0, 1, 2]
+    assert first[1].config["odometry_covariance_scale"] > first[0].config["odometry_covariance_scale"]
