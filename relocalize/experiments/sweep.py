@@ -39,7 +39,7 @@ values and a range without ``num``/``step`` uniformly from [start, stop] (log-un
 ``log = true``); a range with them is drawn from its grid values.
 
 Expansion is lazy (an iterator), so a sweep of a million runs never holds a million tasks. Each run's id
-is a hash of its session and its varied values, stable across processes and sessions of work, so an
+is a hash of its session and its varied values, stable across processes and invocations, so an
 interrupted sweep can resume.
 """
 
