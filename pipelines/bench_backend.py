@@ -89,9 +89,12 @@ def bench_online(workload: Workload, config: BackendConfig, frames: int) -> dict
     prior = InitialPrior(m.pose[0], m.covariance[0] * 4.0, consumes_first_measurement=True)
     backend = Backend(config, prior)
     latency = np.empty(frames)
+    cpu_latency = np.empty(frames)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for k in range(frames):
         a = time.perf_counter()
+        ca = time.thread_time()
         backend.add_frame(
             int(m.utime[k]),
             rel.delta[k - 1] if k else None,
@@ -100,24 +103,34 @@ def bench_online(workload: Workload, config: BackendConfig, frames: int) -> dict
             m.covariance[k],
         )
         backend.latest()
+        cpu_latency[k] = time.thread_time() - ca
         latency[k] = time.perf_counter() - a
     t_online = time.perf_counter() - t0
+    c_online = time.process_time() - c0
     t0 = time.perf_counter()
+    c0 = time.process_time()
     backend.smooth()
     t_smooth = time.perf_counter() - t0
+    c_smooth = time.process_time() - c0
     out: dict[str, Any] = {
         "frames": frames,
         "increments": int(rel.n_increments.sum()),
         "accumulate_s": t_acc,
         "accumulate_increments_per_s": float(rel.n_increments.sum() / t_acc),
         "online_s": t_online,
+        "online_cpu_s": c_online,
         "online_frames_per_s": frames / t_online,
+        "online_frames_per_cpu_s": frames / c_online,
         "smoothing_s": t_smooth,
+        "smoothing_cpu_s": c_smooth,
     }
     if frames >= 3000:
-        early = float(np.percentile(latency[1000:2000], 99))
-        late = float(np.percentile(latency[-1000:], 99))
-        out.update({"p99_updates_1000_2000_ms": early * 1e3, "p99_last_1000_ms": late * 1e3, "p99_ratio": late / early})
+        for name, lat in (("wall", latency), ("cpu", cpu_latency)):
+            early = float(np.percentile(lat[1000:2000], 99))
+            late = float(np.percentile(lat[-1000:], 99))
+            out[f"p99_{name}_updates_1000_2000_ms"] = early * 1e3
+            out[f"p99_{name}_last_1000_ms"] = late * 1e3
+            out[f"p99_{name}_ratio"] = late / early
     return out
 
 
@@ -131,7 +144,9 @@ def bench_posenetpp(workload: Workload, frames: int) -> dict[str, Any]:
     assert odo.step_covariance is not None
     isam = gtsam.ISAM2()
     step = 0
+    last = gtsam.Pose2()
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for k in range(frames):
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
@@ -150,29 +165,48 @@ def bench_posenetpp(workload: Workload, frames: int) -> dict[str, Any]:
                     delta = delta.compose(gtsam.Pose2(*odo.pose[step]))
                     cov = cov + odo.step_covariance[step]
                 step += 1
-            graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), delta, gtsam.noiseModel.Gaussian.Covariance(cov)))
+            graph.add(
+                gtsam.BetweenFactorPose2(X(k - 1), X(k), delta, gtsam.noiseModel.Gaussian.Covariance(cov))
+            )
             values.insert(X(k), last.compose(delta))
-        graph.add(gtsam.PriorFactorPose2(X(k), gtsam.Pose2(*mk), gtsam.noiseModel.Gaussian.Covariance(m.covariance[k])))
+        graph.add(
+            gtsam.PriorFactorPose2(
+                X(k), gtsam.Pose2(*mk), gtsam.noiseModel.Gaussian.Covariance(m.covariance[k])
+            )
+        )
         isam.update(graph, values)
         estimate = isam.calculateEstimate()
         last = estimate.atPose2(X(k))
         isam.marginalCovariance(X(k))
     t = time.perf_counter() - t0
-    return {"frames": frames, "online_s": t, "online_frames_per_s": frames / t}
+    c = time.process_time() - c0
+    return {
+        "frames": frames,
+        "online_s": t,
+        "online_frames_per_s": frames / t,
+        "online_frames_per_cpu_s": frames / c,
+    }
 
 
 def bench_outputs(workload: Workload, frames: int) -> dict[str, Any]:
     """A full replay (library call) and the writing of its outputs, timed separately."""
     m = workload.measurements.slice(slice(0, frames))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = replay(workload.session, m, ReplayConfig(outputs=("tum", "estimates", "metrics")))
-    t_replay = time.perf_counter() - t0
+    t_replay, c_replay = time.perf_counter() - t0, time.process_time() - c0
     with tempfile.TemporaryDirectory() as d:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         write_outputs(result, d)
-        t_write = time.perf_counter() - t0
+        t_write, c_write = time.perf_counter() - t0, time.process_time() - c0
     ate = result.metrics["trajectories"]["online"]["ate"]["translation_m"]["mean"]
-    return {"replay_s": t_replay, "write_outputs_s": t_write, "online_ate_mean_m": ate, "counts": result.counts}
+    return {
+        "replay_s": t_replay,
+        "replay_cpu_s": c_replay,
+        "write_outputs_s": t_write,
+        "write_outputs_cpu_s": c_write,
+        "online_ate_mean_m": ate,
+        "counts": result.counts,
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -193,12 +227,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "python": platform.python_version(),
         "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+        "load_average_1min": os.getloadavg()[0],
         "backend": ours,
         "compare": {
             "frames": args.compare_frames,
             "this_backend_frames_per_s": ours_cmp["online_frames_per_s"],
             "posenetpp_loop_frames_per_s": theirs["online_frames_per_s"],
-            "speedup": ours_cmp["online_frames_per_s"] / theirs["online_frames_per_s"],
+            "speedup_wall": ours_cmp["online_frames_per_s"] / theirs["online_frames_per_s"],
+            "speedup_cpu": ours_cmp["online_frames_per_cpu_s"] / theirs["online_frames_per_cpu_s"],
         },
         "replay_and_outputs": io,
     }

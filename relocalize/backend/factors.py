@@ -16,6 +16,8 @@ Gaussian. Violations raise :class:`~relocalize.errors.DataError` naming the fram
 
 from __future__ import annotations
 
+import math
+
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
@@ -69,14 +71,10 @@ def checked_covariance(
         DataError: the matrix is not finite or not symmetric positive semi-definite.
     """
     c = np.asarray(covariance, dtype=np.float64)
-    # Fast path (every frame): finite, symmetric, and Cholesky of Σ − floor·I succeeds, i.e. every
-    # eigenvalue is above the floor; the matrix is then used as it is.
-    if np.isfinite(c).all() and np.abs(c - c.T).max() <= 1e-12 * np.abs(c).max():
-        try:
-            np.linalg.cholesky(c - min_variance * np.eye(c.shape[0]))
-            return c
-        except np.linalg.LinAlgError:
-            pass
+    # Fast path (every frame): finite, symmetric, and Σ − floor·I positive definite, i.e. every
+    # eigenvalue above the floor; the matrix is then used as it is.
+    if c.shape in ((2, 2), (3, 3)) and scalar.positive_definite_above(c, min_variance):
+        return c
     if not np.all(np.isfinite(c)):
         raise DataError(f"{what} covariance{_where(frame, utime)} is not finite: {c.tolist()}")
     if not bool(is_psd(c, tol=1e-8)):
@@ -91,9 +89,9 @@ def checked_covariance(
 
 def checked_pose(pose: FloatArray, what: str, *, frame: int | None = None, utime: int | None = None) -> None:
     """Raise :class:`DataError` if a pose (or position) has a non-finite entry."""
-    p = np.asarray(pose, dtype=np.float64)
-    if not np.isfinite(p).all():
-        raise DataError(f"{what}{_where(frame, utime)} is not finite: {p.tolist()}")
+    values = np.asarray(pose, dtype=np.float64).tolist()
+    if not all(math.isfinite(v) for v in values):
+        raise DataError(f"{what}{_where(frame, utime)} is not finite: {values}")
 
 
 def gaussian(covariance: FloatArray) -> gtsam.noiseModel.Base:

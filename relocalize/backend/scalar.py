@@ -67,3 +67,42 @@ def local_coordinates(a: FloatArray, b: FloatArray) -> FloatArray:
     det = (cw - 1.0) ** 2 + sw * sw
     ux, uy = cw * tx + sw * ty - tx, -sw * tx + cw * ty - ty
     return np.array([w / det * -uy, w / det * ux, w])
+
+
+def mahalanobis2(e: FloatArray, covariance: FloatArray) -> float:
+    """eᵀ Σ⁻¹ e for a (2,) or (3,) e and a symmetric positive definite (2, 2) or (3, 3) Σ."""
+    if e.shape[0] == 2:
+        (a, b), (_, d) = covariance.tolist()
+        x, y = float(e[0]), float(e[1])
+        det = a * d - b * b
+        return (d * x * x - 2.0 * b * x * y + a * y * y) / det
+    (a, b, c), (_, d, f), (_, _, g) = covariance.tolist()
+    x, y, z = float(e[0]), float(e[1]), float(e[2])
+    # Adjugate of the symmetric matrix [[a, b, c], [b, d, f], [c, f, g]].
+    i00, i01, i02 = d * g - f * f, c * f - b * g, b * f - c * d
+    i11, i12, i22 = a * g - c * c, b * c - a * f, a * d - b * b
+    det = a * i00 + b * i01 + c * i02
+    q = i00 * x * x + i11 * y * y + i22 * z * z + 2.0 * (i01 * x * y + i02 * x * z + i12 * y * z)
+    return q / det
+
+
+def positive_definite_above(covariance: FloatArray, floor: float) -> bool:
+    """Whether a (2, 2) or (3, 3) matrix is finite, exactly symmetric and Σ − floor·I is positive
+    definite (Sylvester's criterion on the leading minors)."""
+    rows = covariance.tolist()
+    n = len(rows)
+    for i in range(n):
+        for j in range(n):
+            v = rows[i][j]
+            if not math.isfinite(v) or (j > i and v != rows[j][i]):
+                return False
+    a = rows[0][0] - floor
+    if n == 2:
+        return a > 0.0 and a * (rows[1][1] - floor) - rows[0][1] ** 2 > 0.0
+    d, g = rows[1][1] - floor, rows[2][2] - floor
+    b, c, f = rows[0][1], rows[0][2], rows[1][2]
+    return (
+        a > 0.0
+        and a * d - b * b > 0.0
+        and a * (d * g - f * f) - b * (b * g - c * f) + c * (b * f - c * d) > 0.0
+    )

@@ -389,7 +389,7 @@ class Backend:
             nu = m[:2] - pred[:2]
             s = p_world[:2, :2] + m_cov[:2, :2]
             dim = 2
-        return float(nu @ np.linalg.solve(s, nu)), dim
+        return scalar.mahalanobis2(nu, s), dim
 
     def _weight_at(self, pose: FloatArray, m: FloatArray, m_cov: FloatArray) -> float:
         """The kernel's weight of a measurement factor evaluated at ``pose``."""
@@ -401,7 +401,7 @@ class Backend:
         else:
             e = pose[:2] - m[:2]
             s = m_cov[:2, :2]
-        return kernel_weight(self.kernel, math.sqrt(max(float(e @ np.linalg.solve(s, e)), 0.0)))
+        return kernel_weight(self.kernel, math.sqrt(max(scalar.mahalanobis2(e, s), 0.0)))
 
     def _step(
         self,
@@ -531,7 +531,7 @@ class Backend:
     def _store(self, k: int) -> None:
         """Read the newest estimate and marginal; keep body axes for the next prediction."""
         pose, cov_body = self._online.estimate(k)
-        if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov_body))):
+        if not np.isfinite(cov_body).all() or not all(math.isfinite(v) for v in pose.tolist()):
             raise SolverError(
                 f"the online estimate is not finite: {pose.tolist()}", frame=k, utime=self._frames.utime[k]
             )
