@@ -29,7 +29,7 @@ from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import read_estimates, read_events, read_measurements
 from relocalize.io.tum import read_tum
 from relocalize.plots import Figure
-from relocalize.types import MEASUREMENT_STATUSES, Estimates, Events, Measurements, PoseSeries
+from relocalize.types import MEASUREMENT_STATUSES, Estimates, Events, Measurements, PoseSeries, Session
 
 logger = logging.getLogger(__name__)
 
@@ -50,6 +50,9 @@ _SERIES_ALIASES: Mapping[str, str] = {
 }
 #: Largest gap (µs) of ground truth across which an error is still computed by interpolation.
 GROUNDTRUTH_MAX_GAP_US = 1_000_000
+#: Position error (m) below which the robot counts as re-localized after a teleport, unless metrics.json
+#: names its own ``recovery_threshold_m``.
+RECOVERY_THRESHOLD_M = 5.0
 #: Resolution of the report's PNG figures.
 FIGURE_DPI = 110
 #: The ellipse size drawn on the trajectory, in standard deviations.
@@ -72,6 +75,8 @@ class ReplayFolder:
     odometry: PoseSeries | None = None
     measurements: Measurements | None = None
     events: Events | None = None
+    """The true teleports of the session (events of kind ``teleport…``); declared kidnaps are in
+    ``estimates.status``."""
     metrics: Mapping[str, Any] = field(default_factory=dict)
     config_text: str | None = None
     world_frame: str = "NED"
@@ -112,8 +117,9 @@ def read_replay_folder(out_dir: str | Path) -> ReplayFolder:
         config_text = (root / "config.toml").read_text(encoding="utf-8")
     else:
         notes.append("config.toml is absent: the configuration of this run is unknown.")
-    measurements = _find_measurements(root, notes)
-    events = _find_events(root, notes)
+    from_mcap = _McapContent(root / "replay.mcap", notes)
+    measurements = _find_measurements(root, notes, from_mcap)
+    events = _find_events(root, notes, from_mcap)
     frame = _find_world_frame(metrics, config_text)
     if frame is None:
         notes.append("The world frame is recorded neither in metrics.json nor in config.toml; NED assumed.")
@@ -126,7 +132,7 @@ def read_replay_folder(out_dir: str | Path) -> ReplayFolder:
         groundtruth,
         odometry,
         measurements,
-        events,
+        teleports(events),
         metrics,
         config_text,
         frame,
@@ -134,38 +140,67 @@ def read_replay_folder(out_dir: str | Path) -> ReplayFolder:
     )
 
 
-def _find_measurements(root: Path, notes: list[str]) -> Measurements | None:
+class _McapContent:
+    """The replay's MCAP, read once and only when a CSV beside it is missing."""
+
+    def __init__(self, path: Path, notes: list[str]) -> None:
+        self.path = path
+        self.notes = notes
+        self._session: Session | None = None
+        self._tried = False
+
+    def session(self) -> Session | None:
+        if not self._tried:
+            self._tried = True
+            if self.path.is_file():
+                from relocalize.io.mcap_io import read_mcap
+
+                try:
+                    self._session = read_mcap(self.path)
+                except RelocalizeError as e:
+                    self.notes.append(f"{self.path.name} could not be read: {e}")
+        return self._session
+
+
+def _find_measurements(root: Path, notes: list[str], from_mcap: _McapContent) -> Measurements | None:
     candidates = sorted(root.glob("measurements*.csv"))
     if not candidates:
-        return _measurements_from_mcap(root / "replay.mcap", notes)
+        session = from_mcap.session()
+        if session is None or session.measurements is None:
+            return None
+        notes.append(f"Measurements read from {from_mcap.path.name} (no measurements CSV in the folder).")
+        return session.measurements
     if len(candidates) > 1:
         notes.append(f"Several measurements files; {candidates[0].name} used.")
     return read_measurements(candidates[0]).measurements
 
 
-def _measurements_from_mcap(path: Path, notes: list[str]) -> Measurements | None:
-    """The frames' measurements from the replay's MCAP, when no measurements CSV lies beside it."""
-    if not path.is_file():
-        return None
-    from relocalize.io.mcap_io import read_mcap
-
-    try:
-        session = read_mcap(path)
-    except RelocalizeError as e:
-        notes.append(f"Measurements could not be read from {path.name}: {e}")
-        return None
-    if session.measurements is not None:
-        notes.append(f"Measurements read from {path.name} (no measurements CSV in the folder).")
-    return session.measurements
-
-
-def _find_events(root: Path, notes: list[str]) -> Events | None:
+def _find_events(root: Path, notes: list[str], from_mcap: _McapContent) -> Events | None:
     candidates = sorted(root.glob("events*.csv"))
     if not candidates:
-        return None
+        session = from_mcap.session()
+        if session is None or session.events is None or len(session.events) == 0:
+            return None
+        notes.append(f"Events read from {from_mcap.path.name} (no events CSV in the folder).")
+        return session.events
     if len(candidates) > 1:
         notes.append(f"Several events files; {candidates[0].name} used.")
     return read_events(candidates[0])
+
+
+def teleports(events: Events | None) -> Events | None:
+    """The true teleports among ``events`` (kinds ``teleport…``), not what the back end declared."""
+    if events is None:
+        return None
+    keep = np.asarray([k.startswith("teleport") for k in events.kind], dtype=bool)
+    if not np.any(keep):
+        return None
+    return Events(
+        events.utime[keep],
+        tuple(k for k, w in zip(events.kind, keep, strict=True) if w),
+        events.pose_from[keep],
+        events.pose_to[keep],
+    )
 
 
 def _find_world_frame(metrics: Mapping[str, Any], config_text: str | None) -> str | None:
@@ -331,8 +366,9 @@ def write_report(out_dir: str | Path, *, title: str | None = None, dpi: int = FI
     """
     folder = read_replay_folder(out_dir)
     errors = _all_errors(folder)
-    figures = _write_figures(folder, errors, dpi)
-    text = _markdown(folder, errors, figures, title or f"Replay report: {folder.path.resolve().name}")
+    figures, recoveries = _write_figures(folder, errors, dpi)
+    name = title or f"Replay report: {folder.path.resolve().name}"
+    text = _markdown(folder, errors, figures, recoveries, name)
     path = folder.path / "report.md"
     write_text_atomic(path, text)
     logger.info("wrote %s with %d figures", path, len(figures))
@@ -366,9 +402,17 @@ def _t0(folder: ReplayFolder) -> int:
     return int(min(starts)) if starts else 0
 
 
-def _write_figures(folder: ReplayFolder, errors: Mapping[str, ErrorSeries], dpi: int) -> dict[str, str]:
-    """Draw and save each figure the folder's content allows; returns {figure key: file name}."""
+def _write_figures(
+    folder: ReplayFolder, errors: Mapping[str, ErrorSeries], dpi: int
+) -> tuple[dict[str, str], list[float | None] | None]:
+    """Draw and save each figure the folder's content allows.
+
+    Returns:
+        {figure key: file name}, and the recovery time (s) after each teleport (None: not recovered),
+        or None when there is no kidnap figure (no teleports, or no ground truth to measure by).
+    """
     figures: dict[str, Figure] = {"trajectory": _figure_trajectory(folder)}
+    recoveries: list[float | None] | None = None
     if folder.estimates is not None:
         figures["measurements"] = _figure_status(folder)
     if "online" in errors:
@@ -378,12 +422,12 @@ def _write_figures(folder: ReplayFolder, errors: Mapping[str, ErrorSeries], dpi:
     if any(e.covariance is not None for e in errors.values()):
         figures["consistency"] = _figure_consistency(folder, errors)
     if folder.events is not None and len(folder.events) and "online" in errors:
-        figures["kidnap"] = _figure_kidnap(folder, errors)
+        figures["kidnap"], recoveries = _figure_kidnap(folder, errors)
     out = {}
     for key, fig in figures.items():
         plots.save_png(fig, folder.path / f"{key}.png", dpi=dpi)
         out[key] = f"{key}.png"
-    return out
+    return out, recoveries
 
 
 def _figure_trajectory(folder: ReplayFolder) -> Figure:
@@ -529,7 +573,9 @@ def _figure_consistency(folder: ReplayFolder, errors: Mapping[str, ErrorSeries])
     return fig
 
 
-def _figure_kidnap(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> Figure:
+def _figure_kidnap(
+    folder: ReplayFolder, errors: Mapping[str, ErrorSeries]
+) -> tuple[Figure, list[float | None]]:
     t0 = _t0(folder)
     ev = folder.events
     assert ev is not None
@@ -540,7 +586,7 @@ def _figure_kidnap(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> F
         declared = plots.seconds_since(folder.estimates.utime[st == "kidnap"], t0)
     threshold = _recovery_threshold(folder.metrics)
     fig, (ax,) = plots.new_figure(10.0, 4.5)
-    plots.plot_kidnap_recovery(
+    recoveries = plots.plot_kidnap_recovery(
         ax,
         plots.seconds_since(online.utime, t0),
         online.position_error,
@@ -548,19 +594,15 @@ def _figure_kidnap(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> F
         threshold,
         declared_time_s=declared,
     )
-    return fig
+    return fig, recoveries
 
 
 def _recovery_threshold(metrics: Mapping[str, Any]) -> float:
+    """The metrics' recovery threshold (a key ``recovery_threshold_m``), else :data:`RECOVERY_THRESHOLD_M`."""
     for path, value in _leaves(metrics):
-        if (
-            path
-            and "threshold" in path[-1]
-            and isinstance(value, (int, float))
-            and not isinstance(value, bool)
-        ):
+        if path and path[-1] == "recovery_threshold_m" and isinstance(value, (int, float)):
             return float(value)
-    return 5.0
+    return RECOVERY_THRESHOLD_M
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -588,7 +630,11 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
 
 
 def _markdown(
-    folder: ReplayFolder, errors: Mapping[str, ErrorSeries], figures: Mapping[str, str], title: str
+    folder: ReplayFolder,
+    errors: Mapping[str, ErrorSeries],
+    figures: Mapping[str, str],
+    recoveries: Sequence[float | None] | None,
+    title: str,
 ) -> str:
     lines = [f"# {title}", ""]
     lines += _section_summary(folder)
@@ -600,6 +646,7 @@ def _markdown(
         lines += _section_metrics(folder)
         lines += _section_errors(folder, errors)
     lines += _section_status(folder)
+    lines += _section_kidnaps(folder, recoveries)
     lines += _section_noise(folder)
     lines += _section_figures(folder, figures)
     if folder.notes:
@@ -882,6 +929,35 @@ def _section_status(folder: ReplayFolder) -> list[str]:
     if isinstance(counts, Mapping) and counts:
         lines += ["Counts reported by the replay (metrics.json):", ""]
         lines += [*_table(["count", "value"], [[str(k), _fmt(v)] for k, v in counts.items()]), ""]
+    return lines
+
+
+def _section_kidnaps(folder: ReplayFolder, recoveries: Sequence[float | None] | None) -> list[str]:
+    """Teleports and what the back end made of them; nothing when the session has none."""
+    ev = folder.events
+    declared = folder.estimates.status.count("kidnap") if folder.estimates is not None else 0
+    if (ev is None or len(ev) == 0) and declared == 0:
+        return []
+    lines = ["## Kidnaps", ""]
+    if ev is not None and len(ev):
+        t0 = _t0(folder)
+        threshold = _recovery_threshold(folder.metrics)
+        rows = []
+        for k in range(len(ev)):
+            jump = float(np.hypot(*(ev.pose_to[k, :2] - ev.pose_from[k, :2])))
+            if recoveries is None:
+                outcome = "unknown (no ground truth)"
+            else:
+                rec = recoveries[k] if k < len(recoveries) else None
+                outcome = "not recovered" if rec is None else f"{rec:.1f}"
+            rows.append([f"{(int(ev.utime[k]) - t0) / 1e6:.1f}", ev.kind[k], f"{jump:.1f}", outcome])
+        lines += [
+            f"Recovered: the online position error back below {threshold:g} m before the next teleport.",
+            "",
+            *_table(["teleport at [s]", "kind", "carried [m]", "recovered after [s]"], rows),
+            "",
+        ]
+    lines += [f"The back end declared {declared} kidnap(s) (frames with status `kidnap`).", ""]
     return lines
 
 

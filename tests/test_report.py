@@ -76,7 +76,8 @@ def _write_folder(root: Path, *, groundtruth: bool = True, events: bool = False)
     if events:
         (root / "events.csv").write_text(
             "utime,kind,x_from,y_from,theta_from,x_to,y_to,theta_to\n"
-            f"{int(utime[200])},teleport,1,2,0.1,31,32,0.2\n",
+            f"{int(utime[200])},teleport,1,2,0.1,31,32,0.2\n"
+            f"{int(utime[205])},kidnap-declared,31,32,0.2,1,2,0.1\n",
             encoding="utf-8",
         )
     values = {"online": 0.973, "smoothed": 0.512, "measurements": 5.61, "odometry": 42.0}
@@ -172,7 +173,10 @@ def test_kidnap_figure_when_events_are_present(tmp_path: Path) -> None:
     _write_folder(tmp_path / "run", events=True)
     text = report.write_report(tmp_path / "run", dpi=40).read_text(encoding="utf-8")
     assert (tmp_path / "run" / "kidnap.png").is_file()
-    assert "events: 1 (teleport)" in text
+    assert "events: 1 (teleport)" in text  # the declared kidnap is the back end's, not a teleport
+    # The online error is 30·√2 m from frame 200 (40 s) to frame 229; frame 230 (46 s) is back.
+    assert _table_row(text, "40.0") == ["40.0", "teleport", "42.4", "6.0"]
+    assert "The back end declared 1 kidnap(s)" in text
 
 
 def test_a_minimal_folder_and_bad_inputs(tmp_path: Path) -> None:
@@ -305,7 +309,7 @@ def test_replay_metrics_schema_gives_the_error_table_consistency_and_noise(tmp_p
 def test_measurements_come_from_replay_mcap_when_no_csv_lies_beside_it(tmp_path: Path) -> None:
     from relocalize.io.csvfiles import read_measurements
     from relocalize.io.mcap_io import write_mcap
-    from relocalize.types import Odometry, Session
+    from relocalize.types import Events, Odometry, Session
 
     run = tmp_path / "run"
     _write_folder(run)
@@ -313,9 +317,15 @@ def test_measurements_come_from_replay_mcap_when_no_csv_lies_beside_it(tmp_path:
     (run / "measurements.csv").unlink()
     utime, truth = _truth()
     odometry = Odometry(utime, truth, "absolute")
-    session = Session("2012-01-08", "NED", {"odometry_100hz": odometry}, measurements=measurements)
+    events = Events(
+        utime[[100, 150]], ("teleport-featureless", "kidnap-declared"), truth[[99, 149]], truth[[100, 150]]
+    )
+    session = Session(
+        "2012-01-08", "NED", {"odometry_100hz": odometry}, measurements=measurements, events=events
+    )
     write_mcap(run / "replay.mcap", session, include_images=False)
     folder = report.read_replay_folder(run)
     assert folder.measurements is not None
     assert np.allclose(folder.measurements.pose, measurements.pose)
-    assert any("read from replay.mcap" in n for n in folder.notes)
+    assert any("Measurements read from replay.mcap" in n for n in folder.notes)
+    assert folder.events is not None and folder.events.kind == ("teleport-featureless",)
