@@ -575,6 +575,8 @@ def plot_kidnap_recovery(
     *,
     declared_time_s: ArrayLike | None = None,
     window_s: tuple[float, float] | None = None,
+    focus_event: int = 0,
+    legend: bool = True,
     title: str = "Kidnap recovery",
 ) -> list[float | None]:
     """Position error around teleports, with the recovery threshold and the time to recover.
@@ -588,7 +590,9 @@ def plot_kidnap_recovery(
         event_time_s: (K,) seconds of the teleports.
         threshold_m: error below which the robot counts as re-localized.
         declared_time_s: seconds at which the back end declared a kidnap, marked on the curve, or None.
-        window_s: (before, after) seconds around the only/first event to zoom on, or None for all.
+        window_s: (before, after) seconds around event ``focus_event`` to zoom on, or None for all.
+        focus_event: which event (in time order) ``window_s`` centres on.
+        legend: draw the legend (off for the zoomed panels under an overview).
 
     Returns:
         The recovery time (s) after each event, None where it never recovered.
@@ -640,16 +644,21 @@ def plot_kidnap_recovery(
                 color=STATUS_COLORS["kidnap"],
                 label="kidnap declared",
             )
+    shown = np.ones(t.shape, dtype=bool)
     if window_s is not None and ev.size:
-        ax.set_xlim(ev[0] - window_s[0], ev[0] + window_s[1])
+        centre = float(ev[min(max(focus_event, 0), ev.size - 1)])
+        ax.set_xlim(centre - window_s[0], centre + window_s[1])
+        shown = (t >= centre - window_s[0]) & (t <= centre + window_s[1])
     ax.set_yscale("log")
     floor = 0.01 * threshold_m
-    ax.set_ylim(bottom=max(floor, float(np.nanmin(e)) * 0.8) if np.any(e > 0) else floor)
+    visible = e[shown & (e > 0)]
+    ax.set_ylim(bottom=max(floor, float(np.nanmin(visible)) * 0.8) if visible.size else floor)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("position error [m] (log scale)")
     ax.grid(True, which="major", color="#dddddd", lw=0.6)
     ax.set_title(title)
-    _legend_outside(ax)
+    if legend:
+        _legend_outside(ax)
     return recoveries
 
 

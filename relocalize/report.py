@@ -53,6 +53,9 @@ GROUNDTRUTH_MAX_GAP_US = 1_000_000
 #: Position error (m) below which the robot counts as re-localized after a teleport, unless metrics.json
 #: names its own ``recovery_threshold_m``.
 RECOVERY_THRESHOLD_M = 5.0
+#: Close-ups of the kidnap figure: at most this many teleports, each from 10 s before to 40 s after.
+KIDNAP_ZOOM_PANELS = 3
+KIDNAP_WINDOW_S = (10.0, 40.0)
 #: Resolution of the report's PNG figures.
 FIGURE_DPI = 110
 #: The ellipse size drawn on the trajectory, in standard deviations.
@@ -585,15 +588,23 @@ def _figure_kidnap(
         st = np.asarray(folder.estimates.status, dtype=object)
         declared = plots.seconds_since(folder.estimates.utime[st == "kidnap"], t0)
     threshold = _recovery_threshold(folder.metrics)
-    fig, (ax,) = plots.new_figure(10.0, 4.5)
+    zooms = min(len(ev), KIDNAP_ZOOM_PANELS)
+    fig, axes = plots.new_figure(10.0, 4.0 + 2.6 * zooms, nrows=1 + zooms)
+    args = (plots.seconds_since(online.utime, t0), online.position_error, plots.seconds_since(ev.utime, t0))
     recoveries = plots.plot_kidnap_recovery(
-        ax,
-        plots.seconds_since(online.utime, t0),
-        online.position_error,
-        plots.seconds_since(ev.utime, t0),
-        threshold,
-        declared_time_s=declared,
+        axes[0], *args, threshold, declared_time_s=declared, title="Kidnap recovery: the whole session"
     )
+    for k, ax in enumerate(axes[1:]):
+        plots.plot_kidnap_recovery(
+            ax,
+            *args,
+            threshold,
+            declared_time_s=declared,
+            window_s=KIDNAP_WINDOW_S,
+            focus_event=k,
+            legend=False,
+            title=f"Teleport {k + 1} ({ev.kind[k]}), close up",
+        )
     return fig, recoveries
 
 
