@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from scipy.stats import chi2
 
 from relocalize.errors import ConfigError
-from relocalize.geometry import compose
+from relocalize.geometry import between, compose, wrap_angle
 
 FloatArray = NDArray[np.float64]
 
@@ -56,6 +56,12 @@ class KidnapConfig:
             odometry counts as mutually consistent.
         min_travel_m: a run of position-only measurements must span at least this odometry distance.
         max_run: the longest run kept (frames with a measurement); older ones are dropped.
+        history: measurement frames remembered for the look-alike check (and the revert).
+        look_alike_check: refuse a run whose hypothesis also explains measurements *before* the run that
+            the track rejected while being confirmed in between — the signature of a look-alike place
+            (the regressor flickering between two places), not of a kidnap.
+        revert_window: after a declaration, this many consistent measurements that agree with the
+            abandoned track (propagated by odometry) return to it: the declaration was a look-alike.
     """
 
     window: int = 5
@@ -63,6 +69,9 @@ class KidnapConfig:
     consistency_probability: float = 0.99
     min_travel_m: float = 5.0
     max_run: int = 50
+    history: int = 60
+    look_alike_check: bool = True
+    revert_window: int = 2
 
 
 def check_kidnap_config(c: KidnapConfig) -> None:
@@ -71,6 +80,10 @@ def check_kidnap_config(c: KidnapConfig) -> None:
         raise ConfigError(f"backend.kidnap.window must be >= 2, got {c.window}")
     if c.max_run < c.window:
         raise ConfigError(f"backend.kidnap.max_run must be >= window ({c.window}), got {c.max_run}")
+    if c.history < c.max_run:
+        raise ConfigError(f"backend.kidnap.history must be >= max_run ({c.max_run}), got {c.history}")
+    if not 2 <= c.revert_window <= c.window:
+        raise ConfigError(f"backend.kidnap.revert_window must be in [2, window], got {c.revert_window}")
     for name in ("disagree_probability", "consistency_probability"):
         p = getattr(c, name)
         if not 0.0 < p < 1.0:
@@ -89,6 +102,7 @@ class KidnapDeclaration:
         pose: (3,) world_T_body of ``frame`` from the fit.
         covariance: (3, 3) its covariance, **world axes** (the fit's uncertainty, Gauss–Newton).
         chi2: the fit's χ²; ``dof`` its degrees of freedom.
+        revert: True when it returns to the track abandoned by the previous declaration.
     """
 
     frame: int
@@ -97,17 +111,31 @@ class KidnapDeclaration:
     covariance: FloatArray
     chi2: float
     dof: int
+    revert: bool = False
 
 
 @dataclass
 class _Frame:
-    """One frame of the current run (same field names as the back end's pending frames)."""
+    """One remembered frame (the first five fields are named as the back end's pending frames)."""
 
     utime: int
     delta: FloatArray | None
     delta_covariance: FloatArray | None
     measurement: FloatArray | None
     measurement_covariance: FloatArray | None
+    disagreed: bool
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """A consistent run's fit: ``transform`` is world_T_odo, ``pose`` the newest frame's (world)."""
+
+    window: list[int]
+    transform: FloatArray
+    pose: FloatArray
+    covariance: FloatArray
+    chi2: float
+    dof: int
 
 
 class KidnapDetector:
@@ -121,12 +149,18 @@ class KidnapDetector:
         check_kidnap_config(config)
         self.config = config
         self._disagree = {d: float(chi2.ppf(config.disagree_probability, d)) for d in (2, 3)}
-        self._run: list[_Frame] = []
-        self._frames: list[int] = []
+        self._consistent = float(chi2.ppf(config.consistency_probability, 3))
+        self._hist: list[_Frame] = []
+        self._shadow: tuple[int, FloatArray, FloatArray] | None = None
+        #: Runs refused by the look-alike check (counted once per run).
+        self.look_alike_refusals = 0
+        self._refused_run_start: int | None = None
+        self._floor = -1
+        self._odo = np.zeros((0, 3))
 
     def reset(self) -> None:
-        """Forget the current run (after a declaration or a re-initialization)."""
-        self._run, self._frames = [], []
+        """Forget everything (after a re-initialization of the track)."""
+        self._hist, self._shadow, self._refused_run_start, self._floor = [], None, None, -1
 
     def observe(
         self,
@@ -137,6 +171,8 @@ class KidnapDetector:
         measurement_covariance: FloatArray | None,
         nis: float,
         dimension: int,
+        predicted: FloatArray | None = None,
+        predicted_covariance_world: FloatArray | None = None,
     ) -> KidnapDeclaration | None:
         """Add frame k; a declaration when the run it ends is a kidnap, else None.
 
@@ -148,77 +184,154 @@ class KidnapDetector:
             measurement_covariance: (3, 3) world axes.
             nis: the measurement's squared Mahalanobis innovation against the prediction (NaN: none).
             dimension: its dimension, 3 or 2 (0 without a measurement).
+            predicted: (3,) the track's predicted pose at k (kept as the abandoned track on a declaration).
+            predicted_covariance_world: (3, 3) its covariance, world axes.
         """
-        if measurement is not None and not (
-            math.isfinite(nis) and nis > self._disagree.get(dimension, math.inf)
-        ):
-            self.reset()
-            return None
-        if not self._run and measurement is None:
-            return None
-        self._run.append(_Frame(k, delta, delta_covariance, measurement, measurement_covariance))
-        self._frames.append(k)
+        disagreed = (
+            measurement is not None and math.isfinite(nis) and nis > self._disagree.get(dimension, math.inf)
+        )
+        if not self._hist:
+            delta, delta_covariance = None, None  # the chain starts here
+        self._hist.append(_Frame(k, delta, delta_covariance, measurement, measurement_covariance, disagreed))
         self._trim()
-        if measurement is None:
+        if not disagreed:
             return None
-        return self._test()
+        found = self._test(k)
+        if (
+            found is not None
+            and not found.revert
+            and predicted is not None
+            and predicted_covariance_world is not None
+        ):
+            self._shadow = (k, np.asarray(predicted, dtype=np.float64), predicted_covariance_world)
+        return found
 
     def _trim(self) -> None:
-        measured = [i for i, f in enumerate(self._run) if f.measurement is not None]
-        if len(measured) > self.config.max_run:
-            start = measured[len(measured) - self.config.max_run]
-            self._run, self._frames = self._run[start:], self._frames[start:]
+        measured = [i for i, f in enumerate(self._hist) if f.measurement is not None]
+        if len(measured) > self.config.history:
+            start = measured[len(measured) - self.config.history]
+            self._hist = self._hist[start:]
+            self._hist[0].delta = self._hist[0].delta_covariance = None
+        if self._shadow is not None and not any(f.utime == self._shadow[0] for f in self._hist):
+            self._shadow = None
 
-    def _test(self) -> KidnapDeclaration | None:
+    def _run_start(self) -> int:
+        """Index of the current run's first frame: after the last agreeing measurement and the last
+        declaration."""
+        start = 0
+        for i in range(len(self._hist) - 1, -1, -1):
+            f = self._hist[i]
+            if f.utime <= self._floor or (f.measurement is not None and not f.disagreed):
+                start = i + 1
+                break
+        return start
+
+    def _test(self, k: int) -> KidnapDeclaration | None:
+        c = self.config
+        run0 = self._run_start()
+        run = [i for i in range(run0, len(self._hist)) if self._hist[i].measurement is not None]
+        run = run[-c.max_run :]
+        if self._shadow is not None and len(run) >= c.revert_window:
+            fit = self._fit(run[-c.revert_window :])
+            if fit is not None and self._matches_shadow(fit):
+                self._shadow = None
+                return self._declare(k, fit, revert=True)
+        if len(run) < c.window:
+            return None
+        fit = self._fit(run[-c.window :], extend=run)
+        if fit is None:
+            return None
+        if c.look_alike_check and self._explains_earlier(fit, run0):
+            if self._refused_run_start != self._hist[run0].utime:
+                self._refused_run_start = self._hist[run0].utime
+                self.look_alike_refusals += 1
+            return None
+        return self._declare(k, fit, revert=False)
+
+    def _declare(self, k: int, fit: _Fit, *, revert: bool) -> KidnapDeclaration:
+        # Its frames keep their flag (the track rejected them), so that a look-alike that comes back is
+        # recognised; the next run starts after this frame.
+        self._floor = k
+        return KidnapDeclaration(
+            frame=k,
+            run_frames=tuple(self._hist[i].utime for i in fit.window),
+            pose=fit.pose,
+            covariance=fit.covariance,
+            chi2=fit.chi2,
+            dof=fit.dof,
+            revert=revert,
+        )
+
+    def _fit(self, window: list[int], extend: list[int] | None = None) -> _Fit | None:
         from relocalize.backend import smoother  # the global initialization's fit; it imports this module
 
-        measured = [i for i, f in enumerate(self._run) if f.measurement is not None]
         c = self.config
-        if len(measured) < c.window:
-            return None
-        start = len(measured) - c.window
-        window = measured[start:]
-        odo = smoother._chain([f.delta for f in self._run])
-        full = any(math.isfinite(float(self._run[i].measurement[2])) for i in window)  # type: ignore[index]
+        odo = smoother._chain([f.delta for f in self._hist])
+        full = any(math.isfinite(float(self._hist[i].measurement[2])) for i in window)  # type: ignore[index]
         if not full:
-            while start > 0 and smoother._travel(odo, measured[start:]) < c.min_travel_m:
+            pool = extend if extend is not None else window
+            start = len(pool) - len(window)
+            while start > 0 and smoother._travel(odo, pool[start:]) < c.min_travel_m:
                 start -= 1
-            window = measured[start:]
+            window = pool[start:]
             if smoother._travel(odo, window) < c.min_travel_m:
                 return None
-        w0 = window[0]
         pending = [
             smoother._Pending(f.utime, f.delta, f.delta_covariance, f.measurement, f.measurement_covariance)
-            for f in self._run
+            for f in self._hist
         ]
-        odo_cov = smoother._chain_covariance(pending, w0)
-        meas = np.array([self._run[i].measurement for i in window])
-        meas_cov = np.array([self._run[i].measurement_covariance for i in window])
-        guess = smoother._align(odo[window], meas, meas_cov)
-        world_T_odo = smoother._refine_alignment(guess, odo[window], odo_cov[window], meas, meas_cov)
-        value, dof = smoother._alignment_chi2(world_T_odo, odo[window], odo_cov[window], meas, meas_cov)
+        odo_cov = smoother._chain_covariance(pending, window[0])
+        meas = np.array([self._hist[i].measurement for i in window])
+        meas_cov = np.array([self._hist[i].measurement_covariance for i in window])
+        o, oc = odo[window], odo_cov[window]
+        world_T_odo = smoother._refine_alignment(smoother._align(o, meas, meas_cov), o, oc, meas, meas_cov)
+        value, dof = smoother._alignment_chi2(world_T_odo, o, oc, meas, meas_cov)
         if dof <= 0 or value > float(chi2.ppf(c.consistency_probability, dof)):
             return None
         info = np.zeros((3, 3))
-        for _, s, jac in smoother._residuals(world_T_odo, odo[window], odo_cov[window], meas, meas_cov):
+        for _, s, jac in smoother._residuals(world_T_odo, o, oc, meas, meas_cov):
             info += jac.T @ np.linalg.solve(s, jac)
         try:
             fit_cov = np.asarray(np.linalg.inv(info), dtype=np.float64)
         except np.linalg.LinAlgError:
             return None
         newest = odo[-1]
-        pose = compose(world_T_odo, newest)
+        pose = np.asarray(compose(world_T_odo, newest), dtype=np.float64)
         cov = newest_pose_covariance(world_T_odo, newest, fit_cov)
-        declaration = KidnapDeclaration(
-            frame=self._frames[-1],
-            run_frames=tuple(self._frames[i] for i in window),
-            pose=np.asarray(pose, dtype=np.float64),
-            covariance=cov,
-            chi2=float(value),
-            dof=int(dof),
-        )
-        self.reset()
-        return declaration
+        self._odo = odo
+        return _Fit(window, world_T_odo, pose, cov, float(value), int(dof))
+
+    def _matches_shadow(self, fit: _Fit) -> bool:
+        """The fit's newest pose agrees with the abandoned track propagated by odometry."""
+        assert self._shadow is not None
+        k0, pose0, cov0 = self._shadow
+        i0 = next(i for i, f in enumerate(self._hist) if f.utime == k0)
+        now = compose(pose0, between(self._odo[i0], self._odo[-1]))
+        d = fit.pose - now
+        d[2] = float(wrap_angle(d[2]))
+        s = fit.covariance + cov0 + np.diag([1.0, 1.0, 1e-2])
+        return bool(d @ np.linalg.solve(s, d) <= self._consistent)
+
+    def _explains_earlier(self, fit: _Fit, run0: int) -> bool:
+        """Some measurement before the run, rejected by the track, agrees with the fit's hypothesis."""
+        poses = compose(fit.transform, self._odo[:run0])
+        for i in range(run0):
+            f = self._hist[i]
+            if f.measurement is None or not f.disagreed:
+                continue
+            m, r = f.measurement, f.measurement_covariance
+            assert r is not None
+            if math.isfinite(float(m[2])):
+                nu = np.array([m[0] - poses[i, 0], m[1] - poses[i, 1], float(wrap_angle(m[2] - poses[i, 2]))])
+                s = r + fit.covariance
+                dim = 3
+            else:
+                nu = m[:2] - poses[i, :2]
+                s = r[:2, :2] + fit.covariance[:2, :2]
+                dim = 2
+            if float(nu @ np.linalg.solve(s, nu)) <= self._disagree[dim]:
+                return True
+        return False
 
 
 def newest_pose_covariance(

@@ -429,7 +429,8 @@ class Backend:
                 graph.add(self._measurement_factor(k, m, m_cov))
         if self._detector is not None:
             nis_k, dim_k = self._frames.nis[k], self._frames.dimension[k]
-            declared = self._detector.observe(k, delta, delta_cov, m, m_cov, nis_k, dim_k)
+            pred_world = scalar.covariance_body_to_world(pred_cov, pred[2]) if m is not None else None
+            declared = self._detector.observe(k, delta, delta_cov, m, m_cov, nis_k, dim_k, pred, pred_world)
             if declared is not None:
                 self._relocalize(k, utime, declared)
                 return
@@ -571,6 +572,7 @@ class Backend:
             )
             self.counts.window_held_frames = k - started
             self._online.set_lag(float(self.config.lag_frames))
+
 
     # ------------------------------------------------------------------ initialization
 

@@ -1,4 +1,4 @@
-"""The kidnap detector alone: consistent offsets are kidnaps, unrelated outliers are not, dof per dimension."""
+"""The kidnap detector alone: consistent offsets are kidnaps, unrelated outliers are not, dof by dimension."""
 
 from __future__ import annotations
 
@@ -51,7 +51,10 @@ def test_consistent_offset_is_a_kidnap() -> None:
         )
         if d is not None:
             found.append(d)
-    assert [d.frame for d in found] == [4, 9]  # every 5 disagreeing measurements, the run restarts
+    # Declared at the 5th; the same hypothesis again (frames 5-9, still rejected) explains measurements
+    # the track rejected before, the look-alike signature: refused, not declared twice.
+    assert [d.frame for d in found] == [4]
+    assert detector.look_alike_refusals == 1
     first = found[0]
     assert first.run_frames == (0, 1, 2, 3, 4)
     assert first.dof == 5 * 3 - 3

@@ -1,0 +1,51 @@
+"""``relocalize kidnap --out DIR``: the kidnapped-robot experiment (random teleports, recovery per strategy).
+
+Synthetic sessions with teleports and kidnap-free sessions, made in memory (no rendering), replayed with
+each strategy; writes DIR/events.csv, DIR/runs.csv, DIR/summary.json, DIR/config.toml and prints the
+per-strategy table. Keys of :class:`~relocalize.experiments.kidnap.KidnapStudyConfig` are set with
+``--config FILE`` and ``--set key=value`` (e.g. ``--set kidnap_sessions=4``,
+``--set replay.backend.kidnap.window=6``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from relocalize.config import resolve
+from relocalize.experiments.kidnap import KidnapStudyConfig, markdown_table, run_study
+
+logger = logging.getLogger(__name__)
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``kidnap`` subcommand to ``subparsers``."""
+    parser = subparsers.add_parser(
+        "kidnap",
+        help="kidnapped-robot experiment: teleports, recovery and false declarations per strategy",
+        description=__doc__.split("\n\n")[1] if __doc__ else None,
+    )
+    parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
+    parser.add_argument("--config", metavar="FILE", action="append", default=[], help="TOML config file(s)")
+    parser.add_argument(
+        "--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides", help="override a key"
+    )
+    parser.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes")
+    parser.add_argument("--strategies", metavar="LIST", help="comma-separated strategies to compare")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    overrides = list(args.overrides)
+    if args.workers is not None:
+        overrides.insert(0, f"workers={int(args.workers)}")
+    if args.strategies:
+        names = [n.strip() for n in args.strategies.split(",") if n.strip()]
+        overrides.insert(0, "strategies=[" + ",".join(f'"{n}"' for n in names) + "]")
+    config = resolve(KidnapStudyConfig, files=args.config, overrides=overrides)
+    summary = run_study(config, args.out, progress=not args.no_progress)
+    print(markdown_table(summary), end="")
+    print(f"kidnap study written to {args.out}")
+    return 0

@@ -1,0 +1,61 @@
+"""The kidnap experiment, tiny: through the CLI, its files, and the summary it computes."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from relocalize.cli import main
+from relocalize.experiments.kidnap import rate_upper_bound, success_interval
+
+TINY = [
+    "kidnap_sessions=1",
+    "kidnaps_per_session=2",
+    "piece_s=45.0",
+    "featureless_fraction=0.0",
+    "free_sessions=1",
+    "free_duration_s=120.0",
+    "look_alike_free_sessions=1",
+    "baseline_kidnap_sessions=1",
+    "baseline_free_sessions=1",
+]
+
+
+def test_kidnap_cli_writes_the_study(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["-q", "kidnap", "--out", str(tmp_path), "--workers", "1", "--strategies", "robust,detect"]
+    for item in TINY:
+        args += ["--set", item]
+    assert main([*args, "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "| detect |" in printed and "| robust |" in printed
+    for name in ("events.csv", "runs.csv", "summary.json", "config.toml"):
+        assert (tmp_path / name).is_file()
+    with (tmp_path / "events.csv").open() as f:
+        events = list(csv.DictReader(f))
+    assert {e["strategy"] for e in events} == {"robust", "detect"}
+    assert sum(e["strategy"] == "detect" for e in events) == 2
+    with (tmp_path / "runs.csv").open() as f:
+        runs = list(csv.DictReader(f))
+    assert {(r["strategy"], r["set"]) for r in runs} == {
+        (s, t) for s in ("robust", "detect") for t in ("kidnap", "free", "free-no-look-alike")
+    }
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    detect, robust = summary["strategies"]["detect"], summary["strategies"]["robust"]
+    assert detect["teleport"]["n"] == 2 and detect["teleport"]["recovered"] == 2
+    # Declared within two seconds (10 frames at 5 Hz) of each teleport.
+    assert all(float(e["detection_delay_s"]) <= 2.0 for e in events if e["strategy"] == "detect")
+    assert robust["teleport"]["recovered"] == 0
+    assert robust["free-no-look-alike"]["false_declarations"] == 0
+    assert detect["free-no-look-alike"]["km"] > 0.05
+
+
+def test_interval_helpers() -> None:
+    lo, hi = success_interval(300, 300)
+    assert hi == 1.0 and 0.98 < lo < 0.99  # 300/300 supports a ≥ 98.8 % success claim
+    assert success_interval(0, 0) == (None, None)
+    # No event in 30 km: the rate is below 0.1 per km with 95 % confidence.
+    bound = rate_upper_bound(0, 30.0)
+    assert bound is not None and bound < 0.1
