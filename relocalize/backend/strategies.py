@@ -8,16 +8,20 @@ beside every result.
 Presets:
 
 - ``none``: plain Gaussian factors, no gating (PoseNet++).
-- ``robust``: Cauchy kernel on every measurement factor (threshold 2.3849 on the Mahalanobis norm) *and*
-  χ² gating at p = 0.9999 of each measurement's innovation; the default. Gating removes the gross
-  outliers before they reach the graph; the kernel softens the moderate ones that pass the gate.
+- ``robust`` (the default): Dynamic Covariance Scaling (DCS, Φ = 1 on the squared Mahalanobis norm,
+  its authors' value) on every measurement factor *and* χ² gating at p = 0.9999 of each measurement's
+  innovation. The gate removes the gross outliers before they reach the graph (and counts them); DCS
+  scales the covariance of the measurements that pass by min(1, 2Φ/(Φ + χ²))², which keeps pose
+  regressors' frequent 2–4 σ errors (correlated in time, so worth less than their stated covariance
+  says) from dragging the estimate.
 - ``gate``: χ² gating at p = 0.999, Gaussian factors for what passes.
-- ``kernel``: the Cauchy kernel alone, no gating.
+- ``kernel``: the Cauchy kernel alone (threshold 2.3849), no gating.
 - ``detect``: ``robust`` plus kidnap detection and recovery (:mod:`relocalize.backend.kidnap`): a run of
   gated measurements that agree with each other once odometry is taken into account is declared a
   kidnap; the odometry link into it is cut and the pose restarts from those measurements.
 
-Why ``robust`` is the default is measured in docs/results.md.
+Why ``robust`` is what it is, and the default, is measured in docs/backend.md (real NCLT data, a
+realistic synthetic regressor, and a calibrated one).
 """
 
 from __future__ import annotations
@@ -52,7 +56,8 @@ class BackendConfig:
         lag_frames: the fixed-lag smoother's window, in measurement frames.
         hold_heading_sigma_rad: while the newest pose's heading σ exceeds this (an uninformative initial
             heading not yet settled by motion), no frame leaves the fixed-lag window, so none is
-            marginalized at an undetermined linearization point.
+            marginalized at an undetermined linearization point. 0.05 rad (≈ 3°): a heading error of
+            that size moves a pose 50 m along the path by 2.5 m, below a regressor's σ.
         hold_max_frames: the longest such hold, in frames (bounds the work of a hold).
         relinearize_threshold: iSAM2 relinearization threshold (tangent-space units).
         relinearize_skip: iSAM2 checks for relinearization every this many updates.
@@ -76,7 +81,7 @@ class BackendConfig:
     down_weight_below: float = 0.5
     smoother: SmootherKind = "fixed-lag"
     lag_frames: int = 50
-    hold_heading_sigma_rad: float = 0.1
+    hold_heading_sigma_rad: float = 0.05
     hold_max_frames: int = 1000
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 1
@@ -94,10 +99,10 @@ class BackendConfig:
 #: The presets: outlier-handling keys per strategy name.
 STRATEGIES: dict[str, dict[str, Any]] = {
     "none": {"kernel": "none", "gate": False, "gate_probability": 0.999},
-    "robust": {"kernel": "cauchy", "gate": True, "gate_probability": 0.9999},
+    "robust": {"kernel": "dcs", "gate": True, "gate_probability": 0.9999},
     "gate": {"kernel": "none", "gate": True, "gate_probability": 0.999},
     "kernel": {"kernel": "cauchy", "gate": False, "gate_probability": 0.999},
-    "detect": {"kernel": "cauchy", "gate": True, "gate_probability": 0.9999, "detect_kidnaps": True},
+    "detect": {"kernel": "dcs", "gate": True, "gate_probability": 0.9999, "detect_kidnaps": True},
 }
 DEFAULT_STRATEGY = "robust"
 

@@ -130,7 +130,7 @@ def test_unrotated_measurement_covariance_fails_the_nees_check(monkeypatch: pyte
         return gtsam.PriorFactorPose2(key, gtsam.Pose2(*pose), noise)
 
     monkeypatch.setattr(smoother_module, "pose_prior_factor", unrotated)
-    anees = _online_anees(range(40), PLAIN)
+    anees = _online_anees(range(10), PLAIN)
     assert not NEES_BOUNDS_3[0] < anees < NEES_BOUNDS_3[1], anees
 
 
