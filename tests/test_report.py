@@ -102,11 +102,20 @@ def _table_row(text: str, first_cell: str) -> list[str]:
     raise AssertionError(f"no table row starting with {first_cell!r}")
 
 
-def test_report_tabulates_metrics_json_and_draws_every_figure(tmp_path: Path) -> None:
-    values = _write_folder(tmp_path / "run")
-    path = report.write_report(tmp_path / "run", title="Test run", dpi=40)
-    text = path.read_text(encoding="utf-8")
-    assert path == tmp_path / "run" / "report.md"
+@pytest.fixture(scope="module")
+def written_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, float], str]:
+    """A folder with every file (generic metrics.json), and the report written from it once."""
+    run = tmp_path_factory.mktemp("written") / "run"
+    values = _write_folder(run)
+    path = report.write_report(run, title="Test run", dpi=40)
+    assert path == run / "report.md"
+    return run, values, path.read_text(encoding="utf-8")
+
+
+def test_report_tabulates_metrics_json_and_draws_every_figure(
+    written_run: tuple[Path, dict[str, float], str],
+) -> None:
+    run, values, text = written_run
     assert text.startswith("# Test run\n")
     header = _table_row(text, "metric")
     assert header[1:] == ["online", "smoothed", "measurements", "odometry"]
@@ -124,15 +133,15 @@ def test_report_tabulates_metrics_json_and_draws_every_figure(tmp_path: Path) ->
     assert "odometry.covariance_source: per-step" in text
     assert '[backend]\nkernel = "huber"' in text
     for name in ("trajectory", "measurements", "error_over_time", "error_cdf", "consistency"):
-        png = tmp_path / "run" / f"{name}.png"
+        png = run / f"{name}.png"
         assert png.read_bytes()[:4] == b"\x89PNG", name
         assert f"]({name}.png)" in text
-    assert not (tmp_path / "run" / "kidnap.png").exists()
+    assert not (run / "kidnap.png").exists()
 
 
-def test_errors_computed_from_the_files_are_right(tmp_path: Path) -> None:
-    _write_folder(tmp_path / "run")
-    folder = report.read_replay_folder(tmp_path / "run")
+def test_errors_computed_from_the_files_are_right(written_run: tuple[Path, dict[str, float], str]) -> None:
+    run, _, text = written_run
+    folder = report.read_replay_folder(run)
     assert folder.world_frame == "NED"
     errors = report._all_errors(folder)
     # The smoothed trajectory is truth + 0.1 on every axis: its position error is 0.1·√2 everywhere.
@@ -142,7 +151,6 @@ def test_errors_computed_from_the_files_are_right(tmp_path: Path) -> None:
     assert nees is not None and nees[1] == 3
     assert errors["online"].utime.size == N - 3
     assert 2.5 < float(np.nanmean(nees[0])) < 3.5
-    text = report.write_report(tmp_path / "run", dpi=40).read_text(encoding="utf-8")
     row = _table_row(text, "fused, smoothed")
     assert float(row[2]) == pytest.approx(0.1 * np.sqrt(2), abs=1e-3)  # RMSE column
     assert float(_table_row(text, "measurements only")[2]) > 3 * float(_table_row(text, "fused, online")[2])
