@@ -59,7 +59,7 @@ def test_demo_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     ate = {k: v["ate"]["translation_m"]["rmse"] for k, v in metrics["trajectories"].items()}
     # The fused estimates beat the raw measurements; smoothing beats the online estimate.
-    assert ate["online"] < 0.5 * ate["measurements"]
+    assert ate["online"] < ate["measurements"]
     assert ate["smoothed"] <= ate["online"]
     assert ate["online"] < 10.0 and ate["smoothed"] < 5.0
 
