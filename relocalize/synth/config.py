@@ -8,6 +8,7 @@ Units are in the field names (``_m`` metres, ``_s`` seconds, ``_rad`` radians, `
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,9 @@ class RouteConfig:
     """Routes over the path network and the Segway-like speed profile."""
 
     duration_s: float = 900.0
+    planner: Literal["goals", "walk"] = "goals"
+    """``goals``: shortest paths to random goals spread over the campus; ``walk``: a random walk that
+    prefers unused edges (stays nearer the start)."""
     speed_m_s: tuple[float, float] = (0.5, 1.8)
     mean_speed_m_s: float = 1.2
     speed_correlation_s: float = 8.0

@@ -69,6 +69,61 @@ def plan_route(
     return np.array(route, dtype=np.int64)
 
 
+def plan_goal_route(
+    world: World, rng: np.random.Generator, start_node: int, length_m: float, first_node: int | None = None
+) -> IntArray:
+    """A route of at least ``length_m`` metres through random goals spread over the campus.
+
+    Repeatedly picks a goal node (more likely the farther it is) and goes there by the shortest path,
+    with used edges made three times as long, so sessions cross the campus, make loops and vary their
+    direction. ``first_node``, if given, is the route's second node.
+    """
+    import heapq
+
+    adj = _adjacency(world)
+    if start_node not in adj:
+        raise ConfigError(f"route: node {start_node} is not on the path network")
+    length = np.linalg.norm(world.nodes[world.edges[:, 1]] - world.nodes[world.edges[:, 0]], axis=1)
+    used = np.zeros(world.edges.shape[0])
+    route = [start_node]
+    total = 0.0
+    node = start_node
+    if first_node is not None:
+        route.append(first_node)
+        total += float(np.linalg.norm(world.nodes[first_node] - world.nodes[start_node]))
+        node = first_node
+    nodes = np.array(sorted(adj))
+    while total < length_m:
+        far = np.linalg.norm(world.nodes[nodes] - world.nodes[node], axis=1)
+        goal = int(nodes[rng.choice(nodes.size, p=far / far.sum())]) if far.sum() > 0 else node
+        dist = {node: 0.0}
+        prev: dict[int, tuple[int, int]] = {}
+        heap = [(0.0, node)]
+        while heap:
+            d, u = heapq.heappop(heap)
+            if u == goal:
+                break
+            if d > dist.get(u, np.inf):
+                continue
+            for m, e in adj[u]:
+                nd = d + float(length[e]) * (1.0 + 2.0 * used[e])
+                if nd < dist.get(m, np.inf):
+                    dist[m] = nd
+                    prev[m] = (u, e)
+                    heapq.heappush(heap, (nd, m))
+        path: list[int] = []
+        u = goal
+        while u != node:
+            p, e = prev[u]
+            used[e] += 1
+            total += float(length[e])
+            path.append(u)
+            u = p
+        route.extend(reversed(path))
+        node = goal
+    return np.array(route, dtype=np.int64)
+
+
 def route_waypoints(points: FloatArray, lateral_offset_m: float) -> FloatArray:
     """Waypoints offset ``lateral_offset_m`` to the right of the polyline (right = heading + π/2).
 

@@ -24,7 +24,7 @@ from relocalize.synth.kidnap import choose_target, teleport_kinds
 from relocalize.synth.odometry_model import OdometryErrors, simulate_odometry
 from relocalize.synth.regressor_sim import simulate_measurements
 from relocalize.synth.render import Conditions, Occluders, Renderer, camera_azimuth_rad
-from relocalize.synth.routes import drive, plan_route, route_waypoints, travelled_distance
+from relocalize.synth.routes import drive, plan_goal_route, plan_route, route_waypoints, travelled_distance
 from relocalize.synth.world import World, make_world
 from relocalize.types import Events, ImageStream, PoseSeries, Session, interpolate_poses
 
@@ -258,7 +258,8 @@ def _drive_pieces(
     heading: float | None = None
     length = piece_s * rc.speed_m_s[1] * 1.2 + 50.0
     for k in range(pieces):
-        route = plan_route(world, rng, node, length, first_node=first)
+        planner = plan_goal_route if rc.planner == "goals" else plan_route
+        route = planner(world, rng, node, length, first_node=first)
         pts = world.nodes[route]
         if first is not None:
             pts = np.vstack([start_xy, pts[1:]])

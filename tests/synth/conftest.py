@@ -15,7 +15,8 @@ SMALL_WORLD = WorldConfig(
 SMALL = SynthConfig(
     world=SMALL_WORLD,
     camera=CameraConfig(height_px=16, width_px=64),
-    route=RouteConfig(duration_s=60.0),
+    # random-walk routes stay near the common start, so short sessions overlap (place test, region counts)
+    route=RouteConfig(duration_s=60.0, planner="walk"),
 )
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from relocalize.synth.config import WorldConfig
@@ -71,3 +73,18 @@ def test_free_positions_and_nearest_path_point(small_world: World) -> None:
     proj_free, _, _ = w.nearest_path_point(free)
     nearest_sample = np.linalg.norm(free[:, None] - on_path[None], axis=-1).min(1)
     assert np.all(np.linalg.norm(proj_free - free, axis=1) <= nearest_sample + 1e-9)
+
+
+def test_goal_routes_cross_the_campus_and_walks_stay_near_home() -> None:
+    from relocalize.synth.routes import plan_goal_route, plan_route
+
+    w = make_world(WorldConfig(), 0)
+    far = []
+    for planner in (plan_goal_route, plan_route):
+        r = planner(w, np.random.default_rng(1), w.home_node, 700.0)
+        assert all(
+            {int(a), int(b)} in [{int(x), int(y)} for x, y in w.edges]
+            for a, b in itertools.pairwise(r)
+        )
+        far.append(np.max(np.linalg.norm(w.nodes[r] - w.nodes[w.home_node], axis=1)))
+    assert far[0] > 200.0 and far[0] > far[1]
