@@ -54,7 +54,10 @@ CONFIG_TOML = "config.toml"
 
 #: Session sets: teleports (default simulator), kidnap-free (default simulator: gross outliers and
 #: look-alike confusions on), kidnap-free with look-alike confusions off (gross outliers only).
-SETS: tuple[str, ...] = ("kidnap", "free", "free-no-look-alike")
+SETS: tuple[str, ...] = ("kidnap", "kidnap-long", "free", "free-no-look-alike")
+#: The teleport sets: short pieces (many teleports; an event not recovered before the next teleport
+#: counts as failed, stricter than the give-up time) and long pieces (the full 120 s give-up).
+KIDNAP_SETS: tuple[str, ...] = ("kidnap", "kidnap-long")
 EVENT_COLUMNS = (
     "strategy", "set", "session", "event", "kind", "recovered", "outcome", "time_to_recover_s",
     "distance_to_recover_m", "frames_to_recover", "detected", "detection_delay_s",
@@ -81,17 +84,20 @@ class KidnapStudyConfig:
     Attributes:
         seed: world and session seed.
         strategies: replay strategies compared.
-        full_strategies: strategies run on every session; the others run on the first
-            ``baseline_kidnap_sessions`` / ``baseline_free_sessions`` of each set.
-        kidnap_sessions: sessions with teleports.
-        kidnaps_per_session: teleports per session.
-        piece_s: driving time between teleports (s); ≥ give_up_s + hold_s so that a slow recovery is seen.
+        full_strategies: strategies run on the ``kidnap`` sessions and every kidnap-free session; the
+            others run on the ``kidnap-long`` sessions and the first ``baseline_free_sessions``.
+        kidnap_sessions: sessions with teleports every ``piece_s`` (the large set).
+        kidnaps_per_session: teleports per session (both teleport sets).
+        piece_s: driving time between teleports (s) of the large set: an event not recovered before the
+            next teleport counts as failed ("interrupted"), which is stricter than the give-up time.
+        long_kidnap_sessions: sessions with teleports every ``long_piece_s``, every strategy.
+        long_piece_s: ≥ give_up_s + hold_s, so that a slow recovery (``none``) is seen.
         featureless_fraction: share of teleports aimed at the featureless field.
         free_sessions: kidnap-free sessions, replayed with look-alike confusions off (gross outliers on).
         free_duration_s: length of a kidnap-free session (s).
         look_alike_free_sessions: how many of them are also replayed with the default simulator
             (look-alike confusions on).
-        baseline_kidnap_sessions, baseline_free_sessions: session counts of the other strategies.
+        baseline_free_sessions: kidnap-free sessions of the other strategies.
         position_tolerance_m, heading_tolerance_deg, hold_s, give_up_s: the recovery criterion.
         workers: worker processes (1: in this process).
         replay: the replay config the strategies start from (final smoothing off: only online
@@ -103,15 +109,16 @@ class KidnapStudyConfig:
     seed: int = 0
     strategies: tuple[str, ...] = ("none", "kernel", "gate", "robust", "detect")
     full_strategies: tuple[str, ...] = ("detect",)
-    kidnap_sessions: int = 39
+    kidnap_sessions: int = 38
     kidnaps_per_session: int = 10
-    piece_s: float = 132.0
+    piece_s: float = 45.0
+    long_kidnap_sessions: int = 2
+    long_piece_s: float = 132.0
     featureless_fraction: float = 0.2
     free_sessions: int = 22
     free_duration_s: float = 1450.0
-    look_alike_free_sessions: int = 8
-    baseline_kidnap_sessions: int = 4
-    baseline_free_sessions: int = 2
+    look_alike_free_sessions: int = 4
+    baseline_free_sessions: int = 1
     position_tolerance_m: float = 5.0
     heading_tolerance_deg: float = 10.0
     hold_s: float = 10.0
@@ -127,7 +134,7 @@ def check_study(c: KidnapStudyConfig) -> None:
         raise ConfigError("kidnap study: strategies must not be empty")
     for s in c.strategies:
         dataclasses.replace(c.replay, strategy=s).resolved()
-    if c.kidnap_sessions < 0 or c.free_sessions < 0 or c.kidnaps_per_session < 1:
+    if min(c.kidnap_sessions, c.long_kidnap_sessions, c.free_sessions) < 0 or c.kidnaps_per_session < 1:
         raise ConfigError("kidnap study: session counts must be >= 0 and kidnaps_per_session >= 1")
     if c.workers < 1:
         raise ConfigError(f"kidnap study: workers must be >= 1, got {c.workers}")
@@ -146,14 +153,15 @@ class StudyTask:
 def tasks(c: KidnapStudyConfig) -> list[StudyTask]:
     """Every (set, session) task; a kidnap-free session's two passes share one task (one session)."""
     n_free = c.free_sessions
-    dates = session_dates(c.synth, c.kidnap_sessions + n_free) if c.kidnap_sessions + n_free else ()
-    out = []
-    for i in range(c.kidnap_sessions):
-        chosen = tuple(s for s in c.strategies if s in c.full_strategies or i < c.baseline_kidnap_sessions)
-        out.append(StudyTask("kidnap", i, dates[i], chosen))
+    n_k, n_l = c.kidnap_sessions, c.long_kidnap_sessions
+    total = n_k + n_l + n_free
+    dates = session_dates(c.synth, total) if total else ()
+    full = tuple(s for s in c.strategies if s in c.full_strategies)
+    out = [StudyTask("kidnap", i, dates[i], full) for i in range(n_k) if full]
+    out += [StudyTask("kidnap-long", i, dates[n_k + i], c.strategies) for i in range(n_l)]
     for i in range(n_free):
         chosen = tuple(s for s in c.strategies if s in c.full_strategies or i < c.baseline_free_sessions)
-        out.append(StudyTask("free", i, dates[c.kidnap_sessions + i], chosen))
+        out.append(StudyTask("free", i, dates[n_k + n_l + i], chosen))
     return out
 
 
@@ -171,11 +179,12 @@ def _world(c: KidnapStudyConfig) -> World:
 def make_task_session(c: KidnapStudyConfig, task: StudyTask) -> tuple[World, Session]:
     """The task's session (ground truth, odometry, events), without measurements or rendering."""
     world = _world(c)
-    if task.set == "kidnap":
+    if task.set in KIDNAP_SETS:
         kc = dataclasses.replace(
             c.synth.kidnap, count=c.kidnaps_per_session, featureless_fraction=c.featureless_fraction
         )
-        duration = c.piece_s * (c.kidnaps_per_session + 1)
+        piece = c.piece_s if task.set == "kidnap" else c.long_piece_s
+        duration = piece * (c.kidnaps_per_session + 1)
     else:
         kc = KidnapConfig(count=0)
         duration = c.free_duration_s
@@ -445,16 +454,19 @@ def summarize(
         "hold_s": c.hold_s, "give_up_s": c.give_up_s,
     }, "strategies": {}}  # fmt: skip
     for s in c.strategies:
-        ev = [r for r in events if r["strategy"] == s and r["set"] == "kidnap"]
-        block: dict[str, Any] = {
-            "teleport": _recovery_block([r for r in ev if r["kind"] != TELEPORT_FEATURELESS]),
-            "teleport_featureless": _recovery_block([r for r in ev if r["kind"] == TELEPORT_FEATURELESS]),
-            "kidnap_sessions": sum(1 for r in runs if r["strategy"] == s and r["set"] == "kidnap"),
-            "ate_outside_recovery": _ate([r for r in runs if r["strategy"] == s and r["set"] == "kidnap"]),
-            "false_kidnap_declarations_in_kidnap_sessions": sum(
-                int(r["false_declarations"]) for r in runs if r["strategy"] == s and r["set"] == "kidnap"
-            ),
-        }
+        block: dict[str, Any] = {}
+        for kset in KIDNAP_SETS:
+            ev = [r for r in events if r["strategy"] == s and r["set"] == kset]
+            rows = [r for r in runs if r["strategy"] == s and r["set"] == kset]
+            if not rows:
+                continue
+            block[kset] = {
+                "sessions": len(rows),
+                "teleport": _recovery_block([r for r in ev if r["kind"] != TELEPORT_FEATURELESS]),
+                "teleport_featureless": _recovery_block([r for r in ev if r["kind"] == TELEPORT_FEATURELESS]),
+                "ate_outside_recovery": _ate(rows),
+                "false_declarations": sum(int(r["false_declarations"]) for r in rows),
+            }
         for set_name in ("free", "free-no-look-alike"):
             rows = [r for r in runs if r["strategy"] == s and r["set"] == set_name]
             if rows:
@@ -475,36 +487,42 @@ def _fmt(v: Any, pattern: str = "{:.1f}") -> str:
 
 
 def markdown_table(summary: dict[str, Any]) -> str:
-    """The per-strategy table of a summary, as Markdown."""
+    """The per-strategy tables of a summary, as Markdown: teleports (per teleport set), kidnap-free."""
     head = (
-        "| strategy | teleports recovered | 95 % interval | time to recover median / p95 [s] | "
-        "frames median / p95 | distance median / p95 [m] | featureless recovered | false declarations / km "
-        "(look-alike on) | (look-alike off) | ATE outside recovery [m] | ATE kidnap-free [m] |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| strategy | teleport set | teleports recovered | 95 % interval | "
+        "time to recover median / p95 [s] | frames median / p95 | distance median / p95 [m] | "
+        "featureless recovered | ATE outside recovery [m] |\n|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for name, b in summary["strategies"].items():
-        t, f = b["teleport"], b["teleport_featureless"]
-        frames = t["frames_to_recover"]
-        lo, hi = t["success_95"]
-        free, free_off = b.get("free"), b.get("free-no-look-alike")
-
-        def rate(block: dict[str, Any] | None) -> str:
-            if block is None:
-                return "–"
-            return (
-                f"{block['per_km']:.3f} ({block['false_declarations']} in {block['km']:.1f} km; "
-                f"≤ {block['per_km_upper_95']:.3f})"
+        for kset in KIDNAP_SETS:
+            if kset not in b:
+                continue
+            t, f = b[kset]["teleport"], b[kset]["teleport_featureless"]
+            frames, times, dist = t["frames_to_recover"], t["time_to_recover_s"], t["distance_to_recover_m"]
+            lo, hi = t["success_95"]
+            lines.append(
+                f"| {name} | {kset} | {t['recovered']}/{t['n']} ({_fmt(_pct(t['success_rate']))} %) | "
+                f"{_fmt(_pct(lo))}–{_fmt(_pct(hi))} % | {_fmt(times['median'])} / {_fmt(times['p95'])} | "
+                f"{_fmt(frames['median'], '{:.0f}')} / {_fmt(frames['p95'], '{:.0f}')} | "
+                f"{_fmt(dist['median'])} / {_fmt(dist['p95'])} | {f['recovered']}/{f['n']} | "
+                f"{_fmt(b[kset]['ate_outside_recovery']['mean_m'], '{:.2f}')} |"
             )
-
-        lines.append(
-            f"| {name} | {t['recovered']}/{t['n']} ({_fmt(_pct(t['success_rate']))} %) | "
-            f"{_fmt(_pct(lo))}–{_fmt(_pct(hi))} % | "
-            f"{_fmt(t['time_to_recover_s']['median'])} / {_fmt(t['time_to_recover_s']['p95'])} | "
-            f"{_fmt(frames['median'], '{:.0f}')} / {_fmt(frames['p95'], '{:.0f}')} | "
-            f"{_fmt(t['distance_to_recover_m']['median'])} / {_fmt(t['distance_to_recover_m']['p95'])} | "
-            f"{f['recovered']}/{f['n']} | {rate(free)} | {rate(free_off)} | "
-            f"{_fmt(b['ate_outside_recovery']['mean_m'], '{:.2f}')} | "
-            f"{_fmt(free and free['ate']['mean_m'], '{:.2f}')} |"
-        )
-    return head + "\n".join(lines) + "\n"
+    free_head = (
+        "\n| strategy | kidnap-free set | km | false declarations | per km (95 % upper bound) | "
+        "in look-alike / featureless / ordinary areas | ATE mean [m] |\n|---|---|---|---|---|---|---|\n"
+    )
+    free_lines = []
+    for name, b in summary["strategies"].items():
+        for fset in ("free-no-look-alike", "free"):
+            if fset not in b:
+                continue
+            x = b[fset]
+            r = x["by_region"]
+            free_lines.append(
+                f"| {name} | {fset} | {x['km']:.1f} | {x['false_declarations']} | "
+                f"{_fmt(x['per_km'], '{:.3f}')} (≤ {_fmt(x['per_km_upper_95'], '{:.3f}')}) | "
+                f"{r['look_alike']} / {r['featureless']} / {r['ordinary']} | "
+                f"{_fmt(x['ate']['mean_m'], '{:.2f}')} |"
+            )
+    return head + "\n".join(lines) + "\n" + free_head + "\n".join(free_lines) + "\n"

@@ -13,13 +13,14 @@ from relocalize.experiments.kidnap import rate_upper_bound, success_interval
 
 TINY = [
     "kidnap_sessions=1",
+    "long_kidnap_sessions=1",
     "kidnaps_per_session=2",
-    "piece_s=45.0",
+    "piece_s=40.0",
+    "long_piece_s=45.0",
     "featureless_fraction=0.0",
     "free_sessions=1",
     "free_duration_s=120.0",
     "look_alike_free_sessions=1",
-    "baseline_kidnap_sessions=1",
     "baseline_free_sessions=1",
 ]
 
@@ -36,18 +37,21 @@ def test_kidnap_cli_writes_the_study(tmp_path: Path, capsys: pytest.CaptureFixtu
     with (tmp_path / "events.csv").open() as f:
         events = list(csv.DictReader(f))
     assert {e["strategy"] for e in events} == {"robust", "detect"}
-    assert sum(e["strategy"] == "detect" for e in events) == 2
+    assert sum(e["strategy"] == "detect" for e in events) == 4  # both teleport sets
+    assert sum(e["strategy"] == "robust" for e in events) == 2  # the long set only
     with (tmp_path / "runs.csv").open() as f:
         runs = list(csv.DictReader(f))
     assert {(r["strategy"], r["set"]) for r in runs} == {
-        (s, t) for s in ("robust", "detect") for t in ("kidnap", "free", "free-no-look-alike")
+        ("detect", "kidnap"),
+        *((s, t) for s in ("robust", "detect") for t in ("kidnap-long", "free", "free-no-look-alike")),
     }
     summary = json.loads((tmp_path / "summary.json").read_text())
     detect, robust = summary["strategies"]["detect"], summary["strategies"]["robust"]
-    assert detect["teleport"]["n"] == 2 and detect["teleport"]["recovered"] == 2
+    for kset in ("kidnap", "kidnap-long"):
+        assert detect[kset]["teleport"]["n"] == 2 and detect[kset]["teleport"]["recovered"] == 2
     # Declared within two seconds (10 frames at 5 Hz) of each teleport.
     assert all(float(e["detection_delay_s"]) <= 2.0 for e in events if e["strategy"] == "detect")
-    assert robust["teleport"]["recovered"] == 0
+    assert "kidnap" not in robust and robust["kidnap-long"]["teleport"]["recovered"] == 0
     assert robust["free-no-look-alike"]["false_declarations"] == 0
     assert detect["free-no-look-alike"]["km"] > 0.05
 
