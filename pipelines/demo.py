@@ -11,11 +11,15 @@ Everything runs from the clone, with no dataset and no network:
    config, ``replay.mcap``);
 4. ``report``: ``OUT/report.md`` with its PNG figures.
 
-    .venv/bin/python pipelines/demo.py --out out/demo [--seed 0] [--duration-s 600]
+    .venv/bin/python pipelines/demo.py --out out/demo [--seed 0] [--duration-s 600] [--model CKPT]
+
+With ``--model CKPT`` (a checkpoint of ``relocalize train``, trained on other synthetic sessions of
+the same seed) a ``predict`` step replaces the simulated measurements with the regressor's predictions
+from the rendered frames.
 
 Each step is a function of the demo's state; :data:`STEPS` is the chain, read top to bottom. Later
-steps (training the small CNN or loading a shipped checkpoint and predicting the measurements from the
-images, the kidnap example, a small prior sweep) go into that list when the library calls they need
+steps (training the small CNN in the demo itself or a shipped checkpoint, the kidnap example, a small
+prior sweep) go into that list when they fit the demo's time budget and the library calls they need
 exist; none is imitated here.
 """
 
@@ -37,7 +41,7 @@ from relocalize.replay import ReplayConfig, ReplayResult, replay, write_outputs
 from relocalize.report import write_report
 from relocalize.synth.config import SynthConfig
 from relocalize.synth.session import write_synthetic_root
-from relocalize.types import Session
+from relocalize.types import Measurements, Session
 
 logger = logging.getLogger("demo")
 
@@ -55,6 +59,8 @@ class DemoConfig:
         image_width_px, image_height_px: size of the rendered Cam5 frames (small: the measurements are
             simulated, the frames are only written and shown in the MCAP).
         strategy: the back end's outlier-handling preset (see relocalize.replay.ReplayConfig).
+        model: a regressor checkpoint (``relocalize train``); when given, the measurements are its
+            predictions from the rendered frames instead of the simulated ones.
     """
 
     out_dir: Path = Path("out/demo")
@@ -64,6 +70,7 @@ class DemoConfig:
     image_width_px: int = 128
     image_height_px: int = 32
     strategy: str = "robust"
+    model: Path | None = None
 
     def synth_config(self) -> SynthConfig:
         """The synthetic world's config: the defaults, with this demo's route length and image size."""
@@ -82,6 +89,7 @@ class DemoState:
 
     config: DemoConfig
     session: Session | None = None
+    measurements: Measurements | None = None
     result: ReplayResult | None = None
     report: Path | None = None
     timing_s: dict[str, float] = field(default_factory=dict)
@@ -102,17 +110,28 @@ def synthesize(state: DemoState) -> None:
 def read(state: DemoState) -> None:
     """Read the session back through the NCLT reader and write what ``relocalize info`` would print."""
     state.session = read_session(state.root, state.config.date)
+    state.measurements = state.session.measurements
     summary = describe(state.session)
     write_text_atomic(state.config.out_dir / "session_info.txt", summary + "\n")
     logger.info("session read back:\n%s", summary)
 
 
+def predict(state: DemoState) -> None:
+    """The regressor's measurements from the session's rendered frames (replacing the simulated ones)."""
+    from relocalize.regressor.predict import predict_session  # torch is loaded only for this step
+
+    if state.session is None or state.config.model is None:
+        raise RelocalizeError("the predict step needs the session (read step) and a --model checkpoint")
+    state.measurements = predict_session(state.session, state.config.model)
+    logger.info("predicted %d measurements with %s", len(state.measurements), state.config.model)
+
+
 def fuse(state: DemoState) -> None:
-    """Replay the session's odometry with its measurements; write the replay's outputs."""
-    session = state.session
-    if session is None or session.measurements is None:
+    """Replay the session's odometry with the measurements; write the replay's outputs."""
+    session, measurements = state.session, state.measurements
+    if session is None or measurements is None:
         raise RelocalizeError("the replay step needs a session with measurements (run the read step first)")
-    result = replay(session, session.measurements, ReplayConfig(strategy=state.config.strategy))
+    result = replay(session, measurements, ReplayConfig(strategy=state.config.strategy))
     write_outputs(result, state.config.out_dir)
     state.result = result
 
@@ -120,14 +139,16 @@ def fuse(state: DemoState) -> None:
 def report(state: DemoState) -> None:
     """Write report.md and its figures beside the replay's outputs."""
     c = state.config
+    source = f"measurements predicted by {c.model.name}" if c.model else "simulated measurements"
     state.report = write_report(
-        c.out_dir, title=f"relocalize demo: synthetic session {c.date} ({c.duration_s:g} s, seed {c.seed})"
+        c.out_dir,
+        title=f"relocalize demo: synthetic session {c.date} ({c.duration_s:g} s, seed {c.seed}, {source})",
     )
 
 
 Step = Callable[[DemoState], None]
 
-#: The demo, top to bottom.
+#: The demo, top to bottom (``predict`` joins after ``read`` when a model is given).
 STEPS: tuple[tuple[str, Step], ...] = (
     ("synthesize", synthesize),
     ("read", read),
@@ -136,10 +157,18 @@ STEPS: tuple[tuple[str, Step], ...] = (
 )
 
 
-def run(config: DemoConfig, steps: Sequence[tuple[str, Step]] = STEPS) -> DemoState:
-    """Run ``steps`` in order; returns the final state (with the report's path)."""
+def steps_for(config: DemoConfig) -> tuple[tuple[str, Step], ...]:
+    """The chain this config runs."""
+    if config.model is None:
+        return STEPS
+    return (*STEPS[:2], ("predict", predict), *STEPS[2:])
+
+
+def run(config: DemoConfig, steps: Sequence[tuple[str, Step]] | None = None) -> DemoState:
+    """Run ``steps`` (default :func:`steps_for` the config) in order; returns the final state."""
     config.out_dir.mkdir(parents=True, exist_ok=True)
     state = DemoState(config)
+    steps = steps_for(config) if steps is None else steps
     for name, step in steps:
         t0 = time.perf_counter()
         step(state)
@@ -156,12 +185,13 @@ def parse_args(argv: Sequence[str] | None) -> DemoConfig:
     p.add_argument("--seed", type=int, default=d.seed, help=f"seed (default {d.seed})")
     p.add_argument("--duration-s", type=float, default=d.duration_s, help="length of the synthetic drive (s)")
     p.add_argument("--strategy", default=d.strategy, help=f"back-end strategy preset (default {d.strategy})")
+    p.add_argument("--model", type=Path, default=None, help="regressor checkpoint: predict the measurements")
     p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     a = p.parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING if a.quiet else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
-    return replace(d, out_dir=a.out, seed=a.seed, duration_s=a.duration_s, strategy=a.strategy)
+    return replace(d, out_dir=a.out, seed=a.seed, duration_s=a.duration_s, strategy=a.strategy, model=a.model)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -72,3 +72,13 @@ def test_demo_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert "ground truth: **absent**" not in text
     counts = metrics["counts"]
     assert int(_row(text, "rejected")[1]) == counts["rejected"]
+
+
+def test_the_chain_of_steps() -> None:
+    demo = _demo_module()
+    plain = [name for name, _ in demo.steps_for(demo.DemoConfig())]
+    assert plain == ["synthesize", "read", "replay", "report"]
+    with_model = [name for name, _ in demo.steps_for(demo.DemoConfig(model=Path("m.pt")))]
+    assert with_model == ["synthesize", "read", "predict", "replay", "report"]
+    config = demo.parse_args(["--out", "x", "--duration-s", "12", "--model", "m.pt", "-q"])
+    assert (config.out_dir, config.duration_s, config.model) == (Path("x"), 12.0, Path("m.pt"))
