@@ -11,7 +11,7 @@ Everything runs from the clone, with no dataset and no network:
    config, ``replay.mcap``);
 4. ``report``: ``OUT/report.md`` with its PNG figures.
 
-    .venv/bin/python pipelines/demo.py --out out/demo [--seed 0] [--duration-s 600] [--model CKPT]
+    .venv/bin/python pipelines/demo.py --out out/demo [--seed 0] [--duration-s 480] [--model CKPT]
 
 With ``--model CKPT`` (a checkpoint of ``relocalize train``, trained on other synthetic sessions of
 the same seed) a ``predict`` step replaces the simulated measurements with the regressor's predictions
@@ -66,7 +66,7 @@ class DemoConfig:
     out_dir: Path = Path("out/demo")
     seed: int = 0
     date: str = "2012-01-08"
-    duration_s: float = 600.0
+    duration_s: float = 480.0
     image_width_px: int = 128
     image_height_px: int = 32
     strategy: str = "robust"
