@@ -12,9 +12,15 @@ Measures, on one core:
   odometry increment, covariances summed, plain iSAM2, the full estimate read back every frame) on the
   first ``--compare-frames`` frames, against this back end on the same frames.
 
+With ``--accuracy`` it instead compares the outlier-handling strategies and kernels (mean position
+error, online / smoothed) on real NCLT data (the 2012-01-08 fixture, as pipelines/nclt_fixture.py), on a
+realistic synthetic regressor (relocalize.synth, full pose and position-only) and on this benchmark's
+calibrated drive — the measurements behind the choice of the default (docs/backend.md).
+
 Usage::
 
     OMP_NUM_THREADS=1 .venv/bin/python pipelines/bench_backend.py [--frames 20000] [--compare-frames 5000]
+    OMP_NUM_THREADS=1 .venv/bin/python pipelines/bench_backend.py --accuracy
 """
 
 from __future__ import annotations
@@ -209,14 +215,85 @@ def bench_outputs(workload: Workload, frames: int) -> dict[str, Any]:
     }
 
 
+ACCURACY_CANDIDATES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("none (Gaussian, no gate)", ('strategy="none"',)),
+    ("gate (p = 0.999)", ('strategy="gate"',)),
+    ("kernel (Cauchy, no gate)", ('strategy="kernel"',)),
+    ("robust = DCS + gate 0.9999 (default)", ('strategy="robust"',)),
+    ("Geman–McClure + gate 0.9999", ('strategy="robust"', 'backend.kernel="geman-mcclure"')),
+    ("Cauchy + gate 0.9999", ('strategy="robust"', 'backend.kernel="cauchy"')),
+    ("Huber + gate 0.9999", ('strategy="robust"', 'backend.kernel="huber"')),
+)
+
+
+def accuracy(nclt_root: str, seed: int) -> str:
+    """The strategy comparison as a Markdown table (mean position error, m, online / smoothed)."""
+    import dataclasses
+
+    from relocalize.config import resolve
+    from relocalize.io.csvfiles import read_predictions_csv
+    from relocalize.io.nclt import read_session
+    from relocalize.synth import (
+        RegressorSimConfig,
+        SynthConfig,
+        make_session,
+        make_world,
+        simulate_measurements,
+    )
+
+    def ate(r: Any, series: str) -> float:
+        return float(r.metrics["trajectories"][series]["ate"]["translation_m"]["mean"])
+
+    nclt = read_session(nclt_root, "2012-01-08")
+    nclt_meas = read_predictions_csv(
+        f"{nclt_root}/dsacstar_predictions_2012-01-08.csv", position_sigma_m=10.0
+    )
+    calibrated = make_workload(2000, seed + 1)
+    synth_cfg = SynthConfig()
+    world = make_world(synth_cfg.world, seed=seed)
+    synth = make_session(world, "2012-01-15", synth_cfg, seed=seed, measurements=False)
+    realistic = [
+        simulate_measurements(
+            world, synth, dataclasses.replace(RegressorSimConfig(), position_only=po), seed=seed
+        )
+        for po in (False, True)
+    ]
+    rows = [
+        "| strategy | NCLT (real) | synthetic realistic, full pose | synthetic realistic, position-only "
+        "| synthetic calibrated |",
+        "|---|---|---|---|---|",
+    ]
+    for label, overrides in ACCURACY_CANDIDATES:
+        config = resolve(ReplayConfig, overrides=[*overrides, 'outputs=["metrics"]'])
+        runs = [
+            replay(nclt, nclt_meas, config),
+            replay(synth, realistic[0], config),
+            replay(synth, realistic[1], config),
+            replay(calibrated.session, calibrated.measurements, config),
+        ]
+        digits = (2, 2, 2, 3)  # the calibrated drive's errors are decimetres
+        cells = [
+            f"{ate(r, 'online'):.{d}f} / {ate(r, 'smoothed'):.{d}f}"
+            for r, d in zip(runs, digits, strict=True)
+        ]
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+        print(rows[-1], flush=True)
+    return "\n".join(rows)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=20000)
     parser.add_argument("--compare-frames", type=int, default=5000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", help="also write the figures to this JSON file")
+    parser.add_argument("--accuracy", action="store_true", help="compare strategies instead of timing")
+    parser.add_argument("--nclt-root", default="../shared/fixtures/nclt_2012-01-08")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
+    if args.accuracy:
+        print(accuracy(args.nclt_root, args.seed))
+        return 0
     workload = make_workload(args.frames, args.seed)
     config = resolve_backend("robust", BackendConfig())
     ours = bench_online(workload, config, args.frames)

@@ -20,7 +20,7 @@ from relocalize.geometry import nearest_psd, wrap_angle
 from relocalize.odometry import RelativePoses, accumulate, coverage_mask, integrate
 from relocalize.replay.config import ReplayConfig, parse_prior_mode
 from relocalize.replay.metrics import compute_metrics
-from relocalize.types import Estimates, Measurements, PoseSeries, Session, interpolate_poses
+from relocalize.types import Estimates, Measurements, Odometry, PoseSeries, Session, interpolate_poses
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
@@ -117,8 +117,9 @@ def initial_prior(
         pose = np.array(explicit, dtype=np.float64)
         cov = np.diag(np.square(p.default_sigmas))
     if p.sigmas is not None:
+        # For a position-only first measurement the heading stays unknown: σθ is then the spread of the
+        # heading prior around 0 rad.
         cov = np.diag(np.square(p.sigmas))
-        heading_known = heading_known or p.mode != "first"
     pose = pose + np.asarray(p.offset, dtype=np.float64)
     pose[2] = float(wrap_angle(pose[2]))
     return InitialPrior(pose, cov, heading_known=heading_known, consumes_first_measurement=consumes)
@@ -244,7 +245,7 @@ def replay(session: Session, measurements: Measurements, config: ReplayConfig | 
 
 
 def _odometry_only(
-    odometry: Any, utime: NDArray[np.int64], gt: PoseSeries | None, online: Estimates, cfg: ReplayConfig
+    odometry: Odometry, utime: NDArray[np.int64], gt: PoseSeries | None, online: Estimates, cfg: ReplayConfig
 ) -> PoseSeries:
     """Dead reckoning from the first ground-truth frame (else the first online estimate)."""
     if gt is not None:
