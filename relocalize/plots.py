@@ -255,7 +255,7 @@ def plot_trajectories(
         colour = COLORS.get(covariance_of, "#1f77b4")
         patches = [covariance_ellipse(c, s, n_sigma) for c, s in zip(centres, covs, strict=True)]
         ax.add_collection(
-            PatchCollection(patches, facecolor=colour, edgecolor=colour, alpha=0.25, lw=0.8, zorder=2)
+            PatchCollection(patches, facecolor=colour, edgecolor=colour, alpha=0.16, lw=0.8, zorder=2)
         )
         name = LABELS.get(covariance_of, covariance_of)
         magnified = f", drawn ×{scale:g}" if scale != 1.0 else ""
@@ -283,6 +283,10 @@ def plot_trajectories(
         start = to_plan(trajectories["groundtruth"][0], world_frame)
         ax.plot(*start, marker="o", ms=7, color="black", ls="none", zorder=4)
         handles.append(Line2D([], [], marker="o", color="black", ls="none", label="start"))
+        gt = np.asarray(trajectories["groundtruth"], dtype=np.float64)
+        last = gt[np.all(np.isfinite(gt[:, :2]), axis=1)][-1]
+        ax.plot(*to_plan(last, world_frame), marker="s", ms=6, color="black", ls="none", zorder=4)
+        handles.append(Line2D([], [], marker="s", color="black", ls="none", label="end"))
     _plan_finish(ax, world_frame, title)
     ax.legend(handles=handles, loc="best", fontsize="small", framealpha=0.85)
     return scale
