@@ -10,6 +10,7 @@ import pytest
 
 from relocalize import report
 from relocalize.errors import InputFormatError, MissingInputError
+from relocalize.types import PoseSeries
 
 N = 300
 UTIME0 = 1_326_000_000_000_000
@@ -337,3 +338,17 @@ def test_measurements_come_from_replay_mcap_when_no_csv_lies_beside_it(tmp_path:
     assert np.allclose(folder.measurements.pose, measurements.pose)
     assert any("Measurements read from replay.mcap" in n for n in folder.notes)
     assert folder.events is not None and folder.events.kind == ("teleport-featureless",)
+
+
+def test_position_only_measurements_have_a_two_dimensional_nees() -> None:
+    utime, truth = _truth(50)
+    gt = PoseSeries(utime, truth)
+    pose = truth + np.array([1.0, -2.0, 0.0])
+    pose[:, 2] = np.nan
+    cov = np.full((50, 3, 3), np.nan)
+    cov[:, :2, :2] = np.diag([1.0, 4.0])
+    e = report.errors_against(gt, utime, pose, cov)
+    nees = e.nees()
+    assert nees is not None and nees[1] == 2
+    assert np.allclose(nees[0], 1.0 + 1.0)  # (1/1)² + (−2/2)²
+    assert np.allclose(e.position_error, np.sqrt(5.0))
