@@ -372,7 +372,9 @@ def train_heads(
 # ------------------------------------------------------------------------------------------ prediction
 
 
-def kept_test_frames(session: Session, utime: NDArray[np.int64], area: Area, stride: int) -> NDArray[np.bool_]:
+def kept_test_frames(
+    session: Session, utime: NDArray[np.int64], area: Area, stride: int
+) -> NDArray[np.bool_]:
     """(N,) the test frames kept: inside the area (by ground truth at the frame), every ``stride``-th.
 
     With an area, frames outside the ground truth's coverage cannot be placed and are left out."""
@@ -587,14 +589,15 @@ def table_two(
 
 def prior_legend(config: NcltStudyConfig) -> str:
     """What each prior is."""
-    sx, sy, st = config.replay.prior.default_sigmas
+    prior = config.replay.prior
+    sx, sy, st = prior.sigmas if prior.sigmas is not None else prior.default_sigmas
     parts = []
-    for prior in config.priors:
-        mode, (dx, dy, dt) = prior_settings(config, prior)
+    for name in config.priors:
+        mode, (dx, dy, dt) = prior_settings(config, name)
         if mode == "first":
             parts.append("first = the first measurement, its covariance inflated")
         else:
-            parts.append(f"{prior} = ground truth + ({dx:.1f} m, {dy:.1f} m, {math.degrees(dt):.0f}°)")
+            parts.append(f"{name} = ground truth + ({dx:.1f} m, {dy:.1f} m, {math.degrees(dt):.0f}°)")
     return (
         "Priors on the first frame: " + "; ".join(parts) + f"; σ = ({sx:g} m, {sy:g} m, {st:g} rad) "
         "for the ground-truth-based ones."
