@@ -65,7 +65,7 @@ EVENT_COLUMNS = (
 RUN_COLUMNS = (
     "strategy", "set", "session", "frames", "km", "events", "declared", "false_declarations",
     "false_ordinary", "false_featureless", "false_look_alike", "ate_outside_n", "ate_outside_sum_m",
-    "ate_outside_sum_sq_m2", "online_s",
+    "ate_outside_sum_sq_m2", "ate_ordinary_n", "ate_ordinary_sum_m", "online_s",
 )  # fmt: skip
 
 
@@ -93,11 +93,12 @@ class KidnapStudyConfig:
         long_kidnap_sessions: sessions with teleports every ``long_piece_s``, every strategy.
         long_piece_s: ≥ give_up_s + hold_s, so that a slow recovery (``none``) is seen.
         featureless_fraction: share of teleports aimed at the featureless field.
-        free_sessions: kidnap-free sessions, replayed with look-alike confusions off (gross outliers on).
+        free_sessions: kidnap-free sessions, replayed by the full strategies with look-alike confusions
+            off (gross outliers on).
         free_duration_s: length of a kidnap-free session (s).
-        look_alike_free_sessions: how many of them are also replayed with the default simulator
-            (look-alike confusions on).
-        baseline_free_sessions: kidnap-free sessions of the other strategies.
+        look_alike_free_sessions: how many of them the full strategies also replay with the default
+            simulator (look-alike confusions on).
+        baseline_free_sessions: kidnap-free sessions of the other strategies (default simulator only).
         position_tolerance_m, heading_tolerance_deg, hold_s, give_up_s: the recovery criterion.
         workers: worker processes (1: in this process).
         replay: the replay config the strategies start from (final smoothing off: only online
@@ -109,15 +110,15 @@ class KidnapStudyConfig:
     seed: int = 0
     strategies: tuple[str, ...] = ("none", "kernel", "gate", "robust", "detect")
     full_strategies: tuple[str, ...] = ("detect",)
-    kidnap_sessions: int = 38
+    kidnap_sessions: int = 39
     kidnaps_per_session: int = 10
     piece_s: float = 45.0
     long_kidnap_sessions: int = 2
     long_piece_s: float = 132.0
     featureless_fraction: float = 0.2
-    free_sessions: int = 22
+    free_sessions: int = 21
     free_duration_s: float = 1450.0
-    look_alike_free_sessions: int = 4
+    look_alike_free_sessions: int = 3
     baseline_free_sessions: int = 1
     position_tolerance_m: float = 5.0
     heading_tolerance_deg: float = 10.0
@@ -256,9 +257,9 @@ def evaluate_run(
         online, [(e.event_utime, e.recovery_utime) for e in rec.events], round(c.give_up_s * 1e6)
     )
     judged = online.valid & ~windows & (online.utime >= truth.utime[0]) & (online.utime <= truth.utime[-1])
-    err = np.linalg.norm(
-        online.pose[judged, :2] - interpolate_poses(truth, online.utime[judged])[:, :2], axis=1
-    )
+    true_xy = interpolate_poses(truth, online.utime[judged])[:, :2]
+    err = np.linalg.norm(online.pose[judged, :2] - true_xy, axis=1)
+    ordinary = world.region_labels(true_xy) == REGION_NAMES.index("ordinary")
     run_row = {
         "strategy": strategy, "set": task.set, "session": task.date, "frames": len(online),
         "km": path_length_km(truth, ev_utime), "events": len(rec.events),
@@ -266,6 +267,7 @@ def evaluate_run(
         "false_ordinary": regions.get("ordinary", 0), "false_featureless": regions.get("featureless", 0),
         "false_look_alike": regions.get("aliased", 0), "ate_outside_n": int(err.size),
         "ate_outside_sum_m": float(np.sum(err)), "ate_outside_sum_sq_m2": float(np.sum(err**2)),
+        "ate_ordinary_n": int(np.sum(ordinary)), "ate_ordinary_sum_m": float(np.sum(err[ordinary])),
     }  # fmt: skip
     return event_rows, run_row
 
@@ -276,7 +278,7 @@ def run_task(c: KidnapStudyConfig, task: StudyTask) -> tuple[list[dict[str, Any]
     passes = [(task.set, c.synth.regressor)]
     if task.set == "free":
         passes = [("free-no-look-alike", dataclasses.replace(c.synth.regressor, aliasing=False))]
-        if task.index < c.look_alike_free_sessions:
+        if task.index < max(c.look_alike_free_sessions, c.baseline_free_sessions):
             passes.append(("free", c.synth.regressor))
     events: list[dict[str, Any]] = []
     runs: list[dict[str, Any]] = []
@@ -284,6 +286,11 @@ def run_task(c: KidnapStudyConfig, task: StudyTask) -> tuple[list[dict[str, Any]
         # Sessions have no rendered images: the simulator needs only the frame times.
         measurements = simulate_measurements(world, session, regressor, c.seed)
         for strategy in task.strategies:
+            full = strategy in c.full_strategies
+            if set_name == "free-no-look-alike" and not full:
+                continue  # the other strategies never declare: their false declarations are zero
+            if set_name == "free" and full and task.index >= c.look_alike_free_sessions:
+                continue
             config = dataclasses.replace(c.replay, strategy=strategy)
             result = replay(session, measurements, config)
             this = dataclasses.replace(task, set=set_name)
@@ -422,10 +429,13 @@ def _recovery_block(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def _ate(rows: list[dict[str, Any]]) -> dict[str, float | None]:
     n = sum(int(r["ate_outside_n"]) for r in rows)
     if n == 0:
-        return {"mean_m": None, "rmse_m": None, "frames": 0}
+        return {"mean_m": None, "rmse_m": None, "frames": 0, "ordinary_mean_m": None}
     s = sum(float(r["ate_outside_sum_m"]) for r in rows)
     sq = sum(float(r["ate_outside_sum_sq_m2"]) for r in rows)
-    return {"mean_m": s / n, "rmse_m": math.sqrt(sq / n), "frames": n}
+    n_o = sum(int(r["ate_ordinary_n"]) for r in rows)
+    s_o = sum(float(r["ate_ordinary_sum_m"]) for r in rows)
+    ordinary = s_o / n_o if n_o else None
+    return {"mean_m": s / n, "rmse_m": math.sqrt(sq / n), "frames": n, "ordinary_mean_m": ordinary}
 
 
 def _false_block(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -491,7 +501,8 @@ def markdown_table(summary: dict[str, Any]) -> str:
     head = (
         "| strategy | teleport set | teleports recovered | 95 % interval | "
         "time to recover median / p95 [s] | frames median / p95 | distance median / p95 [m] | "
-        "featureless recovered | ATE outside recovery [m] |\n|---|---|---|---|---|---|---|---|---|\n"
+        "featureless recovered | ATE outside recovery [m]: all / ordinary areas |\n"
+        "|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for name, b in summary["strategies"].items():
@@ -506,11 +517,13 @@ def markdown_table(summary: dict[str, Any]) -> str:
                 f"{_fmt(_pct(lo))}–{_fmt(_pct(hi))} % | {_fmt(times['median'])} / {_fmt(times['p95'])} | "
                 f"{_fmt(frames['median'], '{:.0f}')} / {_fmt(frames['p95'], '{:.0f}')} | "
                 f"{_fmt(dist['median'])} / {_fmt(dist['p95'])} | {f['recovered']}/{f['n']} | "
-                f"{_fmt(b[kset]['ate_outside_recovery']['mean_m'], '{:.2f}')} |"
+                f"{_fmt(b[kset]['ate_outside_recovery']['mean_m'], '{:.2f}')} / "
+                f"{_fmt(b[kset]['ate_outside_recovery']['ordinary_mean_m'], '{:.2f}')} |"
             )
     free_head = (
         "\n| strategy | kidnap-free set | km | false declarations | per km (95 % upper bound) | "
-        "in look-alike / featureless / ordinary areas | ATE mean [m] |\n|---|---|---|---|---|---|---|\n"
+        "in look-alike / featureless / ordinary areas | ATE mean [m]: all / ordinary areas |\n"
+        "|---|---|---|---|---|---|---|\n"
     )
     free_lines = []
     for name, b in summary["strategies"].items():
@@ -523,6 +536,6 @@ def markdown_table(summary: dict[str, Any]) -> str:
                 f"| {name} | {fset} | {x['km']:.1f} | {x['false_declarations']} | "
                 f"{_fmt(x['per_km'], '{:.3f}')} (≤ {_fmt(x['per_km_upper_95'], '{:.3f}')}) | "
                 f"{r['look_alike']} / {r['featureless']} / {r['ordinary']} | "
-                f"{_fmt(x['ate']['mean_m'], '{:.2f}')} |"
+                f"{_fmt(x['ate']['mean_m'], '{:.2f}')} / {_fmt(x['ate']['ordinary_mean_m'], '{:.2f}')} |"
             )
     return head + "\n".join(lines) + "\n" + free_head + "\n".join(free_lines) + "\n"

@@ -43,7 +43,8 @@ def test_kidnap_cli_writes_the_study(tmp_path: Path, capsys: pytest.CaptureFixtu
         runs = list(csv.DictReader(f))
     assert {(r["strategy"], r["set"]) for r in runs} == {
         ("detect", "kidnap"),
-        *((s, t) for s in ("robust", "detect") for t in ("kidnap-long", "free", "free-no-look-alike")),
+        ("detect", "free-no-look-alike"),
+        *((s, t) for s in ("robust", "detect") for t in ("kidnap-long", "free")),
     }
     summary = json.loads((tmp_path / "summary.json").read_text())
     detect, robust = summary["strategies"]["detect"], summary["strategies"]["robust"]
@@ -52,7 +53,7 @@ def test_kidnap_cli_writes_the_study(tmp_path: Path, capsys: pytest.CaptureFixtu
     # Declared within two seconds (10 frames at 5 Hz) of each teleport.
     assert all(float(e["detection_delay_s"]) <= 2.0 for e in events if e["strategy"] == "detect")
     assert "kidnap" not in robust and robust["kidnap-long"]["teleport"]["recovered"] == 0
-    assert robust["free-no-look-alike"]["false_declarations"] == 0
+    assert robust["free"]["false_declarations"] == 0
     assert detect["free-no-look-alike"]["km"] > 0.05
 
 
