@@ -95,3 +95,15 @@ def test_prior_none_initializes_from_consistent_measurements(session: Session) -
     truth = interpolate_poses(session.groundtruth, result.online.utime[rows])
     err = np.linalg.norm(result.online.pose[rows, :2] - truth[:, :2], axis=1)
     assert np.median(err) < 2.0
+
+
+def test_detect_replaces_an_inconsistent_prior(session: Session) -> None:
+    assert session.measurements is not None and session.groundtruth is not None
+    config = fast("detect", mode="truth", offset=(80.0, -40.0, 0.0), sigmas=(1.0, 1.0, 0.1))
+    result = replay(session, session.measurements, config)
+    status = list(result.online.status)
+    first = status.index("kidnap")
+    assert first <= 6  # the first `window` measurements are gated out, then the pose restarts from them
+    truth = interpolate_poses(session.groundtruth, result.online.utime[first : first + 50])
+    err = np.linalg.norm(result.online.pose[first : first + 50, :2] - truth[:, :2], axis=1)
+    assert np.median(err) < 3.0
