@@ -182,7 +182,7 @@ def grid_doc(root: Path, session: str | None, cfg: PriorSweepConfig) -> dict[str
 def curve_tasks(doc: dict[str, Any], cfg: PriorSweepConfig) -> list[RunTask]:
     """The grid runs whose online error curves are drawn."""
     sigma, heading = min(cfg.sigmas_m), max(cfg.heading_offsets_deg)
-    strategies = {DEFAULT_STRATEGY, "none"} & set(cfg.strategies)
+    strategies = {DEFAULT_STRATEGY, "none", "detect"} & set(cfg.strategies)
     out = []
     for t in expand(parse_spec(doc)):
         v = dict(t.varied)
@@ -242,6 +242,29 @@ def grid_matrices(rows: list[dict[str, str]], cfg: PriorSweepConfig, strategy: s
     return {"final_error_m": err, "convergence_time_s": conv}
 
 
+def _heatmap(ax: Any, values: np.ndarray, rows: list[str], cols: list[str], **kw: Any) -> None:
+    """plots.plot_heatmap, or, when the finite cells all hold one value (no colour range to draw), the
+    same grid of numbers without colours."""
+    finite = values[np.isfinite(values)]
+    if finite.size == 0 or float(np.ptp(finite)) > 1e-6 * max(1.0, float(np.max(np.abs(finite)))):
+        plot_heatmap(ax, values, rows, cols, **kw)
+        return
+    fmt = kw.get("fmt", "{:.2f}")
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            v = values[i, j]
+            ax.text(
+                j, i, fmt.format(v) if np.isfinite(v) else "–", ha="center", va="center", fontsize="small"
+            )
+    ax.set_xlim(-0.5, len(cols) - 0.5)
+    ax.set_ylim(-0.5, len(rows) - 0.5)
+    ax.set_xticks(range(len(cols)), labels=cols)
+    ax.set_yticks(range(len(rows)), labels=rows)
+    ax.set_xlabel(kw.get("col_title", ""))
+    ax.set_ylabel(kw.get("row_title", ""))
+    ax.set_title(f"{kw.get('title', '')} (one value)")
+
+
 def heatmaps(rows: list[dict[str, str]], cfg: PriorSweepConfig, figures: Path) -> list[Path]:
     """One figure per strategy: final error and convergence time over (prior sigma × prior offset)."""
     paths = []
@@ -249,9 +272,12 @@ def heatmaps(rows: list[dict[str, str]], cfg: PriorSweepConfig, figures: Path) -
     rws = [f"{s:g}" for s in cfg.sigmas_m]
     for strategy in cfg.strategies:
         m = grid_matrices(rows, cfg, strategy)
+        err = m["final_error_m"]
+        # A log colour scale needs a range: cells that are all the same value are drawn linearly.
+        spread = bool(np.any(err > 0)) and float(np.nanmax(err)) > 1.5 * float(np.nanmin(err[err > 0]))
         fig, (a, b) = new_figure(12.0, 4.2, ncols=2)
         heading = "/".join(f"{h:g}" for h in cfg.heading_offsets_deg)
-        plot_heatmap(
+        _heatmap(
             a,
             m["final_error_m"],
             rws,
@@ -261,9 +287,9 @@ def heatmaps(rows: list[dict[str, str]], cfg: PriorSweepConfig, figures: Path) -
             colorbar_label="final position error [m] (worst case)",
             title=f"{strategy}: final error (heading offsets {heading}°)",
             fmt="{:.1f}",
-            log_scale=True,
+            log_scale=spread,
         )
-        plot_heatmap(
+        _heatmap(
             b,
             m["convergence_time_s"],
             rws,
@@ -287,7 +313,7 @@ def curves(chosen: list[RunTask], root: Path, session: str | None, out: Path, fi
     by_strategy: dict[str, list[RunTask]] = {}
     for t in chosen:
         by_strategy.setdefault(str(dict(t.varied)["strategy"]), []).append(t)
-    fig, axes = new_figure(12.0, 4.0, ncols=len(by_strategy))
+    fig, axes = new_figure(6.0 * len(by_strategy), 4.0, ncols=len(by_strategy))
     for ax, (strategy, tasks) in zip(axes, sorted(by_strategy.items()), strict=True):
         series: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for t in sorted(tasks, key=lambda t: float(dict(t.varied)["prior_offset_m"])):  # type: ignore[arg-type]
@@ -351,29 +377,31 @@ def study(rows: list[dict[str, str]], cfg: PriorSweepConfig) -> dict[str, Any]:
                     largest = o
             worst_ok[f"{s:g}"] = largest
         out[strategy] = {"same_error": same, "runs": total, "largest_offset_all_headings": worst_ok}
+    out["claims"] = {strategy: _claim(rows, cfg, strategy) for strategy in cfg.strategies}
+    return out
+
+
+def _claim(rows: list[dict[str, str]], cfg: PriorSweepConfig, strategy: str) -> dict[str, Any]:
+    """From every prior of the tightest sigma: converged within ``threshold_m``, staying, within
+    ``deadline_s``; the priors that fail, with their convergence time."""
     tight = min(cfg.sigmas_m)
-    claim = [r for r in rows if r["strategy"] == DEFAULT_STRATEGY and _f(r, "prior_sigma_m") == tight]
+    claim = [r for r in rows if r["strategy"] == strategy and _f(r, "prior_sigma_m") == tight]
     met = [
         r["status"] == "ok" and r["converged"] == "true" and _f(r, "convergence_time_s") <= cfg.deadline_s
         for r in claim
     ]
-    out["claim"] = {
-        "strategy": DEFAULT_STRATEGY,
+    times = [_f(r, "convergence_time_s") for r in claim if r["converged"] == "true"]
+    return {
         "sigma_m": tight,
         "runs": len(claim),
         "met": sum(met),
+        "worst_time_s": max(times) if len(times) == len(claim) and times else math.nan,
         "failing": [
-            (
-                _f(r, "prior_offset_m"),
-                _f(r, "prior_heading_offset_deg"),
-                r["converged"],
-                r["convergence_time_s"],
-            )
+            (_f(r, "prior_offset_m"), _f(r, "prior_heading_offset_deg"), _f(r, "convergence_time_s"))
             for r, m in zip(claim, met, strict=True)
             if not m
         ],
     }
-    return out
 
 
 # --------------------------------------------------------------------------------------------- markdown
@@ -469,22 +497,27 @@ def markdown(
             for k, v in s["largest_offset_all_headings"].items()
         )
         lines.append(f"| {strategy} | {s['same_error']} / {s['runs']} | {largest} |")
-    c = st["claim"]
-    verdict = "**met**" if c["met"] == c["runs"] and c["runs"] else "**not met**"
     lines += [
         "",
-        f"Claim — the default strategy (`{c['strategy']}`) converges from any prior up to "
-        f"{max(cfg.offsets_m):g} m off and {max(cfg.heading_offsets_deg):g}° wrong with a tight "
-        f"σ = {c['sigma_m']:g} m: within {cfg.threshold_m:g} m, staying, within {cfg.deadline_s:g} s "
-        f"of the first measurement: {verdict} "
-        f"({c['met']} of {c['runs']} priors).",
+        f"From every prior with the tight σ = {min(cfg.sigmas_m):g} m (all offsets up to "
+        f"{max(cfg.offsets_m):g} m, heading offsets up to {max(cfg.heading_offsets_deg):g}°): within "
+        f"{cfg.threshold_m:g} m of the truth, staying, within {cfg.deadline_s:g} s of the first measurement?",
+        "",
+        "| strategy | priors that do | worst convergence time [s] | priors that do not (offset m, heading °, "
+        "time s) |",
+        "|---|---|---|---|",
     ]
-    if c["failing"]:
+    for strategy in cfg.strategies:
+        c = st["claims"][strategy]
+        failing = "; ".join(f"({o:g}, {h:g}, {_num(t, '{:.1f}')})" for o, h, t in c["failing"]) or "none"
+        name = f"{strategy} (default)" if strategy == DEFAULT_STRATEGY else strategy
         lines.append(
-            "Failing priors (offset m, heading offset °, converged, time s): "
-            + "; ".join(f"({o:g}, {h:g}, {conv}, {t or '–'})" for o, h, conv, t in c["failing"])
-            + "."
+            f"| {name} | {c['met']} / {c['runs']} | {_num(c['worst_time_s'], '{:.1f}')} | {failing} |"
         )
+    d = st["claims"].get(DEFAULT_STRATEGY)
+    if d is not None:
+        verdict = "met" if d["runs"] and d["met"] == d["runs"] else "not met"
+        lines += ["", f"The target for the default strategy (`{DEFAULT_STRATEGY}`) is **{verdict}**."]
     lines.append("")
     for p in figures:
         lines.append(f"![{p.stem}]({figure_prefix}{p.name})")

@@ -607,6 +607,13 @@ def _progress(total: int, initial: int, enabled: bool) -> Any:
     return tqdm(total=total, initial=initial, unit="run", desc="sweep", dynamic_ncols=True, smoothing=0.05)
 
 
+def _needs_run(task: RunTask, done: set[str]) -> bool:
+    """Not yet recorded, or recorded but asked for files it has not written (outputs added on resume)."""
+    if task.run_id not in done:
+        return True
+    return bool(task.outputs) and task.out_dir is not None and not Path(task.out_dir).is_dir()
+
+
 def run_sweep(
     spec: SweepSpec,
     out_dir: str | Path,
@@ -625,7 +632,8 @@ def run_sweep(
         out_dir: the sweep's folder (``results.csv``, ``sweep.toml``, ``runs/<id>/`` for chosen runs).
         executor: where tasks run; default a 1-worker :class:`LocalExecutor`.
         run_fn: task → metrics; default :func:`replay_run`.
-        resume: continue a sweep in ``out_dir`` (same spec only), skipping finished runs.
+        resume: continue a sweep in ``out_dir`` (same spec only), skipping finished runs; a finished
+            run newly named in ``[outputs] runs`` is replayed once more to write its files (not its row).
         config_cls: the replay config schema used to expand tasks (default ReplayConfig).
         progress: show a tqdm bar (runs done, failures, ETA) on stderr.
         on_row: called with every new row after it is written.
@@ -643,12 +651,14 @@ def run_sweep(
     store, done = ResultStore.open(out / RESULTS_NAME, columns)
     if done:
         logger.info("resuming: %d runs already recorded in %s", len(done), store.path)
-    pending = (t for t in expand(spec, config_cls=config_cls, out_dir=out) if t.run_id not in done)
+    pending = (t for t in expand(spec, config_cls=config_cls, out_dir=out) if _needs_run(t, done))
     bar = _progress(total, len(done), progress)
     ran = failed = 0
     t0 = time.perf_counter()
     try:
         for row in ex.map_unordered(run_fn, pending):
+            if row["run_id"] in done:
+                continue  # a recorded run re-run only to write its files (its row is already there)
             store.append(row)
             ran += 1
             if row["status"] != STATUS_OK:

@@ -273,3 +273,27 @@ def test_error_metrics_convergence_and_statistics() -> None:
     assert m2["converged"] is False and "convergence_time_s" not in m2
     m3 = error_metrics(online, truth, threshold_m=100.0, start_utime=-2_000_000)
     assert m3["convergence_time_s"] == pytest.approx(3.0)  # the first row has no estimate
+
+
+def writing_run(task: RunTask) -> dict[str, Any]:
+    """fake_run that also writes a file when the task asks for outputs."""
+    if task.outputs and task.out_dir is not None:
+        Path(task.out_dir).mkdir(parents=True)
+        (Path(task.out_dir) / "estimates.csv").write_text("x\n")
+    return fake_run(task)
+
+
+def test_outputs_added_on_resume_are_written_without_new_rows(tmp_path: Path) -> None:
+    doc = {"sweep": {"root": str(tmp_path)}, "axes": dict(AXES)}
+    out = tmp_path / "out"
+    spec = parse_spec(doc, base_dir=tmp_path, config_cls=FakeReplayConfig)
+    run_sweep(spec, out, executor=SerialExecutor(), run_fn=writing_run, config_cls=FakeReplayConfig)
+    before = (out / RESULTS_NAME).read_text()
+    chosen = sorted(r["run_id"] for r in rows(out))[:2]
+    doc["outputs"] = {"runs": chosen, "kinds": ["estimates"]}
+    spec = parse_spec(doc, base_dir=tmp_path, config_cls=FakeReplayConfig)
+    s = run_sweep(
+        spec, out, resume=True, executor=SerialExecutor(), run_fn=writing_run, config_cls=FakeReplayConfig
+    )
+    assert s.ran == 0 and (out / RESULTS_NAME).read_text() == before
+    assert sorted(p.name for p in (out / "runs").iterdir()) == chosen
