@@ -150,3 +150,20 @@ def test_cli_import_predictions(tmp_path: Path) -> None:
     m = read_measurements(out).measurements
     assert len(m) == 2 and not m.has_heading.any()
     np.testing.assert_allclose(m.covariance[:, :2, :2], np.broadcast_to(np.eye(2) * 100.0, (2, 2, 2)))
+
+
+def test_metrics_at_groundtruth_nodes_and_against_evaluation() -> None:
+    from relocalize.evaluation import ape
+
+    session, meas = small_session(frames=80, seed=4)
+    gt = session.groundtruth
+    assert gt is not None
+    nodes = gt.utime[::7]
+    session = dataclasses.replace(session, groundtruth_node_utimes=nodes)
+    res = replay(session, meas, ReplayConfig(outputs=("metrics",)))
+    at = res.metrics["at_groundtruth_nodes"]
+    assert at is not None and at["n_nodes"] > 0 and at["online"]["n"] > 0
+    # The replay's ATE is relocalize.evaluation's APE (evo's definition) of the same series.
+    assert res.groundtruth is not None
+    ref = ape(res.smoothed, res.groundtruth).statistics.mean
+    assert res.metrics["trajectories"]["smoothed"]["ate"]["translation_m"]["mean"] == pytest.approx(ref)

@@ -72,8 +72,8 @@ def flag_overrides(args: argparse.Namespace) -> list[str]:
     if args.outputs is not None:
         names = [n.strip() for n in args.outputs.split(",") if n.strip()]
         out.append("outputs=[" + ",".join(f'"{n}"' for n in names) + "]")
-    if args.no_progress:
-        out.append("progress=false")
+    # The library is quiet by default; the command line shows a progress bar on long replays.
+    out.append("progress=false" if args.no_progress or getattr(args, "quiet", False) else "progress=true")
     return out
 
 

@@ -18,9 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-from relocalize.evaluation.alignment import align_se2
-from relocalize.evaluation.statistics import compute_statistics
-from relocalize.geometry import between, wrap_angle
+from relocalize.errors import DataError
+from relocalize.evaluation import ape, ape_errors, chi2_mean_bounds, compute_statistics, nees, rpe
 from relocalize.types import Estimates, Measurements, PoseSeries, Session, interpolate_poses
 
 FloatArray = NDArray[np.float64]
@@ -43,28 +42,49 @@ def _match(
     return pose[i], reference.pose[j]
 
 
-def trajectory_errors(est: FloatArray, ref: FloatArray) -> dict[str, Any]:
-    """ATE (raw and SE(2)-aligned) and RPE (delta 1) of associated (n, 3) poses; θ may be NaN."""
+def trajectory_errors(est: PoseSeries, ref: PoseSeries) -> dict[str, Any]:
+    """An errors block (docs/formats.md §9) with relocalize.evaluation's evo definitions: APE
+    translation and heading without alignment, APE translation after SE(2) alignment, RPE over one frame."""
+    out: dict[str, Any] = {"n": 0}
+    if len(est) == 0:
+        return out
+    try:
+        ate = ape(est, ref, kind="trans_part")
+    except DataError:
+        return out  # nothing associated
+    out["n"] = ate.statistics.n
+    out["ate"] = {
+        "translation_m": ate.statistics.as_dict(),
+        "heading_rad": ape(est, ref, kind="angle_rad").statistics.as_dict(),
+    }
+    if ate.statistics.n >= 3:
+        aligned = ape(est, ref, kind="trans_part", align="se2")
+        out["ate_aligned"] = {
+            "translation_m": aligned.statistics.as_dict(),
+            "alignment": aligned.alignment.as_dict() if aligned.alignment is not None else None,
+        }
+    if ate.statistics.n >= 2:
+        out["rpe"] = {
+            "delta_frames": 1,
+            "translation_m": rpe(est, ref, delta="1f", kind="trans_part").statistics.as_dict(),
+            "heading_rad": rpe(est, ref, delta="1f", kind="angle_rad").statistics.as_dict(),
+        }
+    return out
+
+
+def measurement_errors(measurements: Measurements, ref: PoseSeries) -> dict[str, Any]:
+    """The errors block of raw measurements: APE translation (and heading where measured), no RPE —
+    a position-only measurement has no relative pose."""
+    est, truth = _match(measurements.utime, measurements.pose, ref)
     out: dict[str, Any] = {"n": int(est.shape[0])}
     if est.shape[0] == 0:
         return out
-    trans = np.linalg.norm(est[:, :2] - ref[:, :2], axis=1)
-    head = np.abs(wrap_angle(est[:, 2] - ref[:, 2]))
-    out["ate"] = {"translation_m": _stats(trans), "heading_rad": _stats(head)}
-    has_heading = bool(np.all(np.isfinite(est[:, 2])))
-    if est.shape[0] >= 3 and has_heading:
-        aligned, info = align_se2(est, ref)
-        out["ate_aligned"] = {
-            "translation_m": _stats(np.linalg.norm(aligned[:, :2] - ref[:, :2], axis=1)),
-            "alignment": info.as_dict(),
-        }
-    if est.shape[0] >= 2 and has_heading:
-        e = between(between(ref[:-1], ref[1:]), between(est[:-1], est[1:]))
-        out["rpe"] = {
-            "delta_frames": 1,
-            "translation_m": _stats(np.linalg.norm(e[:, :2], axis=1)),
-            "heading_rad": _stats(np.abs(wrap_angle(e[:, 2]))),
-        }
+    full = np.isfinite(est[:, 2])
+    heading = ape_errors(est[full], truth[full], "angle_rad") if np.any(full) else np.zeros(0)
+    out["ate"] = {
+        "translation_m": _stats(ape_errors(est, truth, "trans_part")),
+        "heading_rad": _stats(heading),
+    }
     return out
 
 
@@ -73,29 +93,29 @@ def _chi2_summary(values: FloatArray, dof: int) -> dict[str, Any] | None:
     if v.size == 0:
         return None
     lo_p, hi_p = (1 - BOUND_PROBABILITY) / 2, (1 + BOUND_PROBABILITY) / 2
-    n = v.size
     single = (float(chi2.ppf(lo_p, dof)), float(chi2.ppf(hi_p, dof)))
     return {
         "dof": dof,
-        "n": int(n),
+        "n": int(v.size),
         "mean": float(np.mean(v)),
         "median": float(np.median(v)),
-        "mean_bounds_95": [float(chi2.ppf(lo_p, n * dof) / n), float(chi2.ppf(hi_p, n * dof) / n)],
+        "mean_bounds_95": list(chi2_mean_bounds(int(v.size), dof, BOUND_PROBABILITY)),
         "sample_bounds_95": list(single),
         "fraction_inside_95": float(np.mean((v >= single[0]) & (v <= single[1]))),
         "fraction_above_95": float(np.mean(v > single[1])),
     }
 
 
-def nees(online: Estimates, groundtruth: PoseSeries) -> FloatArray:
-    """(n,) NEES of the online estimate at the frames with ground truth (world axes, dof 3)."""
-    _, i, j = np.intersect1d(online.utime, groundtruth.utime, assume_unique=True, return_indices=True)
-    keep = online.valid[i]
-    i, j = i[keep], j[keep]
-    e = groundtruth.pose[j] - online.pose[i]
-    e[:, 2] = wrap_angle(e[:, 2])
-    sol = np.linalg.solve(online.covariance[i], e[..., None])[..., 0]
-    return np.asarray(np.einsum("ni,ni->n", e, sol), dtype=np.float64)
+def _nees(online: Estimates, groundtruth: PoseSeries) -> dict[str, Any] | None:
+    """The χ² block of the online estimate's NEES (relocalize.evaluation.nees, dof 3, world axes)."""
+    series = online.as_series()
+    if len(series) == 0:
+        return None
+    try:
+        result = nees(series, groundtruth, dof=3, confidence=BOUND_PROBABILITY)
+    except DataError:
+        return None
+    return _chi2_summary(result.values, 3)
 
 
 def _at_nodes(
@@ -114,8 +134,8 @@ def _at_nodes(
             continue
         inside = (q >= series.utime[0]) & (q <= series.utime[-1])
         if np.any(inside):
-            est = interpolate_poses(series, q[inside])
-            out[name] = trajectory_errors(est, ref[inside])
+            est = PoseSeries(q[inside], interpolate_poses(series, q[inside]), name=name)
+            out[name] = trajectory_errors(est, PoseSeries(q[inside], ref[inside], name="groundtruth"))
     return out
 
 
@@ -160,12 +180,10 @@ def compute_metrics(
     }
     if groundtruth is not None:
         for name, series in trajectories.items():
-            out["trajectories"][name] = trajectory_errors(*_match(series.utime, series.pose, groundtruth))
-        out["trajectories"]["measurements"] = trajectory_errors(
-            *_match(measurements.utime, measurements.pose, groundtruth)
-        )
+            out["trajectories"][name] = trajectory_errors(series, groundtruth)
+        out["trajectories"]["measurements"] = measurement_errors(measurements, groundtruth)
         out["at_groundtruth_nodes"] = _at_nodes(session, trajectories, groundtruth)
-        out["consistency"]["nees"] = _chi2_summary(nees(online, groundtruth), 3)
+        out["consistency"]["nees"] = _nees(online, groundtruth)
     for dim, name in ((3, "full_pose"), (2, "position_only")):
         summary = _chi2_summary(nis[nis_dimension == dim], dim)
         if summary is not None:
