@@ -365,28 +365,38 @@ def _segment_cumsum(values: FloatArray, starts: IntArray) -> FloatArray:
     return csum - np.repeat(before, lengths, axis=0)
 
 
-def _piece_poses(mean: FloatArray, starts: IntArray) -> FloatArray:
-    """(P, 3) pose P_k after each piece relative to its interval's start (heading not wrapped)."""
+def _piece_poses(mean: FloatArray, starts: IntArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(P, 3) pose P_k after each piece relative to its interval's start (heading not wrapped), and the
+    cosine and sine of its heading (P,).
+
+    The heading before piece k is the heading after piece k − 1 (zero at an interval start), so one pair
+    of trigonometric passes serves both the rotation of the increments and the adjoints.
+    """
     theta_after = _segment_cumsum(mean[:, 2], starts)
-    theta_before = theta_after - mean[:, 2]
-    c, s = np.cos(theta_before), np.sin(theta_before)
+    cos_after, sin_after = np.cos(theta_after), np.sin(theta_after)
+    c, s = np.empty_like(cos_after), np.empty_like(sin_after)
+    c[1:], s[1:] = cos_after[:-1], sin_after[:-1]
+    c[starts], s[starts] = 1.0, 0.0
     after = np.empty_like(mean)
     after[:, 0] = c * mean[:, 0] - s * mean[:, 1]
     after[:, 1] = s * mean[:, 0] + c * mean[:, 1]
     after[:, :2] = _segment_cumsum(after[:, :2], starts)
     after[:, 2] = theta_after
-    return after
+    return after, cos_after, sin_after
 
 
-def _adjoint_sandwich(pose: FloatArray, upper: FloatArray, *, diagonal: bool = False) -> FloatArray:
-    """Ad(P) Q Ad(P)ᵀ for (P, 3) poses and covariances Q in the (6, P) layout; returns (6, P).
+def _adjoint_sandwich(
+    pose: FloatArray, cos_sin: tuple[FloatArray, FloatArray], upper: FloatArray, *, diagonal: bool = False
+) -> FloatArray:
+    """Ad(P) Q Ad(P)ᵀ for (P, 3) poses (with cos θ, sin θ given) and covariances Q in the (6, P) layout;
+    returns (6, P).
 
     Written out element-wise on contiguous rows (small matmuls on (P, 3, 3) stacks are several times
     slower): with Ad(P) = [[R, u], [0, 1]], u = (y, −x) and w = R q_pθ, the blocks are R Q_pp Rᵀ + w uᵀ +
     u wᵀ + q_θθ u uᵀ, w + q_θθ u and q_θθ. ``diagonal`` skips the terms of the off-diagonal entries.
     """
     a, d, q = upper[0], upper[1], upper[2]
-    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    c, s = cos_sin
     ux, uy = pose[:, 1], -pose[:, 0]
     cc, ss, cs = c * c, s * s, c * s
     qux, quy = q * ux, q * uy
@@ -426,8 +436,8 @@ def _transport(delta: FloatArray, inner: FloatArray) -> FloatArray:
 
 def _compose_se2(pieces: _Pieces) -> tuple[FloatArray, FloatArray]:
     """Per-interval relative pose (K, 3) and its covariance (K, 3, 3) on the end axes, unscaled."""
-    after = _piece_poses(pieces.mean, pieces.starts)
-    upper = _adjoint_sandwich(after, pieces.cov_upper, diagonal=pieces.diagonal)
+    after, cos_after, sin_after = _piece_poses(pieces.mean, pieces.starts)
+    upper = _adjoint_sandwich(after, (cos_after, sin_after), pieces.cov_upper, diagonal=pieces.diagonal)
     inner = _from_upper(np.add.reduceat(upper, pieces.starts, axis=1))
     last = np.append(pieces.starts[1:], pieces.mean.shape[0]) - 1
     delta = after[last].copy()
@@ -537,8 +547,9 @@ def integrate(
         return PoseSeries(q.copy(), np.repeat(start[None], q.size, axis=0), cov_world, name="odometry")
     pieces = _pieces(odometry, q, cfg)
     # One segment from utime[0]: P_k relative to the start, cumulative (not per-interval) sums.
-    after = _piece_poses(pieces.mean, np.zeros(1, np.int64))
-    upper = _adjoint_sandwich(after, pieces.cov_upper * cfg.covariance_scale, diagonal=pieces.diagonal)
+    after, cos_after, sin_after = _piece_poses(pieces.mean, np.zeros(1, np.int64))
+    scaled = pieces.cov_upper * cfg.covariance_scale
+    upper = _adjoint_sandwich(after, (cos_after, sin_after), scaled, diagonal=pieces.diagonal)
     at = np.searchsorted(pieces.boundaries, q[1:]) - 1  # the piece that ends at each query
     inner = _from_upper(np.cumsum(upper, axis=1)[:, at])
     rel = np.concatenate([np.zeros((1, 3)), after[at]], axis=0)
