@@ -259,17 +259,15 @@ def _choose_source(
     odometry: Odometry, cov: FloatArray | None, config: AccumulatorConfig
 ) -> tuple[Literal["log", "model"], str]:
     has_log = cov is not None and bool(cov.any())
+    # The reader records an all-zero covariance as None with covariance_source "zero".
+    state = "all zero" if cov is not None or odometry.covariance_source == "zero" else "missing"
     if config.covariance_source == "log" or (config.covariance_source == "auto" and has_log):
         if not has_log:
-            state = "missing" if cov is None else "all zero"
             raise DataError(
                 f"{odometry.name}: covariance_source = 'log' but the log's odometry covariance is {state}"
             )
         return "log", f"odometry covariance from the log ({odometry.covariance_source})"
-    if config.covariance_source == "model":
-        why = "configured"
-    else:
-        why = "the log's odometry covariance is " + ("missing" if cov is None else "all zero")
+    why = "configured" if config.covariance_source == "model" else f"the log's odometry covariance is {state}"
     return "model", f"odometry noise model ({why}): {config.noise.describe()}"
 
 

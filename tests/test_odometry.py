@@ -194,6 +194,8 @@ def test_noise_model_is_used_and_announced_when_the_log_has_none() -> None:
     a, b = accumulate(missing, q), accumulate(zero, q)
     assert a.covariance_source == b.covariance_source == "model"
     assert "missing" in a.covariance_detail and "all zero" in b.covariance_detail
+    dropped = Odometry(rel.utime, rel.pose, "relative", None, "zero")  # as the readers record it
+    assert "all zero" in accumulate(dropped, q).covariance_detail
     assert "m/√m" in a.covariance_detail
     np.testing.assert_allclose(a.covariance, b.covariance)
     assert np.all(np.linalg.eigvalsh(a.covariance) > 0)
