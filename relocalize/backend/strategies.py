@@ -63,7 +63,9 @@ class BackendConfig:
         relinearize_skip: iSAM2 checks for relinearization every this many updates.
         final_smoothing: ``batch`` (Levenberg–Marquardt on the whole graph, all factors kept) or ``none``.
         final_max_iterations: LM iteration limit of the final smoothing.
-        final_relative_error_tol: LM relative error decrease at which the final smoothing stops.
+        final_relative_error_tol: LM relative error decrease at which the final smoothing stops. 1e-6:
+            with robust kernels LM needs twice the iterations for 1e-10 (14 against 7 on a 20,000-frame
+            session, 2.8 s against 1.5 s) for changes far below a millimetre.
         min_variance: eigenvalue floor applied to every covariance before it becomes a noise model.
         init_window: ``--prior none``: number of consecutive mutually consistent measurements that start
             the global localization.
@@ -87,7 +89,7 @@ class BackendConfig:
     relinearize_skip: int = 1
     final_smoothing: FinalSmoothing = "batch"
     final_max_iterations: int = 100
-    final_relative_error_tol: float = 1e-10
+    final_relative_error_tol: float = 1e-6
     min_variance: float = 1e-12
     init_window: int = 3
     init_probability: float = 0.99
