@@ -25,7 +25,13 @@ class InputConfig:
     is a heading change (0.4° per pixel there), so jitter is photometric (``brightness_jitter``: random
     gain 1 ± j and offset ± j/2 per training image, in [0, 1] units, and a per-channel gain
     1 ± ``colour_jitter`` for tints and seasons). For torchvision backbones on NCLT / Cambridge / 7-Scenes
-    use e.g. resize_short=256 with 224×224 crops.
+    use e.g. resize_short=256 with 224×224 crops. ``per_image_normalisation`` standardises each frame by
+    its own per-channel mean and std (after the dataset statistics), which removes a session's global
+    brightness and tint: lighting changes between sessions are what a relocalizer must ignore.
+    ``grayscale`` converts frames to luminance on load (kept as 3 equal channels), dropping the season's
+    colours (snow, grass, foliage). ``local_contrast_px`` > 0 applies local contrast normalisation over a
+    window of that many pixels (subtract the local mean, divide by the local standard deviation), which
+    keeps edges and texture and drops shading and the colour of large areas.
     """
 
     resize_short: int = 64
@@ -36,6 +42,9 @@ class InputConfig:
     max_frames: int | None = None
     brightness_jitter: float = 0.2
     colour_jitter: float = 0.08
+    per_image_normalisation: bool = True
+    grayscale: bool = False
+    local_contrast_px: int = 0
 
 
 @dataclass(frozen=True)

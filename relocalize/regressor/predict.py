@@ -49,7 +49,14 @@ def predict_resized(
     with torch.no_grad():
         for start in range(0, images.shape[0], batch_size):
             batch = torch.from_numpy(images[start : start + batch_size]).to(device)
-            x = to_network_input(batch, mean_c, std_c, crop)
+            x = to_network_input(
+                batch,
+                mean_c,
+                std_c,
+                crop,
+                per_image=input_config.per_image_normalisation,
+                local_contrast_px=input_config.local_contrast_px,
+            )
             with torch.autocast(device_type=device.type, enabled=use_amp(device, amp)):
                 mean, cov = model.distribution(x, mc_mode)
             mean, cov = mean.float(), cov.float()

@@ -42,6 +42,8 @@ def load_resized(
     out: NDArray[np.uint8] | None = None
     for i in range(n):
         img = resize_short_side(loader(i), config.resize_short)
+        if config.grayscale:
+            img = np.repeat(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)[:, :, None], 3, axis=2)
         if out is None:
             h, w = img.shape[:2]
             if h < config.crop_height or w < config.crop_width:
@@ -90,6 +92,8 @@ def to_network_input(
     crop: tuple[int, int],
     offsets: NDArray[np.int64] | None = None,
     photometric: tuple[torch.Tensor, torch.Tensor] | None = None,
+    per_image: bool = False,
+    local_contrast_px: int = 0,
 ) -> torch.Tensor:
     """uint8 (B, H, W, 3) frames → float32 (B, 3, h, w) normalised network input.
 
@@ -100,6 +104,8 @@ def to_network_input(
         offsets: (B, 2) top-left crop corners; centred when None.
         photometric: per-image, per-channel (gain, offset), each (B, 3), applied in [0, 1] units before
             normalising.
+        per_image: then standardise each image by its own per-channel mean and std.
+        local_contrast_px: local contrast normalisation window (0: none), before ``per_image``.
     """
     _, h, w, _ = images.shape
     ch, cw = crop
@@ -115,7 +121,18 @@ def to_network_input(
     if photometric is not None:
         gain, offset = photometric
         x = (x * gain.view(-1, 3, 1, 1) + offset.view(-1, 3, 1, 1)).clamp_(0.0, 1.0)
-    return (x - mean.view(1, 3, 1, 1)) / std.view(1, 3, 1, 1)
+    x = (x - mean.view(1, 3, 1, 1)) / std.view(1, 3, 1, 1)
+    if local_contrast_px > 0:
+        k = local_contrast_px | 1
+        pool = torch.nn.functional.avg_pool2d
+        mu = pool(x, k, stride=1, padding=k // 2, count_include_pad=False)
+        var = pool(x * x, k, stride=1, padding=k // 2, count_include_pad=False) - mu * mu
+        x = (x - mu) / torch.sqrt(var.clamp_min(0.0) + 1e-2)
+    if per_image:
+        m = x.mean(dim=(2, 3), keepdim=True)
+        s = x.std(dim=(2, 3), keepdim=True).clamp_min(1e-3)
+        x = (x - m) / s
+    return x
 
 
 def photometric_jitter(

@@ -139,7 +139,12 @@ def _init_inducing(
     model.eval()
     with torch.no_grad():
         x = to_network_input(
-            torch.from_numpy(train.images[idx]).to(device), model.image_mean, model.image_std, crop
+            torch.from_numpy(train.images[idx]).to(device),
+            model.image_mean,
+            model.image_std,
+            crop,
+            per_image=config.input.per_image_normalisation,
+            local_contrast_px=config.input.local_contrast_px,
         )
         z = model.gp_input(model.features(x)).float()
     model.gp.init_inducing(z)
@@ -229,7 +234,16 @@ def _train_epoch(
         jitter = photometric_jitter(
             idx.size, config.input.brightness_jitter, rng, device, config.input.colour_jitter
         )
-        x = to_network_input(images, model.image_mean, model.image_std, crop, offsets, jitter)
+        x = to_network_input(
+            images,
+            model.image_mean,
+            model.image_std,
+            crop,
+            offsets,
+            jitter,
+            per_image=config.input.per_image_normalisation,
+            local_contrast_px=config.input.local_contrast_px,
+        )
         target = model.targets(torch.as_tensor(data.pose[idx], dtype=torch.float32, device=device))
         with torch.autocast(device_type=device.type, enabled=amp):
             out = model(x)

@@ -47,7 +47,10 @@ def tiny_config(head: str, **train: object) -> RegressorConfig:
     """A configuration that trains in a few seconds on 2 cores."""
     t = {"epochs": 12, "batch_size": 32, "lr": 3e-3, "device": "cpu", "patience": 20, **train}
     return RegressorConfig(
-        input=InputConfig(resize_short=HEIGHT, crop_height=HEIGHT, crop_width=WIDTH),
+        # The toy images encode heading in absolute colour, which per-image normalisation would remove.
+        input=InputConfig(
+            resize_short=HEIGHT, crop_height=HEIGHT, crop_width=WIDTH, per_image_normalisation=False
+        ),
         model=ModelConfig(
             head=head, width=8, feature_dim=64, mc_samples=10, gp_feature_dim=8, gp_min_inducing=8
         ),  # type: ignore[arg-type]

@@ -16,6 +16,7 @@ from relocalize.types import ImageStream, Odometry, PoseSeries, Session
 from .conftest import HEIGHT, WIDTH, make_set
 
 TINY = [
+    "input.per_image_normalisation=false",
     f"input.resize_short={HEIGHT}",
     f"input.crop_height={HEIGHT}",
     f"input.crop_width={WIDTH}",

@@ -51,3 +51,9 @@ def test_crops_and_normalisation() -> None:
     jitter = photometric_jitter(4, 0.2, np.random.default_rng(2), torch.device("cpu"))
     assert jitter is not None and float(jitter[0].min()) >= 0.8 and float(jitter[0].max()) <= 1.2
     assert photometric_jitter(4, 0.0, np.random.default_rng(2), torch.device("cpu")) is None
+    # Per-image normalisation removes a global gain and offset of each channel.
+    darker = (images.astype(np.float64) * 0.6 + 10).astype(np.uint8)
+    a = to_network_input(torch.from_numpy(images), mt, st, (6, 12), per_image=True)
+    b = to_network_input(torch.from_numpy(darker), mt, st, (6, 12), per_image=True)
+    torch.testing.assert_close(a, b, atol=0.05, rtol=0)
+    torch.testing.assert_close(a.mean(dim=(2, 3)), torch.zeros(4, 3), atol=1e-5, rtol=0)
