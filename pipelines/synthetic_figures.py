@@ -124,7 +124,17 @@ def place_recognition(world: World, cfg: SynthConfig, seed: int) -> dict[str, fl
     )
     within = np.linalg.norm(found[:, :2] - truth[:, :2], axis=1) < 5.0
     labels = world.region_labels(truth[:, :2])
-    out = {"overall": float(within.mean()), "frames": float(within.size)}
+    train = np.concatenate(poses)
+    covered = np.zeros(truth.shape[0], dtype=bool)
+    for k in range(truth.shape[0]):  # a training frame within 5 m and 30° exists
+        near = np.linalg.norm(train[:, :2] - truth[k, :2], axis=1) < 5.0
+        covered[k] = bool(np.any(near & (np.abs(wrap_angle(train[:, 2] - truth[k, 2])) < np.deg2rad(30))))
+    out = {
+        "overall": float(within.mean()),
+        "frames": float(within.size),
+        "covered": float(covered.mean()),
+        "within_covered": float(within[covered].mean()) if np.any(covered) else float("nan"),
+    }
     for k, name in enumerate(REGION_NAMES):
         m = labels == k
         out[name] = float(within[m].mean()) if np.any(m) else float("nan")
@@ -202,6 +212,13 @@ def odometry_numbers(session: Session, cfg: SynthConfig, seeds: int) -> dict[str
     return out
 
 
+def _region_frames(world: World, session: Session) -> int:
+    """min(featureless frames, look-alike frames) of a session's camera frames."""
+    assert session.groundtruth is not None
+    labels = world.region_labels(interpolate_poses(session.groundtruth, session.images[5].utime)[:, :2])
+    return int(min(np.sum(labels == FEATURELESS), np.sum(labels == ALIASED)))
+
+
 def draw_errors(ax_m: Axes, ax_o: Axes, world: World, session: Session, cfg: SynthConfig) -> None:
     assert session.groundtruth is not None
     utime = session.images[5].utime
@@ -240,8 +257,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("docs/figures"))
     parser.add_argument("--duration-s", type=float, default=600.0)
     parser.add_argument("--seeds", type=int, default=30)
+    parser.add_argument("--place-duration-s", type=float, default=1500.0, help="sessions of the place test")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="short sessions, no place-recognition run")
+    parser.add_argument("--skip-place", action="store_true", help="no place-recognition run")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     duration = 120.0 if args.quick else args.duration_s
@@ -300,15 +319,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     fig.savefig(args.out / "synthetic_frames.png", dpi=130)
     plt.close(fig)
 
+    # the session that spends most time in both the field and the look-alike blocks
+    showcase = max(sessions[:-1], key=lambda s: _region_frames(world, s))
     fig, (ax_m, ax_o) = plt.subplots(1, 2, figsize=(11, 3.8))
-    draw_errors(ax_m, ax_o, world, sessions[0], cfg)
+    draw_errors(ax_m, ax_o, world, showcase, cfg)
     fig.tight_layout()
     fig.savefig(args.out / "synthetic_errors.png", dpi=130)
     plt.close(fig)
 
-    meas = measurement_numbers(world, sessions[0], args.seeds)
-    odo = odometry_numbers(sessions[0], cfg, args.seeds)
-    print("## measured numbers\n")
+    meas = measurement_numbers(world, showcase, args.seeds)
+    odo = odometry_numbers(showcase, cfg, args.seeds)
+    print(f"## measured numbers (session {showcase.name})\n")
     print(
         f"- regressor simulator, white only, {args.seeds} seeds: ANEES {meas['white_anees']:.3f} "
         f"(95 % bounds [{meas['white_lo']:.3f}, {meas['white_hi']:.3f}])"
@@ -330,11 +351,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"- odometry, realistic: RMS relative position error over {d} m: "
             f"{odo[f'drift_{d}m_percent']:.2f} %"
         )
-    if not args.quick:
-        pr = place_recognition(world, cfg, args.seed)
+    if not args.quick and not args.skip_place:
+        pr = place_recognition(
+            world, replace(cfg, route=RouteConfig(duration_s=args.place_duration_s)), args.seed
+        )
         print(
             f"- place recognition (nearest neighbour, 16×64 grey patch-normalised), {TEST} against "
             f"{len(TRAIN)} sessions: {100 * pr['overall']:.1f} % of {pr['frames']:.0f} frames within 5 m"
+        )
+        print(
+            f"  - {100 * pr['covered']:.1f} % of the test frames have a training frame within 5 m and 30°; "
+            f"of those, {100 * pr['within_covered']:.1f} % are found within 5 m"
         )
         for name in REGION_NAMES:
             print(f"  - {name}: {100 * pr[name]:.1f} % of {pr[f'{name}_frames']:.0f} frames")

@@ -120,7 +120,8 @@ class Renderer:
         palette = np.zeros((4, 3), dtype=np.float32)
         palette[GROUND_GRASS] = cond.grass_colour
         palette[GROUND_ROAD] = (0.30, 0.30, 0.31) if cond.season != "winter" else (0.42, 0.42, 0.44)
-        palette[GROUND_WALKWAY] = (0.62, 0.6, 0.56)
+        # a trodden path across the grass, barely darker than it: no landmark in the open field
+        palette[GROUND_WALKWAY] = np.asarray(cond.grass_colour, dtype=np.float32) * np.float32(0.96)
         palette[GROUND_BUILDING] = (0.4, 0.4, 0.4)
         self.palette = palette * self.ground_light
         # ground colour raster with a one-cell grass border (for rays that leave the campus)
