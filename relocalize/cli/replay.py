@@ -44,7 +44,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--prior-sigmas", metavar="SX,SY,STHETA", help="prior standard deviations (m, m, rad)"
     )
     parser.add_argument(
-        "--strategy", metavar="NAME", help="outlier-handling preset: none | robust | gate | kernel"
+        "--strategy",
+        metavar="NAME",
+        help="outlier-handling preset: robust (default) | none | gate | kernel | detect",
     )
     parser.add_argument("--config", metavar="FILE", action="append", default=[], help="TOML config file(s)")
     parser.add_argument(
