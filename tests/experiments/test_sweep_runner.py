@@ -23,6 +23,7 @@ from relocalize.experiments.runner import (
     LocalExecutor,
     SerialExecutor,
     error_metrics,
+    make_executor,
     read_results,
     run_sweep,
 )
@@ -297,3 +298,14 @@ def test_outputs_added_on_resume_are_written_without_new_rows(tmp_path: Path) ->
     )
     assert s.ran == 0 and (out / RESULTS_NAME).read_text() == before
     assert sorted(p.name for p in (out / "runs").iterdir()) == chosen
+
+
+def test_ray_executor_without_ray_says_how_to_install_it(monkeypatch: Any) -> None:
+    from relocalize.errors import RelocalizeError
+    from relocalize.experiments import ray_executor
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # makes `import ray` raise ImportError
+    with pytest.raises(RelocalizeError, match=r"relocalize\[distributed\]"):
+        ray_executor.RayExecutor(2)
+    with pytest.raises(ConfigError, match="--address goes with --executor ray"):
+        make_executor("local", workers=2, address="auto")
