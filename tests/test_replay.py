@@ -167,3 +167,15 @@ def test_metrics_at_groundtruth_nodes_and_against_evaluation() -> None:
     assert res.groundtruth is not None
     ref = ape(res.smoothed, res.groundtruth).statistics.mean
     assert res.metrics["trajectories"]["smoothed"]["ate"]["translation_m"]["mean"] == pytest.approx(ref)
+
+
+def test_real_indeterminate_system_is_recovered_not_raised(caplog: pytest.LogCaptureFixture) -> None:
+    """A very tight odometry next to an uninformative heading (position-only ``--prior first``) makes
+    GTSAM's Cholesky declare the system indeterminate at frame 1; the replay re-anchors on QR and goes on."""
+    session, meas = small_session(frames=60, seed=0, position_only=True)
+    config = resolve(ReplayConfig, overrides=["accumulator.covariance_scale=1e-4", 'outputs=["metrics"]'])
+    res = replay(session, meas, config)
+    assert res.counts["recoveries"] == 1
+    assert any("re-anchoring" in r.getMessage() for r in caplog.records)
+    assert np.all(res.online.valid) and len(res.smoothed) == len(meas)
+    assert res.metrics["trajectories"]["smoothed"]["ate"]["translation_m"]["mean"] < 2.0
