@@ -12,16 +12,18 @@ measurement's own dimension (3 or 2). The innovation's squared Mahalanobis dista
 Online: ``gtsam.IncrementalFixedLagSmoother`` (or plain iSAM2), fed only the new factors and the new
 value each update, each pose's between factor in the same update as the pose; after each update the
 newest pose's estimate and marginal covariance (read on body axes, rotated to world axes). Work per
-update is bounded by the lag.
+update is bounded by the lag; while an uninformative initial heading is still unobservable the window
+is held open (bounded by ``hold_max_frames``) so that no frame is marginalized at an undetermined
+linearization point.
 
 Offline: every factor that entered the online smoother is also kept in one whole-session graph; at the
 end a Levenberg–Marquardt solve of that graph, started from the online estimates, gives the smoothed
 trajectory at every frame.
 
 GTSAM failures: inputs are checked first (finite, PSD covariances); an update that still fails with a
-GTSAM error is retried once on a fresh smoother re-anchored at the previous estimate and marginal
-(counted as a recovery); if that fails too, :class:`~relocalize.errors.SolverError` names the frame and
-utime.
+GTSAM error is retried once on a fresh smoother (QR factorization) re-anchored at the previous
+estimate and marginal (counted as a recovery); if that fails too,
+:class:`~relocalize.errors.SolverError` names the frame and utime.
 """
 
 from __future__ import annotations
