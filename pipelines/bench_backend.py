@@ -219,7 +219,7 @@ ACCURACY_CANDIDATES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("none (Gaussian, no gate)", ('strategy="none"',)),
     ("gate (p = 0.999)", ('strategy="gate"',)),
     ("kernel (Cauchy, no gate)", ('strategy="kernel"',)),
-    ("robust = DCS + gate 0.9999 (default)", ('strategy="robust"',)),
+    ("robust = DCS + gate 0.9999", ('strategy="robust"',)),
     ("Geman–McClure + gate 0.9999", ('strategy="robust"', 'backend.kernel="geman-mcclure"')),
     ("Cauchy + gate 0.9999", ('strategy="robust"', 'backend.kernel="cauchy"')),
     ("Huber + gate 0.9999", ('strategy="robust"', 'backend.kernel="huber"')),

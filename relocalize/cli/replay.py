@@ -14,6 +14,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from relocalize.backend.strategies import DEFAULT_STRATEGY, STRATEGIES
 from relocalize.cli.info import add_source_arguments, open_from_args
 from relocalize.config import resolve
 from relocalize.errors import MissingInputError
@@ -46,7 +47,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "--strategy",
         metavar="NAME",
-        help="outlier-handling preset: robust (default) | none | gate | kernel | detect",
+        help=f"outlier-handling preset: {' | '.join(STRATEGIES)} (default: {DEFAULT_STRATEGY})",
     )
     parser.add_argument("--config", metavar="FILE", action="append", default=[], help="TOML config file(s)")
     parser.add_argument(
