@@ -21,7 +21,7 @@ Usage::
 
     .venv/bin/python pipelines/nclt.py --root /data/nclt --out out/nclt [--area overlap]
         [--train 2012-01-08,2012-03-17,2012-10-28,2012-11-04] [--test 2012-03-31]
-        [--heads fixed,mc-dropout,svgp,heteroscedastic] [--strategies none,robust,gate,kernel]
+        [--heads fixed,mc-dropout,svgp,heteroscedastic] [--strategies none,robust,gate,kernel,detect]
         [--config FILE] [--set key=value ...]
 
 ``--set`` reaches every key of :class:`NcltStudyConfig`, including the nested regressor and replay
@@ -114,7 +114,7 @@ class NcltStudyConfig:
     area: str = ""
     overlap_radius_m: float = 10.0
     heads: tuple[str, ...] = HEADS
-    strategies: tuple[str, ...] = ("none", "robust", "gate", "kernel")
+    strategies: tuple[str, ...] = ("none", "robust", "gate", "kernel", "detect")
     priors: tuple[str, ...] = ("bad", "medium", "good")
     medium_prior_offset: tuple[float, float, float] = (
         100.0 / math.sqrt(2),
@@ -787,7 +787,7 @@ def parse_args(argv: Sequence[str] | None) -> NcltStudyConfig:
     )
     p.add_argument("--heads", help="uncertainty heads, comma-separated (default all four)")
     p.add_argument(
-        "--strategies", help="back-end strategies, comma-separated (default none,robust,gate,kernel)"
+        "--strategies", help="back-end strategies, comma-separated (default none,robust,gate,kernel,detect)"
     )
     p.add_argument("--epochs", type=int, help="training epochs (default 30)")
     p.add_argument("--config", action="append", default=[], metavar="FILE", help="TOML config file(s)")
