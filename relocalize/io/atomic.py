@@ -21,6 +21,8 @@ def atomic_write(path: str | Path, mode: str = "w", *, newline: str | None = "")
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
+        # mkstemp creates the file 0600; a result file gets the usual permissions (0666 less the umask).
+        os.chmod(tmp, 0o666 & ~_umask())
         f = os.fdopen(fd, mode) if "b" in mode else os.fdopen(fd, mode, encoding="utf-8", newline=newline)
         with f:
             yield f  # type: ignore[misc]
@@ -31,6 +33,12 @@ def atomic_write(path: str | Path, mode: str = "w", *, newline: str | None = "")
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:
