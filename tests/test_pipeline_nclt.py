@@ -106,7 +106,7 @@ def test_unknown_key_and_bad_settings_are_config_errors(
         (replace(base, test_date="2012-01-08"), "also a training session"),
         (replace(base, heads=("fixed", "bogus")), "heads"),
         (replace(base, strategies=("none", "bogus")), "unknown strategy"),
-        (replace(base, reference_strategy="detect"), "reference_strategy"),
+        (replace(base, strategies=("robust",), reference_strategy="none"), "reference_strategy"),
         (replace(base, priors=("good",), extended_prior="bad"), "extended_prior"),
         (replace(base, area="1,2,3"), "xmin,xmax,ymin,ymax"),
         (replace(base, area="5,1,0,1"), "xmin < xmax"),
