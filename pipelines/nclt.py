@@ -55,7 +55,7 @@ from relocalize.regressor.config import HEADS, RegressorConfig
 from relocalize.regressor.datasets import PoseImageSet, concatenate, from_session
 from relocalize.replay import ReplayConfig, replay, write_outputs
 from relocalize.report import write_report
-from relocalize.types import Measurements, Session, interpolate_poses
+from relocalize.types import ImageStream, Measurements, Session, interpolate_poses
 
 logger = logging.getLogger("nclt")
 
@@ -392,21 +392,38 @@ def kept_test_frames(
     return out
 
 
+def restrict_test_session(config: NcltStudyConfig, test: Session, area: Area) -> Session:
+    """The test session with only the regressor camera's frames that are kept (so only they are predicted).
+
+    Raises:
+        DataError: no frame is kept.
+    """
+    camera = config.regressor.input.camera
+    if camera not in test.images:
+        raise DataError(f"session {test.name}: no images of camera {camera}; have {sorted(test.images)}")
+    stream = test.images[camera]
+    index = np.flatnonzero(kept_test_frames(test, stream.utime, area, config.test_frame_stride))
+    if index.size == 0:
+        raise DataError(f"session {test.name}: no test frame lies inside the area ({area.describe()})")
+    kept = ImageStream(
+        stream.utime[index], camera, lambda i: stream.load(int(index[i])), source=stream.source
+    )
+    logger.info(
+        "test session %s: %d of %d frames kept (%s)", test.name, index.size, len(stream), area.describe()
+    )
+    return replace(test, images={camera: kept})
+
+
 def predict(
-    config: NcltStudyConfig, test: Session, checkpoints: Mapping[str, Path], area: Area, out: Path
+    config: NcltStudyConfig, test: Session, checkpoints: Mapping[str, Path], out: Path
 ) -> dict[str, Measurements]:
-    """Each head's measurements on the test frames inside the area (also written as CSV files)."""
+    """Each head's measurements on the test session's frames (also written as CSV files)."""
     from relocalize.regressor.predict import predict_session
 
     measurements: dict[str, Measurements] = {}
     for head, ckpt in checkpoints.items():
-        m = predict_session(test, ckpt, device=config.device)
-        mask = kept_test_frames(test, m.utime, area, config.test_frame_stride)
-        if not mask.any():
-            raise DataError(f"session {test.name}: no test frame lies inside the area ({area.describe()})")
-        measurements[head] = m.slice(mask)
+        measurements[head] = predict_session(test, ckpt, device=config.device)
         write_measurements(out / f"measurements_{head}_{test.name}.csv", measurements[head])
-        logger.info("%s: %d test measurements (of %d frames)", head, int(mask.sum()), len(m))
     return measurements
 
 
@@ -752,7 +769,7 @@ def run(config: NcltStudyConfig) -> Path:
     checkpoints = train_heads(config, train, val, out / "models")
     timing["train"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    measurements = predict(config, test, checkpoints, area, out)
+    measurements = predict(config, restrict_test_session(config, test, area), checkpoints, out)
     timing["predict"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     runs = fuse(config, test, measurements, out)
