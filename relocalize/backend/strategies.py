@@ -8,7 +8,7 @@ beside every result.
 Presets:
 
 - ``none``: plain Gaussian factors, no gating (PoseNet++).
-- ``robust`` (the default): Dynamic Covariance Scaling (DCS, Φ = 1 on the squared Mahalanobis norm,
+- ``robust``: Dynamic Covariance Scaling (DCS, Φ = 1 on the squared Mahalanobis norm,
   its authors' value) on every measurement factor *and* χ² gating at p = 0.9999 of each measurement's
   innovation. The gate removes the gross outliers before they reach the graph (and counts them); DCS
   scales the covariance of the measurements that pass by min(1, 2Φ/(Φ + χ²))², which keeps pose
@@ -16,11 +16,14 @@ Presets:
   says) from dragging the estimate.
 - ``gate``: χ² gating at p = 0.999, Gaussian factors for what passes.
 - ``kernel``: the Cauchy kernel alone (threshold 2.3849), no gating.
-- ``detect``: ``robust`` plus kidnap detection and recovery (:mod:`relocalize.backend.kidnap`): a run of
-  gated measurements that agree with each other once odometry is taken into account is declared a
-  kidnap; the odometry link into it is cut and the pose restarts from those measurements.
+- ``detect`` (the default): ``robust`` plus kidnap detection and recovery
+  (:mod:`relocalize.backend.kidnap`): a run of gated measurements that agree with each other once
+  odometry is taken into account is declared a kidnap; the odometry link into it is cut and the pose
+  restarts from those measurements. ``robust`` never recovers from a kidnap or a wrong prior (0 of 16
+  teleports, docs/results.md "Kidnapped-robot recovery"); ``detect`` recovers them at the same accuracy
+  on kidnap-free sessions without look-alike places, at a cost in look-alike places (docs/kidnap.md).
 
-Why ``robust`` is what it is, and the default, is measured in docs/backend.md (real NCLT data, a
+Why ``robust``'s outlier handling is what it is is measured in docs/backend.md (real NCLT data, a
 realistic synthetic regressor, and a calibrated one).
 """
 
@@ -106,7 +109,7 @@ STRATEGIES: dict[str, dict[str, Any]] = {
     "kernel": {"kernel": "cauchy", "gate": False, "gate_probability": 0.999},
     "detect": {"kernel": "dcs", "gate": True, "gate_probability": 0.9999, "detect_kidnaps": True},
 }
-DEFAULT_STRATEGY = "robust"
+DEFAULT_STRATEGY = "detect"
 
 
 def resolve_backend(strategy: str, config: BackendConfig) -> BackendConfig:

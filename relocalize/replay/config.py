@@ -69,8 +69,9 @@ class ReplayConfig:
 
     Attributes:
         prior: the initial prior.
-        strategy: outlier-handling preset (``none``, ``robust``, ``gate``, ``kernel``); explicit
-            ``backend.*`` keys override it.
+        strategy: outlier-handling preset (``none``, ``robust``, ``gate``, ``kernel``, ``detect`` — the
+            default: ``robust`` plus kidnap detection, docs/kidnap.md); explicit ``backend.*`` keys
+            override it.
         backend: back-end settings (:class:`~relocalize.backend.BackendConfig`).
         accumulator: the odometry accumulator (mode, covariance source, noise model).
         measurements: measurement covariance scale and floors.
