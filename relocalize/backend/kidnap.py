@@ -21,8 +21,13 @@ Test, at every frame with a measurement:
    chain across the run is fitted to them by a weighted SE(2) transform world_T_odo — the same fit the
    back end's global initialization (``--prior none``) uses — and the run is *consistent* when the fit's
    χ² stays below the quantile ``consistency_probability`` with Σ dims − 3 degrees of freedom;
-3. a consistent run is a declared kidnap: :meth:`KidnapDetector.observe` returns a
+3. *look-alike check*: a consistent run whose hypothesis also explains measurements before the run that
+   the track rejected (while it was confirmed in between) is a look-alike place the regressor flickers
+   to, not a kidnap, and is refused;
+4. a consistent run that passes is a declared kidnap: :meth:`KidnapDetector.observe` returns a
    :class:`KidnapDeclaration` with the newest frame's pose from the fit and its covariance (world axes).
+   The abandoned track is kept for ``history`` frames: ``revert_window`` consistent measurements that
+   agree with it return to it (a declaration flagged ``revert``).
 
 The back end then cuts the odometry link into the newest frame, starts the new pose from the declaration
 and resumes fusion (:mod:`relocalize.backend.smoother`). Defaults and their false-alarm rates: docs/kidnap.md.
@@ -128,7 +133,8 @@ class _Frame:
 
 @dataclass(frozen=True)
 class _Fit:
-    """A consistent run's fit: ``transform`` is world_T_odo, ``pose`` the newest frame's (world)."""
+    """A consistent run's fit: ``transform`` is world_T_odo, ``pose`` the newest frame's (world),
+    ``odo`` the remembered frames' poses in the odometry chain (first frame at the origin)."""
 
     window: list[int]
     transform: FloatArray
@@ -136,6 +142,7 @@ class _Fit:
     covariance: FloatArray
     chi2: float
     dof: int
+    odo: FloatArray
 
 
 class KidnapDetector:
@@ -156,7 +163,6 @@ class KidnapDetector:
         self.look_alike_refusals = 0
         self._refused_run_start: int | None = None
         self._floor = -1
-        self._odo = np.zeros((0, 3))
 
     def reset(self) -> None:
         """Forget everything (after a re-initialization of the track)."""
@@ -298,15 +304,14 @@ class KidnapDetector:
         newest = odo[-1]
         pose = np.asarray(compose(world_T_odo, newest), dtype=np.float64)
         cov = newest_pose_covariance(world_T_odo, newest, fit_cov)
-        self._odo = odo
-        return _Fit(window, world_T_odo, pose, cov, float(value), int(dof))
+        return _Fit(window, world_T_odo, pose, cov, float(value), int(dof), odo)
 
     def _matches_shadow(self, fit: _Fit) -> bool:
         """The fit's newest pose agrees with the abandoned track propagated by odometry."""
         assert self._shadow is not None
         k0, pose0, cov0 = self._shadow
         i0 = next(i for i, f in enumerate(self._hist) if f.utime == k0)
-        now = compose(pose0, between(self._odo[i0], self._odo[-1]))
+        now = compose(pose0, between(fit.odo[i0], fit.odo[-1]))
         d = fit.pose - now
         d[2] = float(wrap_angle(d[2]))
         s = fit.covariance + cov0 + np.diag([1.0, 1.0, 1e-2])
@@ -314,7 +319,7 @@ class KidnapDetector:
 
     def _explains_earlier(self, fit: _Fit, run0: int) -> bool:
         """Some measurement before the run, rejected by the track, agrees with the fit's hypothesis."""
-        poses = compose(fit.transform, self._odo[:run0])
+        poses = compose(fit.transform, fit.odo[:run0])
         for i in range(run0):
             f = self._hist[i]
             if f.measurement is None or not f.disagreed:
