@@ -91,6 +91,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "test": args.test,
         "frames": {"train": len(train_data), "val": len(val_data), "test": len(test_data)},
         "load_average_1min": os.getloadavg()[0],
+        "input": f"{base.input.crop_height}×{base.input.crop_width}",
         "reports": reports,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
@@ -105,7 +106,8 @@ def markdown(summary: dict[str, Any], command: str) -> str:
         f"Command: `{command}`  ",
         f"Machine: {summary['machine']}. Train sessions {', '.join(summary['train'])} ({f['train']} frames), "
         f"validation / calibration {', '.join(summary['val'])} ({f['val']}), test {summary['test']} "
-        f"({f['test']} frames, unseen lighting and season). Small CNN, 64×256 upright Cam5 frames.",
+        f"({f['test']} frames, unseen lighting and season). Small CNN, {summary['input']} upright Cam5 "
+        "frames.",
         "",
         "| head | median pos (m) | mean pos (m) | median θ (°) | mean θ (°) | ANEES raw | ANEES cal. "
         "| median NEES cal. | coverage 68/95/99 % (cal.) | Spearman σ–err (pos / θ) | ms / image "
