@@ -10,7 +10,7 @@ from pathlib import Path
 from relocalize.cli import main
 
 # Floors: measured with the defaults (docs/results.md) plus a small margin, so a regression fails.
-ONLINE_MEAN_M = 4.3
+ONLINE_MEAN_M = 4.0
 SMOOTHED_MEAN_M = 1.5
 
 

@@ -59,8 +59,11 @@ class BackendConfig:
         lag_frames: the fixed-lag smoother's window, in measurement frames.
         hold_heading_sigma_rad: while the newest pose's heading σ exceeds this (an uninformative initial
             heading not yet settled by motion), no frame leaves the fixed-lag window, so none is
-            marginalized at an undetermined linearization point. 0.05 rad (≈ 3°): a heading error of
-            that size moves a pose 50 m along the path by 2.5 m, below a regressor's σ.
+            marginalized at an undetermined linearization point. 0.02 rad (≈ 1.1°): a heading error of
+            that size moves a pose 50 m along the path by 1 m, a tenth of a typical regressor σ and no
+            more than odometry drifts over that distance. With position-only measurements of σ = 10 m
+            (the NCLT fixture) the heading never gets that certain, and the hold runs its full
+            ``hold_max_frames``.
         hold_max_frames: the longest such hold, in frames (bounds the work of a hold).
         relinearize_threshold: iSAM2 relinearization threshold (tangent-space units).
         relinearize_skip: iSAM2 checks for relinearization every this many updates.
@@ -86,7 +89,7 @@ class BackendConfig:
     down_weight_below: float = 0.5
     smoother: SmootherKind = "fixed-lag"
     lag_frames: int = 50
-    hold_heading_sigma_rad: float = 0.05
+    hold_heading_sigma_rad: float = 0.02
     hold_max_frames: int = 1000
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 1
