@@ -20,8 +20,11 @@ from relocalize.errors import RelocalizeError
 SUBCOMMANDS: tuple[str, ...] = (
     "relocalize.cli.info",
     "relocalize.cli.convert",
+    "relocalize.cli.replay",
+    "relocalize.cli.import_predictions",
     "relocalize.cli.report",
     "relocalize.cli.sweep",
+    "relocalize.cli.kidnap",
     "relocalize.cli.train",
     "relocalize.cli.predict",
     "relocalize.cli.evaluate_regressor",
