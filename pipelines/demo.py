@@ -9,7 +9,18 @@ Everything runs from the clone, with no dataset and no network:
 3. ``replay``: odometry and measurements fused by the back end; the replay's outputs in ``OUT``
    (online, smoothed and odometry-only trajectories, estimates, the frames' measurements, metrics,
    config, ``replay.mcap``);
-4. ``report``: ``OUT/report.md`` with its PNG figures.
+4. ``report``: ``OUT/report.md`` with its PNG figures;
+5. ``kidnap``: a second synthetic session in which the robot is carried away twice without odometry
+   noticing (no frames rendered: the measurements are simulated from ground truth), written under
+   ``OUT/kidnap/synthetic`` and replayed with the default strategy (``detect``) and, for contrast,
+   ``robust``: each replay's outputs and report in ``OUT/kidnap/<strategy>/``, the recovery table in
+   ``OUT/kidnap/kidnap.md`` and ``OUT/kidnap/summary.json``;
+6. ``prior sweep``: the demo session replayed over a small grid of wrong initial priors (offset ×
+   sigma × heading offset × strategy) by the sweep runner with a local process pool
+   (``OUT/prior_sweep/results.csv``), and a heatmap of final error and convergence time per strategy
+   (``OUT/prior_sweep/heatmap.png``);
+7. ``extras``: a "Demo extras" section appended to ``OUT/report.md``: the kidnap table and figure, the
+   prior heatmap, with links to their folders.
 
     .venv/bin/python pipelines/demo.py --out out/demo [--seed 0] [--duration-s 480] [--model CKPT]
 
@@ -17,31 +28,43 @@ With ``--model CKPT`` (a checkpoint of ``relocalize train``, trained on other sy
 the same seed) a ``predict`` step replaces the simulated measurements with the regressor's predictions
 from the rendered frames.
 
-Each step is a function of the demo's state; :data:`STEPS` is the chain, read top to bottom. Later
-steps (training the small CNN in the demo itself or a shipped checkpoint, the kidnap example, a small
-prior sweep) go into that list when they fit the demo's time budget and the library calls they need
-exist; none is imitated here.
+Each step is a function of the demo's state; :data:`STEPS` is the chain, read top to bottom. Training
+the small CNN in the demo itself (or a shipped checkpoint) goes into that list when it fits the demo's
+time budget; it is not imitated here.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
+import json
 import logging
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
+import numpy as np
+
+from relocalize.backend import DEFAULT_STRATEGY
 from relocalize.cli.info import describe
 from relocalize.errors import RelocalizeError
+from relocalize.evaluation import recovery_after_events
+from relocalize.experiments.runner import RESULTS_NAME, SPEC_NAME, make_executor, read_results, run_sweep
+from relocalize.experiments.sweep import parse_spec
 from relocalize.io.atomic import write_text_atomic
-from relocalize.io.nclt import read_session
+from relocalize.io.csvfiles import write_events, write_measurements
+from relocalize.io.nclt import read_session, write_session
+from relocalize.plots import new_figure, plot_heatmap, plot_kidnap_recovery, save_png, seconds_since
 from relocalize.replay import ReplayConfig, ReplayResult, replay, write_outputs
 from relocalize.report import write_report
+from relocalize.synth import make_session, make_world
 from relocalize.synth.config import SynthConfig
 from relocalize.synth.session import write_synthetic_root
-from relocalize.types import Measurements, Session
+from relocalize.types import Measurements, Session, interpolate_poses
 
 logger = logging.getLogger("demo")
 
@@ -61,6 +84,18 @@ class DemoConfig:
         strategy: the back end's outlier-handling preset (see relocalize.replay.ReplayConfig).
         model: a regressor checkpoint (``relocalize train``); when given, the measurements are its
             predictions from the rendered frames instead of the simulated ones.
+        kidnap_duration_s: length of the kidnap example's drive (s); its teleports split it evenly.
+        kidnap_teleports: how many times the robot is carried away (never into the featureless field).
+        kidnap_strategies: the strategies the kidnap example compares (the default first).
+        recovery_tolerance_m: position error (m) below which the robot counts as found again (kidnap
+            recovery, staying for 10 s) or converged (prior sweep, staying to the end).
+        sweep_offsets_m: prior position offsets of the sweep (bearing ``sweep_bearing_deg``).
+        sweep_bearing_deg: direction of those offsets in world axes.
+        sweep_heading_offsets_deg: prior heading errors of the sweep.
+        sweep_sigmas_m: prior position sigmas of the sweep (heading sigma ``sweep_sigma_heading_deg``).
+        sweep_sigma_heading_deg: prior heading sigma of the sweep.
+        sweep_strategies: the strategies the sweep compares.
+        sweep_workers: worker processes of the sweep.
     """
 
     out_dir: Path = Path("out/demo")
@@ -71,6 +106,17 @@ class DemoConfig:
     image_height_px: int = 32
     strategy: str = "robust"
     model: Path | None = None
+    kidnap_duration_s: float = 300.0
+    kidnap_teleports: int = 2
+    kidnap_strategies: tuple[str, ...] = ("detect", "robust")
+    recovery_tolerance_m: float = 5.0
+    sweep_offsets_m: tuple[float, ...] = (0.0, 50.0, 300.0)
+    sweep_bearing_deg: float = 45.0
+    sweep_heading_offsets_deg: tuple[float, ...] = (0.0, 90.0)
+    sweep_sigmas_m: tuple[float, ...] = (1.0, 10.0, 100.0)
+    sweep_sigma_heading_deg: float = 10.0
+    sweep_strategies: tuple[str, ...] = ("robust", "detect")
+    sweep_workers: int = 2
 
     def synth_config(self) -> SynthConfig:
         """The synthetic world's config: the defaults, with this demo's route length and image size."""
@@ -80,6 +126,26 @@ class DemoConfig:
             route=replace(base.route, duration_s=self.duration_s),
             camera=replace(base.camera, width_px=self.image_width_px, height_px=self.image_height_px),
             dates=(self.date,),
+        )
+
+    def kidnap_synth_config(self) -> SynthConfig:
+        """The kidnap example's world: the defaults, with its drive length and teleports (none into the
+        featureless field, where no regressor could re-localize)."""
+        base = SynthConfig()
+        return replace(
+            base,
+            route=replace(base.route, duration_s=self.kidnap_duration_s),
+            kidnap=replace(base.kidnap, count=self.kidnap_teleports, featureless_fraction=0.0),
+            dates=(self.date,),
+        )
+
+    def sweep_runs(self) -> int:
+        """How many replays the prior sweep makes."""
+        return (
+            len(self.sweep_strategies)
+            * len(self.sweep_offsets_m)
+            * len(self.sweep_heading_offsets_deg)
+            * len(self.sweep_sigmas_m)
         )
 
 
@@ -92,6 +158,8 @@ class DemoState:
     measurements: Measurements | None = None
     result: ReplayResult | None = None
     report: Path | None = None
+    kidnap: list[dict[str, Any]] = field(default_factory=list)
+    sweep: list[dict[str, str]] = field(default_factory=list)
     timing_s: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -146,6 +214,290 @@ def report(state: DemoState) -> None:
     )
 
 
+# ------------------------------------------------------------------------------------------ kidnap example
+
+#: What each kidnap replay writes (its report needs no MCAP; no frames are rendered for this session).
+KIDNAP_OUTPUTS = ("tum", "estimates", "metrics")
+#: The recovery criterion besides the position tolerance (relocalize.evaluation.recovery_after_events).
+KIDNAP_HEADING_TOLERANCE_DEG = 10.0
+KIDNAP_HOLD_S = 10.0
+
+
+def kidnap(state: DemoState) -> None:
+    """A session with teleports, replayed per strategy: outputs, reports, recovery table and figure."""
+    c = state.config
+    out = c.out_dir / "kidnap"
+    synth = c.kidnap_synth_config()
+    made = make_session(make_world(synth.world, c.seed), c.date, synth, c.seed)
+    # Written without images (the measurements are simulated from ground truth), then read back as
+    # any NCLT root is: ``relocalize replay OUT/kidnap/synthetic`` replays the same session.
+    write_session(out / "synthetic", replace(made, images={}))
+    session = read_session(out / "synthetic", c.date)
+    if session.events is None or len(session.events) == 0:
+        raise RelocalizeError(f"the kidnap session {out / 'synthetic'} has no teleports")
+    results = {s: _kidnap_replay(session, s, out / s, c) for s in c.kidnap_strategies}
+    state.kidnap = [row for row, _ in results.values()]
+    summary = {
+        "session": str(out / "synthetic"),
+        "teleports": [
+            {"utime": int(t), "kind": k}
+            for t, k in zip(session.events.utime, session.events.kind, strict=True)
+        ],
+        "criterion": {
+            "position_tolerance_m": c.recovery_tolerance_m,
+            "heading_tolerance_deg": KIDNAP_HEADING_TOLERANCE_DEG,
+            "hold_s": KIDNAP_HOLD_S,
+        },
+        "strategies": state.kidnap,
+    }
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    _kidnap_figure(session, {s: r for s, (_, r) in results.items()}, out / "kidnap_recovery.png", c)
+    write_text_atomic(out / "kidnap.md", "\n".join(kidnap_markdown(state.kidnap, c, "")) + "\n")
+    logger.info("kidnap example:\n%s", "\n".join(kidnap_table(state.kidnap, "")))
+
+
+def _kidnap_replay(
+    session: Session, strategy: str, folder: Path, c: DemoConfig
+) -> tuple[dict[str, Any], ReplayResult]:
+    """One strategy on the kidnap session: its outputs and report in ``folder``; its table row."""
+    assert session.measurements is not None and session.events is not None and session.groundtruth
+    result = replay(session, session.measurements, ReplayConfig(strategy=strategy, outputs=KIDNAP_OUTPUTS))
+    write_outputs(result, folder)
+    write_events(folder / "events.csv", session.events)  # the report draws its recovery figure from it
+    write_report(folder, title=f"Kidnap example: strategy {strategy} ({len(session.events)} teleports)")
+    rec = recovery_after_events(
+        result.online,
+        session.groundtruth,
+        session.events.utime,
+        position_tolerance_m=c.recovery_tolerance_m,
+        heading_tolerance_deg=KIDNAP_HEADING_TOLERANCE_DEG,
+        hold_s=KIDNAP_HOLD_S,
+    )
+    online = result.metrics["trajectories"]["online"]["ate"]["translation_m"]["rmse"]
+    row = {
+        "strategy": strategy,
+        "folder": folder.name,
+        "events": [e.as_dict() for e in rec.events],
+        "kidnaps_declared": list(result.online.status).count("kidnap"),
+        "online_ate_rmse_m": float(online),
+    }
+    return row, result
+
+
+def kidnap_table(rows: Sequence[dict[str, Any]], link_prefix: str) -> list[str]:
+    """The kidnap example's markdown table, one row per strategy; links start with ``link_prefix``."""
+    lines = [
+        "| strategy | recovered? | time to recover [s] | online ATE RMSE [m] | kidnaps declared | report |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        events = r["events"]
+        done = sum(bool(e["recovered"]) for e in events)
+        verdict = "yes" if done == len(events) else ("partly" if done else "no")
+        times = ", ".join(f"{e['time_to_recover_s']:.1f}" if e["recovered"] else "never" for e in events)
+        name = f"{r['strategy']} (default)" if r["strategy"] == DEFAULT_STRATEGY else r["strategy"]
+        lines.append(
+            f"| {name} | {verdict} ({done} / {len(events)}) | {times} | {r['online_ate_rmse_m']:.2f} | "
+            f"{r['kidnaps_declared']} | [report]({link_prefix}{r['folder']}/report.md) |"
+        )
+    return lines
+
+
+def kidnap_markdown(rows: Sequence[dict[str, Any]], c: DemoConfig, link_prefix: str) -> list[str]:
+    """The table with what it measures and the comparison figure."""
+    return [
+        f"A {c.kidnap_duration_s:g} s synthetic drive in which the robot is carried to another place on "
+        f"the paths {_times(c.kidnap_teleports)} while its odometry reports no motion (simulated "
+        "measurements). Recovered: the online estimate back within "
+        f"{c.recovery_tolerance_m:g} m and {KIDNAP_HEADING_TOLERANCE_DEG:g}° of the truth and staying "
+        f"there for {KIDNAP_HOLD_S:g} s, before the next teleport; times from the teleport.",
+        "",
+        *kidnap_table(rows, link_prefix),
+        "",
+        f"![position error around the teleports, per strategy]({link_prefix}kidnap_recovery.png)",
+    ]
+
+
+def _times(n: int) -> str:
+    return {1: "once", 2: "twice"}.get(n, f"{n} times")
+
+
+def _kidnap_figure(session: Session, results: dict[str, ReplayResult], path: Path, c: DemoConfig) -> Path:
+    """Online position error against time, one panel per strategy, with the teleports."""
+    assert session.groundtruth is not None and session.events is not None
+    fig, axes = new_figure(9.0, 2.9 * len(results), nrows=len(results), sharex=True)
+    t0 = int(session.groundtruth.utime[0])
+    for ax, (strategy, result) in zip(axes, results.items(), strict=True):
+        online = result.online
+        v = online.valid
+        err = np.linalg.norm(
+            online.pose[v, :2] - interpolate_poses(session.groundtruth, online.utime[v])[:, :2], axis=1
+        )
+        declared = online.utime[np.array([st == "kidnap" for st in online.status], dtype=bool)]
+        plot_kidnap_recovery(
+            ax,
+            seconds_since(online.utime[v], t0),
+            np.maximum(err, 1e-2),
+            seconds_since(session.events.utime, t0),
+            c.recovery_tolerance_m,
+            declared_time_s=seconds_since(declared, t0),
+            title=f"strategy {strategy}" + (" (default)" if strategy == DEFAULT_STRATEGY else ""),
+        )
+    return save_png(fig, path)
+
+
+# ------------------------------------------------------------------------------------------- prior sweep
+
+
+def sweep_document(root: Path, measurements: Path, c: DemoConfig) -> dict[str, Any]:
+    """The sweep spec (relocalize.experiments.sweep): every prior is the truth plus an offset."""
+    return {
+        "sweep": {
+            "root": str(root.resolve()),
+            "sessions": [c.date],
+            "measurements": str(measurements.resolve()),
+            "convergence_threshold_m": c.recovery_tolerance_m,
+        },
+        "base": {"prior": {"mode": "truth"}},
+        "axes": {
+            "strategy": list(c.sweep_strategies),
+            "prior_offset_m": list(c.sweep_offsets_m),
+            "prior_bearing_deg": [c.sweep_bearing_deg],
+            "prior_heading_offset_deg": list(c.sweep_heading_offsets_deg),
+            "prior_sigma_m": list(c.sweep_sigmas_m),
+            "prior_sigma_heading_deg": [c.sweep_sigma_heading_deg],
+        },
+    }
+
+
+def prior_sweep(state: DemoState) -> None:
+    """The demo session over a grid of wrong priors (local process pool); result table and heatmap."""
+    c = state.config
+    if state.measurements is None:
+        raise RelocalizeError("the prior sweep needs the demo's measurements (run the read step first)")
+    out = c.out_dir / "prior_sweep"
+    # The demo remakes its session every time: an earlier demo's table is not this session's.
+    for name in (RESULTS_NAME, SPEC_NAME):
+        (out / name).unlink(missing_ok=True)
+    measurements = out / "measurements.csv"  # the replay step's measurements (simulated or predicted)
+    write_measurements(measurements, state.measurements)
+    spec = parse_spec(sweep_document(state.root, measurements, c))
+    done = run_sweep(spec, out, executor=make_executor("local", workers=c.sweep_workers))
+    state.sweep = list(read_results(done.results))
+    logger.info("prior sweep: %d runs (%d failed) in %.1f s", done.ran, done.failed, done.wall_s)
+    heatmap(state.sweep, c, out / "heatmap.png")
+
+
+def _f(row: dict[str, str], key: str) -> float:
+    return float(row[key]) if row.get(key) else math.nan
+
+
+def sweep_matrices(rows: Sequence[dict[str, str]], c: DemoConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Final error and convergence time of every run: rows (strategy, prior σ), columns (offset, heading
+    offset); NaN where a run failed or, for the time, never converged."""
+    shape = (
+        len(c.sweep_strategies) * len(c.sweep_sigmas_m),
+        len(c.sweep_offsets_m) * len(c.sweep_heading_offsets_deg),
+    )
+    err, conv = np.full(shape, np.nan), np.full(shape, np.nan)
+    rows_at = list(itertools.product(c.sweep_strategies, c.sweep_sigmas_m))
+    cols_at = list(itertools.product(c.sweep_offsets_m, c.sweep_heading_offsets_deg))
+    for r in rows:
+        if r["status"] != "ok":
+            continue
+        i = rows_at.index((r["strategy"], _f(r, "prior_sigma_m")))
+        j = cols_at.index((_f(r, "prior_offset_m"), _f(r, "prior_heading_offset_deg")))
+        err[i, j] = _f(r, "final_error_m")
+        if r["converged"] == "true":
+            conv[i, j] = _f(r, "convergence_time_s")
+    return err, conv
+
+
+def heatmap(rows: Sequence[dict[str, str]], c: DemoConfig, path: Path) -> Path:
+    """Final error and convergence time of every run, the strategies stacked on one colour scale."""
+    err, conv = sweep_matrices(rows, c)
+    row_labels = [
+        f"{s}{' (default)' if s == DEFAULT_STRATEGY else ''}, σ {g:g}"
+        for s, g in itertools.product(c.sweep_strategies, c.sweep_sigmas_m)
+    ]
+    col_labels = [
+        f"{o:g} m\n{h:g}°" for o, h in itertools.product(c.sweep_offsets_m, c.sweep_heading_offsets_deg)
+    ]
+    finite = err[np.isfinite(err) & (err > 0)]
+    spread = finite.size > 0 and float(finite.max()) > 10.0 * float(finite.min())
+    fig, axes = new_figure(14.0, 1.2 + 0.55 * len(row_labels), ncols=2)
+    titles: dict[str, Any] = {
+        "row_title": "strategy, prior σ [m]",
+        "col_title": "prior offset [m], heading offset [°]",
+    }
+    plot_heatmap(
+        axes[0], err, row_labels, col_labels, colorbar_label="final position error [m]", fmt="{:.1f}",
+        title="Final online position error", log_scale=spread, **titles,
+    )  # fmt: skip
+    plot_heatmap(
+        axes[1], conv, row_labels, col_labels, fmt="{:.0f}", cmap="magma",
+        colorbar_label=f"time to stay within {c.recovery_tolerance_m:g} m [s]",
+        title=f"Convergence time (– = never within {c.recovery_tolerance_m:g} m)", **titles,
+    )  # fmt: skip
+    fig.suptitle(f"Prior sweep over the demo session: {len(rows)} replays, one cell each")
+    for ax in axes:  # a line between the strategies' blocks of rows
+        for k in range(1, len(c.sweep_strategies)):
+            ax.axhline(k * len(c.sweep_sigmas_m) - 0.5, color="white", lw=3)
+    return save_png(fig, path)
+
+
+def sweep_markdown(rows: Sequence[dict[str, str]], c: DemoConfig, link_prefix: str) -> list[str]:
+    """What the sweep ran, how many runs converged per strategy, and the heatmap."""
+    failed = sum(r["status"] != "ok" for r in rows)
+    converged = []
+    for strategy in c.sweep_strategies:
+        mine = [r for r in rows if r["strategy"] == strategy]
+        converged.append(f"`{strategy}` {sum(r['converged'] == 'true' for r in mine)} / {len(mine)}")
+    return [
+        f"The session above, replayed {len(rows)} times ({failed} failed) by the sweep runner "
+        f"(relocalize.experiments, {c.sweep_workers} local workers) from wrong initial priors: the true "
+        f"start pose moved by {_listed(c.sweep_offsets_m)} m (bearing {c.sweep_bearing_deg:g}°) and "
+        f"turned by {_listed(c.sweep_heading_offsets_deg)}°, with position σ {_listed(c.sweep_sigmas_m)} m "
+        f"and heading σ {c.sweep_sigma_heading_deg:g}°. Converged (online error below "
+        f"{c.recovery_tolerance_m:g} m, staying to the end): {', '.join(converged)}. One cell per run; "
+        f"every run in [results.csv]({link_prefix}{RESULTS_NAME}).",
+        "",
+        f"![final error and convergence time of each prior]({link_prefix}heatmap.png)",
+    ]
+
+
+def _listed(values: Sequence[float]) -> str:
+    return ", ".join(f"{v:g}" for v in values)
+
+
+# ------------------------------------------------------------------------------------------- front page
+
+EXTRAS_HEADING = "## Demo extras"
+
+
+def extras(state: DemoState) -> None:
+    """The kidnap example and the prior sweep on the report's page, before its configuration section."""
+    c = state.config
+    if state.report is None or not state.kidnap or not state.sweep:
+        raise RelocalizeError("the extras step needs the report, kidnap and prior sweep steps first")
+    section = [
+        EXTRAS_HEADING,
+        "",
+        "### Kidnapped robot: `detect` against `robust`",
+        "",
+        *kidnap_markdown(state.kidnap, c, "kidnap/"),
+        "",
+        "### Prior sensitivity: a small sweep",
+        "",
+        *sweep_markdown(state.sweep, c, "prior_sweep/"),
+        "",
+    ]
+    text = state.report.read_text(encoding="utf-8")
+    at = text.find("\n## Configuration")
+    at = len(text) if at < 0 else at + 1
+    write_text_atomic(state.report, text[:at].rstrip("\n") + "\n\n" + "\n".join(section) + "\n" + text[at:])
+
+
 Step = Callable[[DemoState], None]
 
 #: The demo, top to bottom (``predict`` joins after ``read`` when a model is given).
@@ -154,6 +506,9 @@ STEPS: tuple[tuple[str, Step], ...] = (
     ("read", read),
     ("replay", fuse),
     ("report", report),
+    ("kidnap", kidnap),
+    ("prior sweep", prior_sweep),
+    ("extras", extras),
 )
 
 

@@ -1,14 +1,23 @@
-"""The demo end to end: synthetic session → replay → report, with accuracy floors on the numbers."""
+"""The demo end to end: synthetic session → replay → report, the kidnap example and the prior sweep,
+with accuracy floors on the numbers."""
 
 from __future__ import annotations
 
+import csv
 import importlib.util
 import json
+import re
 import sys
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
+import numpy as np
 import pytest
+
+from relocalize.io.csvfiles import read_estimates, read_events
+from relocalize.io.tum import read_tum
+from relocalize.types import interpolate_poses
 
 PIPELINE = Path(__file__).resolve().parents[1] / "pipelines" / "demo.py"
 
@@ -73,12 +82,94 @@ def test_demo_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     counts = metrics["counts"]
     assert int(_row(text, "rejected")[1]) == counts["rejected"]
 
+    config = demo.DemoConfig()
+    _check_kidnap(out / "kidnap", config.recovery_tolerance_m)
+    _check_prior_sweep(out / "prior_sweep", config)
+    _check_extras(out, text)
+
+
+def _online_error(folder: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(utime, online position error) of a replay folder, from its estimates and ground truth files."""
+    est = read_estimates(folder / "estimates.csv")
+    truth = read_tum(folder / "groundtruth.tum")
+    keep = est.valid & (est.utime >= truth.utime[0]) & (est.utime <= truth.utime[-1])
+    err = np.linalg.norm(est.pose[keep, :2] - interpolate_poses(truth, est.utime[keep])[:, :2], axis=1)
+    return est.utime[keep], err
+
+
+def _check_kidnap(kidnap: Path, tolerance_m: float) -> None:
+    summary = json.loads((kidnap / "summary.json").read_text(encoding="utf-8"))
+    by_strategy = {r["strategy"]: r for r in summary["strategies"]}
+    assert set(by_strategy) == {"detect", "robust"}
+    events = read_events(kidnap / "synthetic" / "events_2012-01-08.csv")
+    assert 1 <= len(events) <= 2 and all(k == "teleport" for k in events.kind)  # none featureless
+    for strategy in by_strategy:
+        folder = kidnap / strategy
+        assert "## Kidnaps" in (folder / "report.md").read_text(encoding="utf-8")
+        assert (folder / "kidnap.png").read_bytes()[:4] == b"\x89PNG"
+    assert (kidnap / "kidnap_recovery.png").stat().st_size > 10_000
+    # detect recovers from every teleport and, from the recovery to the next teleport, stays within the
+    # tolerance (checked here from its files, not taken from the summary)
+    t, err = _online_error(kidnap / "detect")
+    ends = [*events.utime[1:].tolist(), int(t[-1]) + 1]
+    for e, end in zip(by_strategy["detect"]["events"], ends, strict=True):
+        assert e["recovered"] and e["time_to_recover_s"] < 30.0
+        after = (t >= e["recovery_utime"]) & (t < end)
+        assert after.sum() > 50 and float(err[after].max()) <= tolerance_m
+    # robust never finds the robot again after the first teleport
+    assert not any(e["recovered"] for e in by_strategy["robust"]["events"])
+    t, err = _online_error(kidnap / "robust")
+    assert float(err[t > events.utime[0]].min()) > tolerance_m
+    table = (kidnap / "kidnap.md").read_text(encoding="utf-8")
+    assert _row(table, "detect (default)")[1].startswith("yes")
+    assert _row(table, "robust")[1].startswith("no")
+
+
+def _check_prior_sweep(sweep: Path, config: Any) -> None:
+    with (sweep / "results.csv").open(encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == config.sweep_runs() == 2 * 3 * 2 * 3
+    assert all(r["status"] == "ok" for r in rows), [r["failure"] for r in rows if r["status"] != "ok"]
+    assert len({r["run_id"] for r in rows}) == len(rows)
+    # the perfect prior converges at once with either strategy; detect converges from more priors
+    perfect = [
+        r for r in rows if float(r["prior_offset_m"]) == 0 and float(r["prior_heading_offset_deg"]) == 0
+    ]
+    assert perfect and all(r["converged"] == "true" for r in perfect)
+    converged = {
+        s: sum(r["converged"] == "true" for r in rows if r["strategy"] == s) for s in ("robust", "detect")
+    }
+    assert converged["detect"] > converged["robust"]
+    png = sweep / "heatmap.png"
+    assert png.read_bytes()[:4] == b"\x89PNG" and png.stat().st_size > 20_000
+
+
+def _check_extras(out: Path, text: str) -> None:
+    assert text.count("## Demo extras") == 1
+    extras = text[text.index("## Demo extras") : text.index("## Configuration")]
+    assert _row(extras, "detect (default)")[1].startswith("yes")
+    assert _row(extras, "robust")[1].startswith("no")
+    links = re.findall(r"\]\(([^)]+)\)", extras)
+    for target in ("kidnap/detect/report.md", "kidnap/kidnap_recovery.png", "prior_sweep/heatmap.png"):
+        assert target in links, target
+    for target in links:
+        assert (out / target).is_file(), target
+
 
 def test_the_chain_of_steps() -> None:
     demo = _demo_module()
     plain = [name for name, _ in demo.steps_for(demo.DemoConfig())]
-    assert plain == ["synthesize", "read", "replay", "report"]
+    assert plain == ["synthesize", "read", "replay", "report", "kidnap", "prior sweep", "extras"]
     with_model = [name for name, _ in demo.steps_for(demo.DemoConfig(model=Path("m.pt")))]
-    assert with_model == ["synthesize", "read", "predict", "replay", "report"]
+    assert with_model == [
+        "synthesize",
+        "read",
+        "predict",
+        "replay",
+        "report",
+        "kidnap",
+        "prior sweep",
+        "extras",
+    ]
     config = demo.parse_args(["--out", "x", "--duration-s", "12", "--model", "m.pt", "-q"])
     assert (config.out_dir, config.duration_s, config.model) == (Path("x"), 12.0, Path("m.pt"))
