@@ -233,8 +233,8 @@ def kidnap(state: DemoState) -> None:
     # any NCLT root is: ``relocalize replay OUT/kidnap/synthetic`` replays the same session.
     write_session(out / "synthetic", replace(made, images={}))
     session = read_session(out / "synthetic", c.date)
-    if session.events is None or len(session.events) == 0:
-        raise RelocalizeError(f"the kidnap session {out / 'synthetic'} has no teleports")
+    if session.events is None or len(session.events) == 0 or session.groundtruth is None:
+        raise RelocalizeError(f"the kidnap session {out / 'synthetic'} has no teleports or no ground truth")
     results = {s: _kidnap_replay(session, s, out / s, c) for s in c.kidnap_strategies}
     state.kidnap = [row for row, _ in results.values()]
     summary = {
@@ -306,11 +306,12 @@ def kidnap_table(rows: Sequence[dict[str, Any]], link_prefix: str) -> list[str]:
 def kidnap_markdown(rows: Sequence[dict[str, Any]], c: DemoConfig, link_prefix: str) -> list[str]:
     """The table with what it measures and the comparison figure."""
     return [
-        f"A {c.kidnap_duration_s:g} s synthetic drive in which the robot is carried to another place on "
-        f"the paths {_times(c.kidnap_teleports)} while its odometry reports no motion (simulated "
-        "measurements). Recovered: the online estimate back within "
+        f"A second synthetic drive ({c.kidnap_duration_s:g} s, simulated measurements) in which the robot "
+        f"is carried to another place on the paths {_times(c.kidnap_teleports)} while its odometry reports "
+        "no motion. Recovered: the online estimate back within "
         f"{c.recovery_tolerance_m:g} m and {KIDNAP_HEADING_TOLERANCE_DEG:g}° of the truth and staying "
-        f"there for {KIDNAP_HOLD_S:g} s, before the next teleport; times from the teleport.",
+        f"there for {KIDNAP_HOLD_S:g} s, before the next teleport; times from the teleport. The ATE is "
+        "over the whole drive, the moments of each teleport included.",
         "",
         *kidnap_table(rows, link_prefix),
         "",
