@@ -173,3 +173,43 @@ def test_the_chain_of_steps() -> None:
     ]
     config = demo.parse_args(["--out", "x", "--duration-s", "12", "--model", "m.pt", "-q"])
     assert (config.out_dir, config.duration_s, config.model) == (Path("x"), 12.0, Path("m.pt"))
+
+
+def test_sweep_cells_and_kidnap_table() -> None:
+    demo = _demo_module()
+    c = demo.DemoConfig(
+        sweep_strategies=("robust", "detect"),
+        sweep_offsets_m=(0.0, 50.0),
+        sweep_sigmas_m=(1.0, 10.0),
+        sweep_heading_offsets_deg=(0.0, 90.0),
+    )
+    row = {"status": "ok", "converged": "true", "final_error_m": "2.5", "convergence_time_s": "7.0"}
+    rows = [
+        {**row, "strategy": "detect", "prior_sigma_m": "10.0", "prior_offset_m": "50.0",
+         "prior_heading_offset_deg": "0.0"},
+        {**row, "strategy": "robust", "prior_sigma_m": "1.0", "prior_offset_m": "0.0",
+         "prior_heading_offset_deg": "90.0", "converged": "false", "convergence_time_s": ""},
+        {**row, "strategy": "robust", "prior_sigma_m": "10.0", "prior_offset_m": "0.0",
+         "prior_heading_offset_deg": "0.0", "status": "failed"},
+    ]  # fmt: skip
+    err, conv = demo.sweep_matrices(rows, c)
+    assert err.shape == conv.shape == (4, 4)  # rows (strategy, σ), columns (offset, heading offset)
+    assert np.isfinite(err).sum() == 2 and np.isfinite(conv).sum() == 1
+    assert err[3, 2] == 2.5 and conv[3, 2] == 7.0  # detect σ 10, 50 m 0°
+    assert err[0, 1] == 2.5 and np.isnan(conv[0, 1])  # robust σ 1, 0 m 90°: never converged
+    assert np.isnan(err[1, 0])  # a failed run is no cell
+
+    recovered = {"recovered": True, "time_to_recover_s": 1.34}
+    lost = {"recovered": False, "time_to_recover_s": None}
+    table = demo.kidnap_table(
+        [
+            {"strategy": "a", "folder": "a", "events": [recovered, lost], "kidnaps_declared": 1,
+             "online_ate_rmse_m": 3.0},
+            {"strategy": "b", "folder": "b", "events": [lost], "kidnaps_declared": 0,
+             "online_ate_rmse_m": 9.0},
+        ],
+        "kidnap/",
+    )  # fmt: skip
+    assert _row("\n".join(table), "a")[1:3] == ["partly (1 / 2)", "1.3, never"]
+    assert _row("\n".join(table), "b")[1] == "no (0 / 1)"
+    assert _row("\n".join(table), "a")[-1] == "[report](kidnap/a/report.md)"
