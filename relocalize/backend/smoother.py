@@ -98,6 +98,7 @@ class BackendCounts:
     initialized_at_frame: int | None = None
     window_held_frames: int | None = None
     kidnaps_declared: int = 0
+    priors_refuted: int = 0
 
     def as_dict(self) -> dict[str, int | None]:
         return dict(self.__dict__)
@@ -220,6 +221,12 @@ class Backend:
         self._last_pose: FloatArray | None = None
         self._last_covariance_body: FloatArray | None = None
         self._detector = KidnapDetector(config.kidnap) if config.detect_kidnaps else None
+        # Indices of the initial prior's factors in the whole-session graph, and the measurement factors
+        # the gate rejected while no measurement had yet agreed with that prior: if a kidnap is declared
+        # before any measurement was accepted, it is the prior that was wrong (see _refute_prior).
+        self._prior_slots: list[int] = []
+        self._rejected_before_agreement: list[gtsam.NonlinearFactor] = []
+        self._keep_next_in_final_graph = True
 
     # ------------------------------------------------------------------ public
 
@@ -429,11 +436,16 @@ class Backend:
             use = not (self.config.gate and nis > self._gate[dim])
             if use:
                 graph.add(self._measurement_factor(k, m, m_cov))
+            elif self._detector is not None and self._prior_slots and self._no_measurement_accepted():
+                self._rejected_before_agreement.append(self._measurement_factor(k, m, m_cov))
         if self._detector is not None:
             nis_k, dim_k = self._frames.nis[k], self._frames.dimension[k]
             pred_world = scalar.covariance_body_to_world(pred_cov, pred[2]) if m is not None else None
             declared = self._detector.observe(k, delta, delta_cov, m, m_cov, nis_k, dim_k, pred, pred_world)
             if declared is not None:
+                if self._prior_slots and self._no_measurement_accepted() and m is not None:
+                    assert m_cov is not None
+                    self._refute_prior(k, delta, delta_cov, m, m_cov)
                 self._relocalize(k, utime, declared)
                 return
         values = gtsam.Values()
@@ -441,6 +453,30 @@ class Backend:
         self._update(k, utime, graph, values, [k])
         self._store(k)
         self._classify(k, m, m_cov, use)
+
+    def _no_measurement_accepted(self) -> bool:
+        return self.counts.used == 0 and self.counts.down_weighted == 0
+
+    def _refute_prior(
+        self, k: int, delta: FloatArray, delta_cov: FloatArray, m: FloatArray, m_cov: FloatArray
+    ) -> None:
+        """A kidnap declared before any measurement was accepted refutes the initial prior, not the
+        odometry: the robot was never moved, the prior was wrong. The online smoother restarts from the
+        detector's fit as for a kidnap (the fit is what the next updates need), but the whole-session
+        graph drops the prior's factors, keeps the odometry link into X(k) and takes back the
+        measurements the gate rejected against the wrong prior, so that the smoothed trajectory of the
+        frames before the declaration follows the measurements instead of the refuted prior."""
+        logger.info("frame %d: the initial prior is refuted by the first consistent measurements", k)
+        for slot in self._prior_slots:
+            self._graph.remove(slot)
+        self._prior_slots = []
+        self._graph.add(between_factor(X(k - 1), X(k), delta, delta_cov))
+        for factor in self._rejected_before_agreement:
+            self._graph.add(factor)
+        self._graph.add(self._measurement_factor(k, m, m_cov))
+        self._rejected_before_agreement = []
+        self.counts.priors_refuted += 1
+        self._keep_next_in_final_graph = False
 
     def _relocalize(self, k: int, utime: int, declared: KidnapDeclaration) -> None:
         """A declared kidnap at frame k: no odometry link into X(k) (the odometry across the kidnap is
@@ -458,7 +494,9 @@ class Backend:
         graph.add(pose_prior_factor(X(k), declared.pose, cov, None))
         values = gtsam.Values()
         values.insert(X(k), pose2(declared.pose))
-        self._update(k, utime, graph, values, [k])
+        keep = self._keep_next_in_final_graph
+        self._keep_next_in_final_graph = True
+        self._update(k, utime, graph, values, [k], keep_factors=keep)
         self._store(k)
         self.counts.kidnaps_declared += 1
         self._frames.status[k] = "kidnap"
@@ -481,14 +519,23 @@ class Backend:
             self._frames.status[k] = "used"
 
     def _update(
-        self, k: int, utime: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int]
+        self,
+        k: int,
+        utime: int,
+        graph: gtsam.NonlinearFactorGraph,
+        values: gtsam.Values,
+        keys: list[int],
+        *,
+        keep_factors: bool = True,
     ) -> None:
-        """Feed new factors and values to the online smoother; keep them for the final smoothing."""
+        """Feed new factors and values to the online smoother; keep them for the final smoothing (the
+        factors only when ``keep_factors``)."""
         try:
             self._online.update(graph, values, keys)
         except RuntimeError as e:
             self._recover(k, utime, graph, values, keys, e)
-        self._graph.push_back(graph)
+        if keep_factors:
+            self._graph.push_back(graph)
         self._initial.insert(values)
 
     def _recover(
@@ -595,6 +642,7 @@ class Backend:
         first = self._pending.pop()
         prior = self.prior
         graph = self._prior_factors(X(0), prior)
+        self._prior_slots = list(range(self._graph.size(), self._graph.size() + graph.size()))
         m, m_cov = first.measurement, first.measurement_covariance
         used = False
         if m is not None and not prior.consumes_first_measurement:

@@ -107,3 +107,29 @@ def test_detect_replaces_an_inconsistent_prior(session: Session) -> None:
     truth = interpolate_poses(session.groundtruth, result.online.utime[first : first + 50])
     err = np.linalg.norm(result.online.pose[first : first + 50, :2] - truth[:, :2], axis=1)
     assert np.median(err) < 3.0
+
+
+def test_a_refuted_prior_leaves_the_smoothed_trajectory(session: Session) -> None:
+    """A tight prior 1 km off and 180° wrong is refuted by the first consistent measurements; the smoothed
+    trajectory of the frames before that declaration follows the measurements, not the refuted prior:
+    it matches the perfect prior's smoothed trajectory."""
+    assert session.measurements is not None and session.groundtruth is not None
+
+    def smoothed_errors(config: ReplayConfig) -> tuple[np.ndarray, int]:
+        config = dataclasses.replace(
+            config, backend=dataclasses.replace(config.backend, final_smoothing="batch")
+        )
+        result = replay(session, session.measurements, config)  # type: ignore[arg-type]
+        truth = interpolate_poses(session.groundtruth, result.smoothed.utime)  # type: ignore[arg-type]
+        return np.linalg.norm(result.smoothed.pose[:, :2] - truth[:, :2], axis=1), result.metrics["counts"][
+            "priors_refuted"
+        ]
+
+    wrong, refuted = smoothed_errors(
+        fast("detect", mode="truth", offset=(707.0, 707.0, np.pi), sigmas=(1.0, 1.0, 0.1))
+    )
+    perfect, _ = smoothed_errors(fast("detect", mode="truth"))
+    assert refuted == 1
+    before_teleport = slice(0, 10)  # the frames the refuted prior alone held before the declaration
+    assert np.max(wrong[before_teleport]) < 10.0  # was ≈ 1,000 m before the prior was dropped
+    assert abs(np.sqrt(np.mean(wrong**2)) - np.sqrt(np.mean(perfect**2))) < 0.5
