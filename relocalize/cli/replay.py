@@ -25,6 +25,9 @@ from relocalize.types import Measurements, Session
 
 logger = logging.getLogger(__name__)
 
+# Written during the online pass, removed once the outputs are complete (docs/formats.md).
+JOURNAL_NAME = "estimates.partial.csv"
+
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = subparsers.add_parser(
@@ -111,13 +114,16 @@ def run(args: argparse.Namespace) -> int:
     for note in session.notes:
         logger.info("%s: %s", session.name, note)
     measurements = load_measurements(args, session, config)
-    result = replay(session, measurements, config)
     out = Path(args.out)
+    # The online estimates are journaled frame by frame: an interrupted replay keeps what it computed.
+    journal = out / JOURNAL_NAME
+    result = replay(session, measurements, config, journal=journal)
     write_outputs(result, out)
     if "report" in config.outputs:
         from relocalize.report import write_report
 
         write_report(out)
+    journal.unlink(missing_ok=True)  # the complete estimates.csv is written
     _summary(result.metrics, result.counts, out)
     return 0
 

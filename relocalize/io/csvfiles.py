@@ -17,6 +17,7 @@ write → read round trip is exact. Writes are atomic.
 from __future__ import annotations
 
 import logging
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -248,13 +249,47 @@ def write_estimates(path: str | Path, estimates: Estimates) -> None:
     with atomic_write(path) as f:
         f.write(",".join(ESTIMATES_HEADER) + "\n")
         for k in range(len(estimates)):
-            fields = [
-                str(int(estimates.utime[k])),
-                *_row_text(estimates.pose[k]),
-                *_row_text(triu[k]),
-                estimates.status[k],
-            ]
-            f.write(",".join(fields) + "\n")
+            f.write(_estimate_line(int(estimates.utime[k]), estimates.pose[k], triu[k], estimates.status[k]))
+
+
+def _estimate_line(utime: int, pose: FloatArray, triu: FloatArray, status: str) -> str:
+    return ",".join([str(utime), *_row_text(pose), *_row_text(triu), status]) + "\n"
+
+
+class EstimatesJournal:
+    """An estimates CSV written one row at a time while a replay runs, so that an interruption loses
+    at most the rows since the last flush (every ``flush_every`` rows). Same format as
+    :func:`write_estimates`; the replay's final ``estimates.csv`` is still written atomically at the end,
+    and the journal is then removed (:meth:`discard`). After a crash its last line may be incomplete.
+    """
+
+    def __init__(self, path: str | Path, *, flush_every: int = 200) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = self.path.open("w", encoding="utf-8", newline="")
+        self._file.write(",".join(ESTIMATES_HEADER) + "\n")
+        self._flush_every = max(1, flush_every)
+        self._rows = 0
+
+    def append(self, utime: int, pose: FloatArray, covariance: FloatArray, status: str) -> None:
+        """One frame: pose (3,), world-axes covariance (3, 3) (NaN rows are written empty)."""
+        triu = _triu_from_covariance(np.asarray(covariance, dtype=np.float64)[None])[0]
+        self._file.write(_estimate_line(utime, np.asarray(pose, dtype=np.float64), triu, status))
+        self._rows += 1
+        if self._rows % self._flush_every == 0:
+            self._file.flush()
+            os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+
+    def discard(self) -> None:
+        """Close and remove the journal (the complete estimates.csv has been written)."""
+        self.close()
+        self.path.unlink(missing_ok=True)
 
 
 _KIND = re.compile(r"[A-Za-z0-9_.:/+-]+")

@@ -9,6 +9,7 @@ import logging
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,6 +18,7 @@ from numpy.typing import NDArray
 from relocalize.backend import Backend, BackendResult, InitialPrior
 from relocalize.errors import DataError, MissingInputError
 from relocalize.geometry import nearest_psd, wrap_angle
+from relocalize.io.csvfiles import EstimatesJournal
 from relocalize.odometry import RelativePoses, accumulate, coverage_mask, integrate
 from relocalize.replay.config import ReplayConfig, parse_prior_mode
 from relocalize.replay.metrics import compute_metrics
@@ -150,20 +152,31 @@ def _progress(items: Iterable[int], total: int, enabled: bool) -> Iterator[int]:
 
 
 def run_backend(
-    frames: Measurements, relative: RelativePoses, prior: InitialPrior | None, config: ReplayConfig
+    frames: Measurements,
+    relative: RelativePoses,
+    prior: InitialPrior | None,
+    config: ReplayConfig,
+    journal: EstimatesJournal | None = None,
 ) -> tuple[BackendResult, dict[str, float]]:
-    """Feed every frame to the back end, then smooth the whole session."""
+    """Feed every frame to the back end, then smooth the whole session; each frame's online estimate
+    also goes to ``journal`` when one is given (what survives an interruption)."""
     backend = Backend(config.backend, prior)
     n = len(frames)
     t0 = time.perf_counter()
-    for k in _progress(range(n), n, config.progress):
-        backend.add_frame(
-            int(frames.utime[k]),
-            relative.delta[k - 1] if k else None,
-            relative.covariance[k - 1] if k else None,
-            frames.pose[k],
-            frames.covariance[k],
-        )
+    try:
+        for k in _progress(range(n), n, config.progress):
+            backend.add_frame(
+                int(frames.utime[k]),
+                relative.delta[k - 1] if k else None,
+                relative.covariance[k - 1] if k else None,
+                frames.pose[k],
+                frames.covariance[k],
+            )
+            if journal is not None:
+                journal.append(int(frames.utime[k]), *backend.latest())
+    finally:
+        if journal is not None:
+            journal.close()
     t1 = time.perf_counter()
     smoothed = backend.smooth()
     t2 = time.perf_counter()
@@ -181,7 +194,13 @@ def _groundtruth_at(session: Session, utime: NDArray[np.int64]) -> PoseSeries | 
     return PoseSeries(q, interpolate_poses(gt, q), name="groundtruth")
 
 
-def replay(session: Session, measurements: Measurements, config: ReplayConfig | None = None) -> ReplayResult:
+def replay(
+    session: Session,
+    measurements: Measurements,
+    config: ReplayConfig | None = None,
+    *,
+    journal: str | Path | None = None,
+) -> ReplayResult:
     """Replay one session: accumulate odometry between measurement frames, fuse, smooth, evaluate.
 
     Args:
@@ -189,6 +208,9 @@ def replay(session: Session, measurements: Measurements, config: ReplayConfig | 
         measurements: absolute pose measurements (world-axes covariances); frames are their utimes
             inside the odometry coverage.
         config: the replay config (resolved here).
+        journal: when given, an estimates CSV written frame by frame during the online pass (flushed
+            every 200 frames), so that an interrupted replay keeps its online estimates so far; the
+            caller removes it once the final outputs are written (``EstimatesJournal.discard``).
 
     Returns:
         A :class:`ReplayResult`.
@@ -205,7 +227,8 @@ def replay(session: Session, measurements: Measurements, config: ReplayConfig | 
     logger.info("odometry noise: %s", relative.covariance_detail)
     gt = _groundtruth_at(session, frames.utime)
     prior = initial_prior(cfg, frames.slice(slice(0, 1)), session.groundtruth)
-    result, timing = run_backend(frames, relative, prior, cfg)
+    log = EstimatesJournal(journal) if journal is not None else None
+    result, timing = run_backend(frames, relative, prior, cfg, log)
     timing["accumulate"] = t_acc
     online = Estimates(
         frames.utime, result.online_pose, result.online_covariance, result.status, name="online"
