@@ -263,7 +263,7 @@ def read_groundtruth(path: str | Path, *, name: str = "groundtruth") -> tuple[Po
         j = int(np.flatnonzero(~np.isfinite(kept[i]))[0])
         raise InputFormatError(
             p,
-            f"column {POSE_COLUMNS[j]}: expected a finite number or NaN, found {kept[i, j]!r}",
+            f"column {POSE_COLUMNS[j]}: expected a finite number or NaN, found {float(kept[i, j])}",
             line=int(lines[i]),
         )
     theta = _planar_heading(kept[:, 4], kept[:, 5], kept[:, 6])
