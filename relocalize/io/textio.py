@@ -184,7 +184,9 @@ def utime_column(
     if bad.size:
         i = int(bad[0])
         raise InputFormatError(
-            path, f"utime must be an integer count of microseconds, found {float(values[i])}", line=first_line + i
+            path,
+            f"utime must be an integer count of microseconds, found {float(values[i])}",
+            line=first_line + i,
         )
     utime = values.astype(np.int64)
     check_increasing(path, utime, first_line=first_line, strict=strict)
