@@ -81,7 +81,8 @@ class DemoConfig:
         duration_s: length of the synthetic drive (s).
         image_width_px, image_height_px: size of the rendered Cam5 frames (small: the measurements are
             simulated, the frames are only written and shown in the MCAP).
-        strategy: the back end's outlier-handling preset (see relocalize.replay.ReplayConfig).
+        strategy: the back end's outlier-handling preset of the main replay (see
+            relocalize.replay.ReplayConfig); the library's default, as `relocalize replay` uses it.
         model: a regressor checkpoint (``relocalize train``); when given, the measurements are its
             predictions from the rendered frames instead of the simulated ones.
         kidnap_duration_s: length of the kidnap example's drive (s); its teleports split it evenly.
@@ -104,7 +105,7 @@ class DemoConfig:
     duration_s: float = 480.0
     image_width_px: int = 128
     image_height_px: int = 32
-    strategy: str = "robust"
+    strategy: str = DEFAULT_STRATEGY
     model: Path | None = None
     kidnap_duration_s: float = 300.0
     kidnap_teleports: int = 2
