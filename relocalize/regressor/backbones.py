@@ -99,6 +99,14 @@ def _torchvision_models() -> Any:
             f"(a torchvision build that matches torch {torch.__version__}); the 'small' backbone needs "
             f"nothing extra ({e})"
         ) from None
+    except RuntimeError as e:
+        # A torchvision built for another torch fails at import, e.g. "operator torchvision::nms does
+        # not exist" next to the CPU build of torch.
+        raise ModelError(
+            f"torchvision is installed but does not work with torch {torch.__version__} ({e}); install a "
+            "matching pair in its own environment, e.g. `make test-vision` builds .venv-vision with "
+            "torch==2.14.1 torchvision==0.29.1; the 'small' backbone needs nothing extra"
+        ) from None
 
 
 def _load_pretrained(net: nn.Module, path: str, name: str) -> None:
