@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         names = [n.strip() for n in args.strategies.split(",") if n.strip()]
         overrides.insert(0, "strategies=[" + ",".join(f'"{n}"' for n in names) + "]")
     config = resolve(KidnapStudyConfig, files=args.config, overrides=overrides)
-    summary = run_study(config, args.out, progress=not args.no_progress)
+    summary = run_study(config, args.out, progress=not (args.no_progress or args.quiet))
     print(markdown_table(summary), end="")
     print(f"kidnap study written to {args.out}")
     return 0

@@ -50,7 +50,9 @@ def run(args: argparse.Namespace) -> int:
     spec = load_spec(args.spec)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     executor = make_executor(args.executor, workers=workers, address=args.address)
-    summary = run_sweep(spec, args.out, executor=executor, resume=args.resume, progress=not args.no_progress)
+    summary = run_sweep(
+        spec, args.out, executor=executor, resume=args.resume, progress=not (args.no_progress or args.quiet)
+    )
     if "report" in spec.output_kinds:
         write_run_reports(args.out, spec.output_runs)
     print(summary.results)

@@ -55,7 +55,12 @@ def run(args: argparse.Namespace) -> int:
     if args.dates:
         sessions = [d.strip() for d in args.dates.split(",") if d.strip()]
     dates = write_synthetic_root(
-        args.root, config, sessions, seed=args.seed, progress=not args.no_progress, mcap=args.mcap
+        args.root,
+        config,
+        sessions,
+        seed=args.seed,
+        progress=not (args.no_progress or args.quiet),
+        mcap=args.mcap,
     )
     print(f"wrote {len(dates)} synthetic sessions under {args.root}: {', '.join(dates)}")
     return 0

@@ -130,7 +130,9 @@ def run(args: argparse.Namespace) -> int:
     val_data = data(val_sessions) if val_sessions else None
     out = Path(args.out)
     write_text_atomic(out.with_suffix(".config.toml"), dumps_toml(to_dict(config)))
-    result = train_model(train_data, val_data, config, out, resume=args.resume, progress=not args.no_progress)
+    result = train_model(
+        train_data, val_data, config, out, resume=args.resume, progress=not (args.no_progress or args.quiet)
+    )
     last = result.history[-1] if result.history else {}
     print(
         f"wrote {result.checkpoint}: {result.epochs_run} epochs (best {result.best_epoch + 1}), "
