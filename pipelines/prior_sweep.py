@@ -145,7 +145,8 @@ def _sweep(doc: dict[str, Any], out: Path, cfg: PriorSweepConfig) -> Path:
     return s.results
 
 
-def table2_doc(root: Path, session: str | None, cfg: PriorSweepConfig) -> dict[str, Any]:
+def _spec_doc(root: Path, session: str | None, cfg: PriorSweepConfig, axes: dict[str, Any]) -> dict[str, Any]:
+    """A sweep spec over ``axes`` from a ground-truth prior (offsets and sigmas come from the axes)."""
     return {
         "sweep": {
             "root": str(root),
@@ -153,30 +154,27 @@ def table2_doc(root: Path, session: str | None, cfg: PriorSweepConfig) -> dict[s
             "convergence_threshold_m": cfg.threshold_m,
         },
         "base": {"prior": {"mode": "truth"}},
-        "axes": {
-            "strategy": list(cfg.strategies),
-            "prior.offset": [[dx, dy, dt] for _, dx, dy, dt in TABLE2_PRIORS],
-        },
+        "axes": {"strategy": list(cfg.strategies), **axes},
     }
 
 
+def table2_doc(root: Path, session: str | None, cfg: PriorSweepConfig) -> dict[str, Any]:
+    return _spec_doc(root, session, cfg, {"prior.offset": [[dx, dy, dt] for _, dx, dy, dt in TABLE2_PRIORS]})
+
+
 def grid_doc(root: Path, session: str | None, cfg: PriorSweepConfig) -> dict[str, Any]:
-    return {
-        "sweep": {
-            "root": str(root),
-            "sessions": [session] if session else [],
-            "convergence_threshold_m": cfg.threshold_m,
-        },
-        "base": {"prior": {"mode": "truth"}},
-        "axes": {
-            "strategy": list(cfg.strategies),
+    return _spec_doc(
+        root,
+        session,
+        cfg,
+        {
             "prior_offset_m": list(cfg.offsets_m),
             "prior_bearing_deg": [cfg.bearing_deg],
             "prior_heading_offset_deg": list(cfg.heading_offsets_deg),
             "prior_sigma_m": list(cfg.sigmas_m),
             "prior_sigma_heading_deg": [cfg.sigma_heading_deg],
         },
-    }
+    )
 
 
 def curve_tasks(doc: dict[str, Any], cfg: PriorSweepConfig) -> list[RunTask]:
