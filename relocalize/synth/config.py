@@ -72,6 +72,9 @@ class CameraConfig:
     """Standard deviation of the per-pixel sensor noise, in 8-bit digital numbers."""
     fog_distance_m: float = 90.0
     """Distance at which a surface keeps 1/e of its contrast against the haze."""
+    fog_exponent: float = 1.0
+    """Shape of the haze: a surface at distance d keeps exp(−(d / fog_distance_m) ** fog_exponent) of its
+    contrast (1: Beer–Lambert; larger: near surfaces clear, far ones hidden sooner)."""
 
 
 @dataclass(frozen=True)

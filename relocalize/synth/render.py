@@ -45,6 +45,18 @@ def camera_azimuth_rad(camera: CameraConfig, cam: int) -> float:
     return float(np.deg2rad(camera.azimuth_deg[cam - 1]))
 
 
+def haze_visibility(distance_m: NDArray[np.floating], camera: CameraConfig) -> F32:
+    """Share of a surface's own colour left at ``distance_m`` (any shape); the rest is haze colour.
+
+    ``exp(−(d / fog_distance_m) ** fog_exponent)``: exponent 1 is Beer–Lambert haze; a larger exponent
+    keeps the near surfaces clear and hides the far ones sooner (a visibility limit near fog_distance_m).
+    """
+    d = np.asarray(distance_m, dtype=np.float32) / np.float32(camera.fog_distance_m)
+    if camera.fog_exponent != 1.0:
+        d = d ** np.float32(camera.fog_exponent)
+    return np.exp(-d).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class Conditions:
     """Appearance of one session.
@@ -142,7 +154,7 @@ class Renderer:
         tan_low = self.tan_row[self.horizon_row :]
         depth = self.camera.mount_height_m / np.maximum(-tan_low, 1e-6)
         self.ground_dist = (depth[:, None] / self.cos_col[None, :]).astype(np.float32)
-        self.ground_fog = np.exp(-self.ground_dist / self.camera.fog_distance_m).astype(np.float32)
+        self.ground_fog = haze_visibility(self.ground_dist, self.camera)
         self.ground_haze = (self.haze[None, None, :] * (1.0 - self.ground_fog[..., None])).astype(np.float32)
 
     def _sky_rows(self) -> F32:
@@ -288,7 +300,7 @@ class Renderer:
         v = ((height[:, None, :] - z) * tpm).astype(np.int64)
         np.clip(v, 0, (th - 1)[:, None, :], out=v)
         idx = (w.texture_offset[seg] + u)[:, None, :] + v * tw[:, None, :]
-        fog = np.exp(-dsafe / np.float32(self.camera.fog_distance_m))
+        fog = haze_visibility(dsafe, self.camera)
         shade = self.facade_shade[seg] * fog
         col = w.atlas[idx] * shade[:, None, :, None] + (self.haze * (1.0 - fog)[..., None])[:, None, :, :]
         np.copyto(img, col, where=mask[..., None])
@@ -382,7 +394,7 @@ class Renderer:
             density = 0.25 + 0.75 * self.conditions.foliage
             inside[c] &= frac < density
             leaf[c] = 0.75 + 0.5 * frac
-        fog = np.exp(-a / np.float32(self.camera.fog_distance_m))
+        fog = haze_visibility(a, self.camera)
         base = colour[ob] * ((1.0 - 0.35 * rel) * fog)[:, None]
         col = base[:, None, :] * leaf[..., None] + (self.haze * (1.0 - fog)[:, None])[:, None, :]
         sub = img[fn, :, fw]  # (P, H, 3)
