@@ -67,6 +67,9 @@ class KidnapConfig:
             (the regressor flickering between two places), not of a kidnap.
         revert_window: after a declaration, this many consistent measurements that agree with the
             abandoned track (propagated by odometry) return to it: the declaration was a look-alike.
+        probation: measurement frames after a declaration during which the abandoned track is kept and
+            the declaration is provisional: a revert within it *retracts* the declaration (the back end
+            restores the abandoned track; the declaration is counted as retracted, not as a kidnap).
     """
 
     window: int = 5
@@ -77,6 +80,7 @@ class KidnapConfig:
     history: int = 60
     look_alike_check: bool = True
     revert_window: int = 2
+    probation: int = 50
 
 
 def check_kidnap_config(c: KidnapConfig) -> None:
@@ -89,6 +93,8 @@ def check_kidnap_config(c: KidnapConfig) -> None:
         raise ConfigError(f"backend.kidnap.history must be >= max_run ({c.max_run}), got {c.history}")
     if not 2 <= c.revert_window <= c.window:
         raise ConfigError(f"backend.kidnap.revert_window must be in [2, window], got {c.revert_window}")
+    if not 1 <= c.probation <= c.history:
+        raise ConfigError(f"backend.kidnap.probation must be in [1, history], got {c.probation}")
     for name in ("disagree_probability", "consistency_probability"):
         p = getattr(c, name)
         if not 0.0 < p < 1.0:
@@ -107,7 +113,8 @@ class KidnapDeclaration:
         pose: (3,) world_T_body of ``frame`` from the fit.
         covariance: (3, 3) its covariance, **world axes** (the fit's uncertainty, Gauss–Newton).
         chi2: the fit's χ²; ``dof`` its degrees of freedom.
-        revert: True when it returns to the track abandoned by the previous declaration.
+        revert: True when it returns to the track abandoned by the previous declaration, within that
+            declaration's probation: the back end retracts the previous declaration.
     """
 
     frame: int
@@ -129,6 +136,7 @@ class _Frame:
     measurement: FloatArray | None
     measurement_covariance: FloatArray | None
     disagreed: bool
+    odo: FloatArray  # (3,) pose in the odometry chain of the remembered frames (any fixed origin)
 
 
 @dataclass(frozen=True)
@@ -158,7 +166,10 @@ class KidnapDetector:
         self._disagree = {d: float(chi2.ppf(config.disagree_probability, d)) for d in (2, 3)}
         self._consistent = float(chi2.ppf(config.consistency_probability, 3))
         self._hist: list[_Frame] = []
-        self._shadow: tuple[int, FloatArray, FloatArray] | None = None
+        # The track abandoned by the last provisional declaration: (frame, predicted pose, its world-axes
+        # covariance, measurement count at the declaration); None outside a probation.
+        self._shadow: tuple[int, FloatArray, FloatArray, int] | None = None
+        self._measured = 0
         #: Runs refused by the look-alike check (counted once per run).
         self.look_alike_refusals = 0
         self._refused_run_start: int | None = None
@@ -167,6 +178,11 @@ class KidnapDetector:
     def reset(self) -> None:
         """Forget everything (after a re-initialization of the track)."""
         self._hist, self._shadow, self._refused_run_start, self._floor = [], None, None, -1
+
+    @property
+    def on_probation(self) -> bool:
+        """A provisional declaration can still be retracted (its abandoned track is kept)."""
+        return self._shadow is not None
 
     def observe(
         self,
@@ -198,18 +214,25 @@ class KidnapDetector:
         )
         if not self._hist:
             delta, delta_covariance = None, None  # the chain starts here
-        self._hist.append(_Frame(k, delta, delta_covariance, measurement, measurement_covariance, disagreed))
+        odo = np.zeros(3) if not self._hist or delta is None else compose(self._hist[-1].odo, delta)
+        self._hist.append(
+            _Frame(k, delta, delta_covariance, measurement, measurement_covariance, disagreed, odo)
+        )
+        if measurement is not None:
+            self._measured += 1
         self._trim()
+        if self._shadow is not None and self._measured - self._shadow[3] > self.config.probation:
+            self._shadow = None  # probation over: the declaration stands
         if not disagreed:
             return None
         found = self._test(k)
-        if (
-            found is not None
-            and not found.revert
-            and predicted is not None
-            and predicted_covariance_world is not None
-        ):
-            self._shadow = (k, np.asarray(predicted, dtype=np.float64), predicted_covariance_world)
+        if found is not None and found.revert:
+            self._shadow = None
+        elif found is not None:
+            self._shadow = None
+            if predicted is not None and predicted_covariance_world is not None:
+                pose = np.asarray(predicted, dtype=np.float64)
+                self._shadow = (k, pose, predicted_covariance_world, self._measured)
         return found
 
     def _trim(self) -> None:
@@ -240,7 +263,7 @@ class KidnapDetector:
         if self._shadow is not None and len(run) >= c.revert_window:
             fit = self._fit(run[-c.revert_window :])
             if fit is not None and self._matches_shadow(fit):
-                self._shadow = None
+                self._reflag_since(self._shadow[0], fit)
                 return self._declare(k, fit, revert=True)
         if len(run) < c.window:
             return None
@@ -253,6 +276,24 @@ class KidnapDetector:
                 self.look_alike_refusals += 1
             return None
         return self._declare(k, fit, revert=False)
+
+    def _reflag_since(self, k0: int, fit: _Fit) -> None:
+        """After a revert to the track abandoned at frame k0: the measurements since then are flagged
+        as that track would have flagged them (disagreeing when the fit's hypothesis rejects them)."""
+        poses = compose(fit.transform, fit.odo)
+        for i, f in enumerate(self._hist):
+            if f.utime >= k0 and f.measurement is not None:
+                f.disagreed = not self._agrees(f, poses[i], fit.covariance)
+
+    def _agrees(self, f: _Frame, pose: FloatArray, pose_covariance: FloatArray) -> bool:
+        m, r = f.measurement, f.measurement_covariance
+        assert m is not None and r is not None
+        if math.isfinite(float(m[2])):
+            nu = np.array([m[0] - pose[0], m[1] - pose[1], float(wrap_angle(m[2] - pose[2]))])
+            s, dim = r + pose_covariance, 3
+        else:
+            nu, s, dim = m[:2] - pose[:2], r[:2, :2] + pose_covariance[:2, :2], 2
+        return float(nu @ np.linalg.solve(s, nu)) <= self._disagree[dim]
 
     def _declare(self, k: int, fit: _Fit, *, revert: bool) -> KidnapDeclaration:
         # Its frames keep their flag (the track rejected them), so that a look-alike that comes back is
@@ -272,7 +313,7 @@ class KidnapDetector:
         from relocalize.backend import smoother  # the global initialization's fit; it imports this module
 
         c = self.config
-        odo = smoother._chain([f.delta for f in self._hist])
+        odo = np.array([f.odo for f in self._hist])
         full = any(math.isfinite(float(self._hist[i].measurement[2])) for i in window)  # type: ignore[index]
         if not full:
             pool = extend if extend is not None else window
@@ -309,7 +350,7 @@ class KidnapDetector:
     def _matches_shadow(self, fit: _Fit) -> bool:
         """The fit's newest pose agrees with the abandoned track propagated by odometry."""
         assert self._shadow is not None
-        k0, pose0, cov0 = self._shadow
+        k0, pose0, cov0, _ = self._shadow
         i0 = next(i for i, f in enumerate(self._hist) if f.utime == k0)
         now = compose(pose0, between(fit.odo[i0], fit.odo[-1]))
         d = fit.pose - now
@@ -320,23 +361,10 @@ class KidnapDetector:
     def _explains_earlier(self, fit: _Fit, run0: int) -> bool:
         """Some measurement before the run, rejected by the track, agrees with the fit's hypothesis."""
         poses = compose(fit.transform, fit.odo[:run0])
-        for i in range(run0):
-            f = self._hist[i]
-            if f.measurement is None or not f.disagreed:
-                continue
-            m, r = f.measurement, f.measurement_covariance
-            assert r is not None
-            if math.isfinite(float(m[2])):
-                nu = np.array([m[0] - poses[i, 0], m[1] - poses[i, 1], float(wrap_angle(m[2] - poses[i, 2]))])
-                s = r + fit.covariance
-                dim = 3
-            else:
-                nu = m[:2] - poses[i, :2]
-                s = r[:2, :2] + fit.covariance[:2, :2]
-                dim = 2
-            if float(nu @ np.linalg.solve(s, nu)) <= self._disagree[dim]:
-                return True
-        return False
+        return any(
+            f.measurement is not None and f.disagreed and self._agrees(f, poses[i], fit.covariance)
+            for i, f in enumerate(self._hist[:run0])
+        )
 
 
 def newest_pose_covariance(

@@ -98,6 +98,7 @@ class BackendCounts:
     initialized_at_frame: int | None = None
     window_held_frames: int | None = None
     kidnaps_declared: int = 0
+    kidnaps_retracted: int = 0
     priors_refuted: int = 0
 
     def as_dict(self) -> dict[str, int | None]:
@@ -113,6 +114,10 @@ class _Pending:
     delta_covariance: FloatArray | None
     measurement: FloatArray | None
     measurement_covariance: FloatArray | None
+
+
+#: A frame kept during a probation: (k, utime, delta, delta covariance, measurement, its covariance).
+_ProbationFrame = tuple[int, int, FloatArray, FloatArray, FloatArray | None, FloatArray | None]
 
 
 @dataclass
@@ -227,6 +232,13 @@ class Backend:
         self._prior_slots: list[int] = []
         self._rejected_before_agreement: list[gtsam.NonlinearFactor] = []
         self._keep_next_in_final_graph = True
+        # A provisional declaration's abandoned track: the last estimate before it (frame, pose, body-axes
+        # marginal), the whole-session graph's size then, and every frame since (replayed on a retraction).
+        self._probation: tuple[int, FloatArray, FloatArray, int] | None = None
+        self._probation_frames: list[_ProbationFrame] = []
+        # Initial values of the final smoothing that differ from the online estimates (a retraction's
+        # restored track).
+        self._smoothing_start: dict[int, FloatArray] = {}
 
     # ------------------------------------------------------------------ public
 
@@ -310,7 +322,7 @@ class Backend:
         params.setAbsoluteErrorTol(0.0)
         initial = gtsam.Values()
         for k in range(n):
-            pose = self._frames.pose[k]
+            pose = self._smoothing_start.get(k, self._frames.pose[k])
             initial.insert(X(k), pose2(pose) if np.all(np.isfinite(pose)) else self._initial.atPose2(X(k)))
         try:
             values = gtsam.LevenbergMarquardtOptimizer(self._graph, initial, params).optimize()
@@ -380,10 +392,19 @@ class Backend:
 
     # ------------------------------------------------------------------ online steps
 
-    def _measurement_factor(self, k: int, m: FloatArray, cov: FloatArray) -> gtsam.NonlinearFactor:
+    def _measurement_factor(
+        self, k: int, m: FloatArray, cov: FloatArray, state_cov_world: FloatArray | None = None
+    ) -> gtsam.NonlinearFactor:
+        """The measurement's factor; without the kernel while ``state_cov_world`` (the predicted pose's
+        covariance) is far less certain than the measurement (``kernel_state_ratio``)."""
+        kernel = self.kernel
+        if state_cov_world is not None and float(np.trace(state_cov_world[:2, :2])) > (
+            self.config.kernel_state_ratio * float(np.trace(cov[:2, :2]))
+        ):
+            kernel = None
         if math.isfinite(m[2]):
-            return pose_prior_factor(X(k), m, cov, self.kernel)
-        return position_prior_factor(X(k), m[:2], cov[:2, :2], self.kernel)
+            return pose_prior_factor(X(k), m, cov, kernel)
+        return position_prior_factor(X(k), m[:2], cov[:2, :2], kernel)
 
     def _innovation(
         self, pred: FloatArray, pred_cov_body: FloatArray, m: FloatArray, m_cov: FloatArray
@@ -422,6 +443,8 @@ class Backend:
         m_cov: FloatArray | None,
     ) -> None:
         assert self._last_pose is not None and self._last_covariance_body is not None
+        if self._probation is not None:
+            self._probation_frames.append((k, utime, delta, delta_cov, m, m_cov))
         prev = self._last_pose
         pred = scalar.compose(prev, delta)
         j1 = scalar.adjoint_of_inverse(delta)
@@ -435,24 +458,120 @@ class Backend:
             self._frames.nis[k], self._frames.dimension[k] = nis, dim
             use = not (self.config.gate and nis > self._gate[dim])
             if use:
-                graph.add(self._measurement_factor(k, m, m_cov))
+                graph.add(
+                    self._measurement_factor(k, m, m_cov, scalar.covariance_body_to_world(pred_cov, pred[2]))
+                )
             elif self._detector is not None and self._prior_slots and self._no_measurement_accepted():
                 self._rejected_before_agreement.append(self._measurement_factor(k, m, m_cov))
         if self._detector is not None:
             nis_k, dim_k = self._frames.nis[k], self._frames.dimension[k]
             pred_world = scalar.covariance_body_to_world(pred_cov, pred[2]) if m is not None else None
             declared = self._detector.observe(k, delta, delta_cov, m, m_cov, nis_k, dim_k, pred, pred_world)
+            if declared is not None and declared.revert and self._probation is not None:
+                self._retract(k)
+                return
             if declared is not None:
+                self._probation, self._probation_frames = None, []
+                refuted = False
                 if self._prior_slots and self._no_measurement_accepted() and m is not None:
                     assert m_cov is not None
                     self._refute_prior(k, delta, delta_cov, m, m_cov)
+                    refuted = True
+                if self._detector.on_probation and not refuted:
+                    self._probation = (k - 1, prev, self._last_covariance_body, self._graph.size())
+                    self._probation_frames = [(k, utime, delta, delta_cov, m, m_cov)]
                 self._relocalize(k, utime, declared)
                 return
+            if not self._detector.on_probation:
+                self._probation, self._probation_frames = None, []
         values = gtsam.Values()
         values.insert(X(k), pose2(pred))
         self._update(k, utime, graph, values, [k])
         self._store(k)
         self._classify(k, m, m_cov, use)
+
+    def _retract(self, k: int) -> None:
+        """The track abandoned by the provisional declaration at frame k0 is confirmed again (within the
+        probation): the declaration is retracted. The abandoned track is restored exactly as if it had
+        never been abandoned: a fresh online smoother anchored at its last estimate before k0 (pose and
+        marginal) is fed every frame since — odometry link included — with each measurement gated
+        against that track's own prediction. The online estimates already reported stay as they were
+        (they were causal); from frame k on the estimate is the restored track's. In the whole-session
+        graph the declaration's prior and everything added since are replaced by the restored factors.
+        The declaration frame's status becomes ``rejected`` (its measurement disagreed with the track),
+        and the declaration is counted in ``kidnaps_retracted`` instead of ``kidnaps_declared``."""
+        assert self._probation is not None
+        anchor, pose, cov_body, graph_size = self._probation
+        frames, self._probation, self._probation_frames = self._probation_frames, None, []
+        k0 = frames[0][0]
+        logger.info("frame %d: the track abandoned at frame %d is confirmed; declaration retracted", k, k0)
+        online = _Online(self.config)
+        seed = gtsam.NonlinearFactorGraph()
+        seed.add(
+            gtsam.PriorFactorPose2(
+                X(anchor),
+                pose2(pose),
+                gaussian(checked_covariance(cov_body, "marginal", min_variance=self.config.min_variance)),
+            )
+        )
+        seed_values = gtsam.Values()
+        seed_values.insert(X(anchor), pose2(pose))
+        restored = gtsam.NonlinearFactorGraph()
+        try:
+            online.update(seed, seed_values, [anchor])
+            pose, cov_body, used_k = self._replay_restored(online, restored, frames, pose, cov_body, k)
+        except RuntimeError as e:
+            raise SolverError(f"restoring the abandoned track failed: {e}", frame=k) from None
+        for slot in range(graph_size, self._graph.size()):
+            self._graph.remove(slot)
+        self._graph.push_back(restored)
+        self._online = online
+        self._store(k)
+        m_k, m_cov_k = frames[-1][4], frames[-1][5]
+        self._classify(k, m_k, m_cov_k, used_k)
+        self.counts.kidnaps_declared -= 1
+        self.counts.kidnaps_retracted += 1
+        self.counts.rejected += 1
+        self._frames.status[k0] = "rejected"
+
+    def _replay_restored(
+        self,
+        online: _Online,
+        restored: gtsam.NonlinearFactorGraph,
+        frames: list[_ProbationFrame],
+        pose: FloatArray,
+        cov_body: FloatArray,
+        k: int,
+    ) -> tuple[FloatArray, FloatArray, bool]:
+        """Feed the probation's frames to ``online`` (the restored track), gating each measurement
+        against its prediction; the factors are appended to ``restored``. Returns the newest pose,
+        its body-axes marginal and whether frame k's measurement was used."""
+        used_k = False
+        for j, _utime, delta, delta_cov, m, m_cov in frames:
+            pred = scalar.compose(pose, delta)
+            j1 = scalar.adjoint_of_inverse(delta)
+            pred_cov = j1 @ cov_body @ j1.T + delta_cov
+            graph = gtsam.NonlinearFactorGraph()
+            graph.add(between_factor(X(j - 1), X(j), delta, delta_cov))
+            use = False
+            if m is not None:
+                assert m_cov is not None
+                nis, dim = self._innovation(pred, pred_cov, m, m_cov)
+                use = not (self.config.gate and nis > self._gate[dim])
+                if use:
+                    pred_world = scalar.covariance_body_to_world(pred_cov, pred[2])
+                    graph.add(self._measurement_factor(j, m, m_cov, pred_world))
+                if j == k:
+                    self._frames.nis[k], self._frames.dimension[k] = nis, dim
+            values = gtsam.Values()
+            values.insert(X(j), pose2(pred))
+            online.update(graph, values, [j])
+            pose, cov_body = online.estimate(j)
+            restored.push_back(graph)
+            if j < k:
+                self._smoothing_start[j] = pose
+            used_k = use
+        return pose, cov_body, used_k
 
     def _no_measurement_accepted(self) -> bool:
         return self.counts.used == 0 and self.counts.down_weighted == 0
@@ -652,7 +771,7 @@ class Backend:
             self._frames.nis[0], self._frames.dimension[0] = nis, dim
             used = not (self.config.gate and nis > self._gate[dim])
             if used:
-                graph.add(self._measurement_factor(0, m, m_cov))
+                graph.add(self._measurement_factor(0, m, m_cov, prior.covariance))
         values = gtsam.Values()
         start = np.array(prior.pose, dtype=np.float64)
         if not prior.heading_known and m is not None and np.isfinite(m[2]):

@@ -78,6 +78,14 @@ class BackendConfig:
         init_probability: χ² probability of that consistency test.
         init_min_travel_m: ``--prior none`` with position-only measurements: the window must span at least
             this distance (the heading is unobservable without motion).
+        kernel_state_ratio: the robust kernel is put on a measurement factor only while the predicted
+            position variance (trace, world axes) is at most this many times the measurement's; a state
+            much less certain than the measurement (a loose initial prior) takes the measurements that
+            pass the gate as plain Gaussian factors. A kernel judges a residual by the measurement's
+            covariance alone, so with a loose prior far off every correct measurement sits in its flat
+            tail and never pulls the estimate in; the gate, whose innovation covariance includes the
+            state's uncertainty, is then the outlier test (as in graduated non-convexity, the kernel
+            starts convex). 25 = a state σ five times the measurement's.
         detect_kidnaps: run the kidnap detector (None: the strategy's; only ``detect`` turns it on).
         kidnap: the detector's thresholds (:class:`~relocalize.backend.kidnap.KidnapConfig`).
     """
@@ -100,6 +108,7 @@ class BackendConfig:
     init_window: int = 3
     init_probability: float = 0.99
     init_min_travel_m: float = 5.0
+    kernel_state_ratio: float = 25.0
     detect_kidnaps: bool | None = None
     kidnap: KidnapConfig = field(default_factory=KidnapConfig)
 
@@ -156,6 +165,8 @@ def _check(c: BackendConfig) -> None:
         raise ConfigError(f"backend.smoother must be fixed-lag or isam2, got {c.smoother!r}")
     if c.final_smoothing not in ("batch", "none"):
         raise ConfigError(f"backend.final_smoothing must be batch or none, got {c.final_smoothing!r}")
+    if not c.kernel_state_ratio > 0:
+        raise ConfigError(f"backend.kernel_state_ratio must be > 0, got {c.kernel_state_ratio}")
     if not c.min_variance > 0:
         raise ConfigError(f"backend.min_variance must be > 0, got {c.min_variance}")
     check_kidnap_config(c.kidnap)
