@@ -122,3 +122,40 @@ def test_config_is_checked() -> None:
         KidnapDetector(KidnapConfig(window=1))
     with pytest.raises(ConfigError, match="consistency_probability"):
         KidnapDetector(KidnapConfig(consistency_probability=1.0))
+
+
+def test_look_alike_burst_is_declared_then_retracted_and_the_track_restored() -> None:
+    """A 7-frame burst of measurements of a rigidly shifted twin place (a look-alike) is declared after 5
+    frames, then retracted when the true place's measurements return: no kidnap remains, the abandoned
+    track is restored with its odometry link, and the whole-session smoothing follows the truth."""
+    from relocalize.backend.smoother import Backend, InitialPrior
+    from relocalize.backend.strategies import BackendConfig, resolve_backend
+
+    rng = np.random.default_rng(5)
+    n = 60
+    truth = truth_chain(n)
+    meas = truth + rng.normal(0.0, [0.5, 0.5, 0.02], truth.shape)
+    burst = range(20, 27)
+    for k in burst:
+        meas[k] = compose(np.array([80.0, 0.0, 0.0]), truth[k]) + rng.normal(0.0, [0.5, 0.5, 0.02])
+    backend = Backend(
+        resolve_backend("detect", BackendConfig()), InitialPrior(truth[0], np.diag([1.0, 1.0, 0.01]))
+    )
+    for k in range(n):
+        backend.add_frame(
+            1_000_000 * (k + 1), None if k == 0 else STEP, None if k == 0 else ODO_COV, meas[k], MEAS_COV
+        )
+    result = backend.result(backend.smooth())
+    assert result.counts["kidnaps_retracted"] == 1
+    assert result.counts["kidnaps_declared"] == 0
+    assert "kidnap" not in result.status
+    assert result.status[24] == "rejected"  # the retracted declaration's frame
+    # During the burst the online estimate followed the twin (it was causal); after, the true track.
+    assert np.linalg.norm(result.online_pose[25, :2] - truth[25, :2]) > 40.0
+    assert np.max(np.linalg.norm(result.online_pose[30:, :2] - truth[30:, :2], axis=1)) < 2.0
+    assert np.max(np.linalg.norm(result.smoothed_pose[:, :2] - truth[:, :2], axis=1)) < 2.0
+
+
+def test_probation_is_checked() -> None:
+    with pytest.raises(ConfigError, match="probation"):
+        KidnapDetector(KidnapConfig(probation=0))
