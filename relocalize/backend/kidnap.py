@@ -67,6 +67,16 @@ class KidnapConfig:
             (the regressor flickering between two places), not of a kidnap.
         revert_window: after a declaration, this many consistent measurements that agree with the
             abandoned track (propagated by odometry) return to it: the declaration was a look-alike.
+        ambiguous_window: a run refused by the look-alike check is declared anyway (provisionally, as
+            every declaration) once it holds this many consecutive disagreeing measurements: longer than
+            a look-alike flicker lasts, so that a track which is itself on the look-alike twin (after a
+            kidnap into a look-alike place) does not lock the true place out for as long as its
+            measurements stay in the history.
+        run_counts_once: the declared pose's covariance is the fit's times the run's length: the run's
+            measurements count as one. A learned regressor's errors are correlated over seconds (the
+            run is one second), so the fit's covariance, computed as if they were independent, is too
+            small by about that factor; a too-confident new pose gates out or down-weights the next,
+            less correlated measurements and converges slowly.
         probation: measurement frames after a declaration during which the abandoned track is kept and
             the declaration is provisional: a revert within it *retracts* the declaration (the back end
             restores the abandoned track; the declaration is counted as retracted, not as a kidnap).
@@ -81,6 +91,8 @@ class KidnapConfig:
     look_alike_check: bool = True
     revert_window: int = 2
     probation: int = 50
+    ambiguous_window: int = 25
+    run_counts_once: bool = True
 
 
 def check_kidnap_config(c: KidnapConfig) -> None:
@@ -93,6 +105,10 @@ def check_kidnap_config(c: KidnapConfig) -> None:
         raise ConfigError(f"backend.kidnap.history must be >= max_run ({c.max_run}), got {c.history}")
     if not 2 <= c.revert_window <= c.window:
         raise ConfigError(f"backend.kidnap.revert_window must be in [2, window], got {c.revert_window}")
+    if not c.window <= c.ambiguous_window <= c.max_run:
+        raise ConfigError(
+            f"backend.kidnap.ambiguous_window must be in [window, max_run], got {c.ambiguous_window}"
+        )
     if not 1 <= c.probation <= c.history:
         raise ConfigError(f"backend.kidnap.probation must be in [1, history], got {c.probation}")
     for name in ("disagree_probability", "consistency_probability"):
@@ -270,7 +286,7 @@ class KidnapDetector:
         fit = self._fit(run[-c.window :], extend=run)
         if fit is None:
             return None
-        if c.look_alike_check and self._explains_earlier(fit, run0):
+        if c.look_alike_check and len(run) < c.ambiguous_window and self._explains_earlier(fit, run0):
             if self._refused_run_start != self._hist[run0].utime:
                 self._refused_run_start = self._hist[run0].utime
                 self.look_alike_refusals += 1
@@ -299,11 +315,12 @@ class KidnapDetector:
         # Its frames keep their flag (the track rejected them), so that a look-alike that comes back is
         # recognised; the next run starts after this frame.
         self._floor = k
+        covariance = fit.covariance * (len(fit.window) if self.config.run_counts_once else 1.0)
         return KidnapDeclaration(
             frame=k,
             run_frames=tuple(self._hist[i].utime for i in fit.window),
             pose=fit.pose,
-            covariance=fit.covariance,
+            covariance=covariance,
             chi2=fit.chi2,
             dof=fit.dof,
             revert=revert,

@@ -60,7 +60,7 @@ SETS: tuple[str, ...] = ("kidnap", "kidnap-long", "free", "free-no-look-alike")
 KIDNAP_SETS: tuple[str, ...] = ("kidnap", "kidnap-long")
 EVENT_COLUMNS = (
     "strategy", "set", "session", "event", "kind", "recovered", "outcome", "time_to_recover_s",
-    "distance_to_recover_m", "frames_to_recover", "detected", "detection_delay_s",
+    "distance_to_recover_m", "frames_to_recover", "detected", "detection_delay_s", "landing_region",
 )  # fmt: skip
 RUN_COLUMNS = (
     "strategy", "set", "session", "frames", "km", "events", "declared", "false_declarations",
@@ -231,6 +231,13 @@ def evaluate_run(
         heading_tolerance_deg=c.heading_tolerance_deg, hold_s=c.hold_s, give_up_s=c.give_up_s,
     )  # fmt: skip
     det = kidnap_detections(online, ev_utime, window_s=c.give_up_s)
+    # Where each teleport set the robot down (the region 1 s later: it stands still after a teleport).
+    landing_t = np.minimum(ev_utime + 1_000_000, truth.utime[-1])
+    landing = (
+        world.region_labels(interpolate_poses(truth, landing_t)[:, :2])
+        if ev_utime.size
+        else np.zeros(0, np.int64)
+    )
     event_rows = []
     for i, e in enumerate(rec.events):
         frames = (
@@ -244,6 +251,7 @@ def evaluate_run(
                 "recovered": e.recovered, "outcome": e.outcome, "time_to_recover_s": e.time_to_recover_s,
                 "distance_to_recover_m": e.distance_to_recover_m, "frames_to_recover": frames,
                 "detected": bool(det.detected[i]), "detection_delay_s": float(det.detection_delay_s[i]),
+                "landing_region": REGION_NAMES[int(landing[i])],
             }
         )  # fmt: skip
     false_t = det.false_alarm_utime
@@ -474,6 +482,14 @@ def summarize(
                 "sessions": len(rows),
                 "teleport": _recovery_block([r for r in ev if r["kind"] != TELEPORT_FEATURELESS]),
                 "teleport_featureless": _recovery_block([r for r in ev if r["kind"] == TELEPORT_FEATURELESS]),
+                # The ordinary teleports by the region they landed in (a look-alike place is ambiguous
+                # to the regressor for as long as the robot stays in it).
+                "teleport_by_landing_region": {
+                    name: _recovery_block(
+                        [r for r in ev if r["kind"] != TELEPORT_FEATURELESS and r["landing_region"] == name]
+                    )
+                    for name in REGION_NAMES
+                },
                 "ate_outside_recovery": _ate(rows),
                 "false_declarations": sum(int(r["false_declarations"]) for r in rows),
             }
