@@ -23,11 +23,14 @@ Test, at every frame with a measurement:
    χ² stays below the quantile ``consistency_probability`` with Σ dims − 3 degrees of freedom;
 3. *look-alike check*: a consistent run whose hypothesis also explains measurements before the run that
    the track rejected (while it was confirmed in between) is a look-alike place the regressor flickers
-   to, not a kidnap, and is refused;
+   to, not a kidnap, and is refused — until the run reaches ``ambiguous_window`` measurements, longer
+   than a flicker lasts (the track may itself be the look-alike twin, after a kidnap into such a place);
 4. a consistent run that passes is a declared kidnap: :meth:`KidnapDetector.observe` returns a
-   :class:`KidnapDeclaration` with the newest frame's pose from the fit and its covariance (world axes).
-   The abandoned track is kept for ``history`` frames: ``revert_window`` consistent measurements that
-   agree with it return to it (a declaration flagged ``revert``).
+   :class:`KidnapDeclaration` with the newest frame's pose from the fit and its covariance (world axes;
+   times the run's length with ``run_counts_once``: the run's errors are correlated). The declaration
+   is provisional for ``probation`` measurement frames: ``revert_window`` consistent measurements that
+   agree with the abandoned track (propagated by odometry) return to it (a declaration flagged
+   ``revert``, on which the back end retracts the previous one and restores that track).
 
 The back end then cuts the odometry link into the newest frame, starts the new pose from the declaration
 and resumes fusion (:mod:`relocalize.backend.smoother`). Defaults and their false-alarm rates: docs/kidnap.md.

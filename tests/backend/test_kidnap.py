@@ -159,3 +159,8 @@ def test_look_alike_burst_is_declared_then_retracted_and_the_track_restored() ->
 def test_probation_is_checked() -> None:
     with pytest.raises(ConfigError, match="probation"):
         KidnapDetector(KidnapConfig(probation=0))
+
+
+def test_ambiguous_window_is_checked() -> None:
+    with pytest.raises(ConfigError, match="ambiguous_window"):
+        KidnapDetector(KidnapConfig(ambiguous_window=3))
