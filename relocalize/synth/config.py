@@ -70,11 +70,13 @@ class CameraConfig:
     drop_probability: float = 0.02
     sensor_noise_dn: float = 2.0
     """Standard deviation of the per-pixel sensor noise, in 8-bit digital numbers."""
-    fog_distance_m: float = 90.0
+    fog_distance_m: float = 35.0
     """Distance at which a surface keeps 1/e of its contrast against the haze."""
-    fog_exponent: float = 1.0
+    fog_exponent: float = 4.0
     """Shape of the haze: a surface at distance d keeps exp(−(d / fog_distance_m) ** fog_exponent) of its
-    contrast (1: Beer–Lambert; larger: near surfaces clear, far ones hidden sooner)."""
+    contrast (1: Beer–Lambert; larger: near surfaces clear, far ones hidden sooner). The default keeps
+    90 % at 20 m (the street facades), 37 % at 35 m, 2 % at 50 m: the buildings 25–50 m beyond the open
+    field fade out."""
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from relocalize.synth.config import CameraConfig
+from relocalize.synth.textures import value_noise
 from relocalize.synth.world import (
     GROUND_BUILDING,
     GROUND_GRASS,
@@ -71,6 +72,9 @@ class Conditions:
         foliage: fraction of a tree crown that is leaves (0 bare … 1 full).
         foliage_colour: (3,) RGB of the leaves.
         grass_colour: (3,) RGB of the grass (white-ish under snow).
+        field_grass_seed: seed of this session's brightness pattern of the open field's grass and
+            walkways (mown, trodden and wet differently on every visit, so it marks no place); None: the
+            world's fixed ground pattern there too.
     """
 
     sun_azimuth_rad: float = 2.5
@@ -82,6 +86,7 @@ class Conditions:
     foliage: float = 1.0
     foliage_colour: tuple[float, float, float] = (0.18, 0.42, 0.16)
     grass_colour: tuple[float, float, float] = (0.26, 0.48, 0.2)
+    field_grass_seed: int | None = None
 
 
 @dataclass(frozen=True)
@@ -99,6 +104,27 @@ class Occluders:
     radius: FloatArray
     z: FloatArray
     colour: F32
+
+
+def _field_grass(world: World, seed: int | None) -> NDArray[np.float32]:
+    """The world's ground brightness raster with the open field's grass and walkways redrawn from
+    ``seed`` (same statistics as the world's pattern); the world's raster itself when there is no field
+    or no seed."""
+    if seed is None or world.field_rect is None:
+        return world.ground_noise
+    res = world.config.ground_resolution_m
+    x0, x1, y0, y1 = world.field_rect
+    rows = slice(round(x0 / res), round(x1 / res))
+    cols = slice(round(y0 / res), round(y1 / res))
+    out = world.ground_noise.copy()
+    region = out[rows, cols]
+    rng = np.random.default_rng(seed)
+    nr, nc = region.shape
+    pattern = 0.88 + 0.2 * value_noise(rng, (nr, nc), (max(nr // 8, 2), max(nc // 8, 2)))
+    pattern += 0.04 * rng.random((nr, nc))
+    soft = np.isin(world.ground_class[rows, cols], (GROUND_GRASS, GROUND_WALKWAY))
+    region[soft] = pattern[soft]
+    return out
 
 
 class Renderer:
@@ -138,7 +164,7 @@ class Renderer:
         self.palette = palette * self.ground_light
         # ground colour raster with a one-cell grass border (for rays that leave the campus)
         cls = np.pad(world.ground_class, 1, constant_values=GROUND_GRASS)
-        noise = np.pad(world.ground_noise, 1, constant_values=1.0)
+        noise = np.pad(_field_grass(world, cond.field_grass_seed), 1, constant_values=1.0)
         self.ground_rgb = (self.palette[cls] * noise[..., None]).reshape(-1, 3).astype(np.float32)
         self._noise_bank: F32 | None = None
         self._ground_geometry()
@@ -193,8 +219,11 @@ class Renderer:
         dwall, seg, t_hit = self._cast_walls(o, rx, ry)
         img = np.empty((n, cam.height_px, cam.width_px, 3), dtype=np.float32)
         self._sky_and_ground(img, o, rx, ry, phi)
-        self._walls(img, dwall, seg, t_hit)
-        self._objects(img, o, rx, ry, dwall, occluders)
+        # the airlight above the horizon is the sky behind (with its glow): what haze fades a far
+        # surface into, so a hidden building leaves no silhouette; below the horizon it is the haze colour
+        air = img[:, : self.horizon_row].copy()
+        self._walls(img, dwall, seg, t_hit, air)
+        self._objects(img, o, rx, ry, dwall, occluders, air)
         c = self.conditions
         scale = np.asarray(c.tint, dtype=np.float32) * np.float32(255.0 * c.brightness)
         img *= scale
@@ -285,7 +314,7 @@ class Renderer:
         col += self.ground_haze[None]
         img[:, hr:] = col
 
-    def _walls(self, img: F32, dwall: F32, seg: NDArray[np.int64], t_hit: F32) -> None:
+    def _walls(self, img: F32, dwall: F32, seg: NDArray[np.int64], t_hit: F32, air: F32) -> None:
         w = self.world
         tpm = np.float32(w.config.texels_per_m)
         hit = np.isfinite(dwall)
@@ -302,11 +331,22 @@ class Renderer:
         idx = (w.texture_offset[seg] + u)[:, None, :] + v * tw[:, None, :]
         fog = haze_visibility(dsafe, self.camera)
         shade = self.facade_shade[seg] * fog
-        col = w.atlas[idx] * shade[:, None, :, None] + (self.haze * (1.0 - fog)[..., None])[:, None, :, :]
+        col = w.atlas[idx] * shade[:, None, :, None]
+        lost = (1.0 - fog)[:, None, :, None]
+        hr = self.horizon_row
+        col[:, :hr] += air * lost
+        col[:, hr:] += self.haze * lost
         np.copyto(img, col, where=mask[..., None])
 
     def _objects(
-        self, img: F32, o: FloatArray, rx: FloatArray, ry: FloatArray, dwall: F32, occ: Occluders | None
+        self,
+        img: F32,
+        o: FloatArray,
+        rx: FloatArray,
+        ry: FloatArray,
+        dwall: F32,
+        occ: Occluders | None,
+        air: F32,
     ) -> None:
         w = self.world
         n = o.shape[0]
@@ -351,12 +391,13 @@ class Renderer:
         b_k = np.take_along_axis(lateral, order, axis=2)
         for layer in range(k):
             self._paint_layer(
-                img, a_k[..., layer], b_k[..., layer], sel[order[..., layer]], radius, z, colour, kind
+                img, air, a_k[..., layer], b_k[..., layer], sel[order[..., layer]], radius, z, colour, kind
             )
 
     def _paint_layer(
         self,
         img: F32,
+        air: F32,
         along: FloatArray,
         lateral: FloatArray,
         obj: NDArray[np.int64],
@@ -396,7 +437,11 @@ class Renderer:
             leaf[c] = 0.75 + 0.5 * frac
         fog = haze_visibility(a, self.camera)
         base = colour[ob] * ((1.0 - 0.35 * rel) * fog)[:, None]
-        col = base[:, None, :] * leaf[..., None] + (self.haze * (1.0 - fog)[:, None])[:, None, :]
+        col = base[:, None, :] * leaf[..., None]
+        lost = (1.0 - fog)[:, None, None]
+        hr = self.horizon_row
+        col[:, :hr] += air[fn, :, fw] * lost
+        col[:, hr:] += self.haze * lost
         sub = img[fn, :, fw]  # (P, H, 3)
         np.copyto(sub, col.astype(np.float32), where=inside[..., None])
         img[fn, :, fw] = sub

@@ -147,6 +147,7 @@ def session_conditions(date: str, seed: int, config: ConditionsConfig | None = N
         foliage=foliage,
         foliage_colour=leaves,
         grass_colour=grass,
+        field_grass_seed=int(np.random.default_rng([seed, _key(date), 21]).integers(0, 2**31)),
     )
 
 
