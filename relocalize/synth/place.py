@@ -43,6 +43,26 @@ def session_frames(session: Session, camera: int = 5) -> tuple[NDArray[np.uint8]
     return frames.astype(np.uint8), interpolate_poses(session.groundtruth, stream.utime)
 
 
+def session_descriptors(
+    session: Session, camera: int = 5, chunk: int = 256
+) -> tuple[NDArray[np.float32], FloatArray]:
+    """Descriptors of all frames of one camera of a session (N, 1024), and the true poses at their times
+    (N, 3); frames are loaded ``chunk`` at a time, so a long session never sits in memory whole."""
+    if session.groundtruth is None:
+        raise ValueError(f"session {session.name} has no ground truth")
+    stream = session.images[camera]
+    parts = [
+        image_descriptors(np.stack([stream.load(i) for i in range(lo, min(lo + chunk, len(stream)))]))
+        for lo in range(0, len(stream), chunk)
+    ]
+    out = (
+        np.concatenate(parts)
+        if parts
+        else np.zeros((0, DESCRIPTOR_SHAPE[0] * DESCRIPTOR_SHAPE[1]), np.float32)
+    )
+    return out, interpolate_poses(session.groundtruth, stream.utime)
+
+
 def nearest_neighbour_poses(
     train_descriptors: NDArray[np.float32], train_poses: FloatArray, test_descriptors: NDArray[np.float32]
 ) -> FloatArray:
