@@ -80,9 +80,12 @@ def figure_recovery_cdf(out: Path, c: KidnapStudyConfig) -> Path:
     return save_png(fig, out / "kidnap_recovery_cdf.png")
 
 
-def figure_example(out: Path, c: KidnapStudyConfig) -> Path:
-    """Position error around the teleports of the first teleport session, for three strategies."""
-    task = next(t for t in tasks(c) if t.set == "kidnap-long")
+def figure_example(out: Path, c: KidnapStudyConfig) -> Path | None:
+    """Position error around the teleports of the first teleport session, for three strategies (None
+    without a ``kidnap-long`` session)."""
+    task = next((t for t in tasks(c) if t.set == "kidnap-long"), None)
+    if task is None:
+        return None
     world, session = make_task_session(c, task)
     measurements = simulate_measurements(world, session, c.synth.regressor, c.seed)
     assert session.groundtruth is not None and session.events is not None

@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 from scipy.stats import chi2
 
 from relocalize.errors import ConfigError
-from relocalize.geometry import between, compose, wrap_angle
+from relocalize.geometry import between, compose, inverse, wrap_angle
 
 FloatArray = NDArray[np.float64]
 
@@ -70,6 +70,8 @@ class KidnapConfig:
             (the regressor flickering between two places), not of a kidnap.
         revert_window: after a declaration, this many consistent measurements that agree with the
             abandoned track (propagated by odometry) return to it: the declaration was a look-alike.
+            1: the newest measurement alone, when it disagrees with the new track and agrees with the
+            abandoned one (no consistency fit).
         ambiguous_window: a run refused by the look-alike check is declared anyway (provisionally, as
             every declaration) once it holds this many consecutive disagreeing measurements: longer than
             a look-alike flicker lasts, so that a track which is itself on the look-alike twin (after a
@@ -92,7 +94,7 @@ class KidnapConfig:
     max_run: int = 50
     history: int = 60
     look_alike_check: bool = True
-    revert_window: int = 2
+    revert_window: int = 1
     probation: int = 50
     ambiguous_window: int = 25
     run_counts_once: bool = True
@@ -106,8 +108,8 @@ def check_kidnap_config(c: KidnapConfig) -> None:
         raise ConfigError(f"backend.kidnap.max_run must be >= window ({c.window}), got {c.max_run}")
     if c.history < c.max_run:
         raise ConfigError(f"backend.kidnap.history must be >= max_run ({c.max_run}), got {c.history}")
-    if not 2 <= c.revert_window <= c.window:
-        raise ConfigError(f"backend.kidnap.revert_window must be in [2, window], got {c.revert_window}")
+    if not 1 <= c.revert_window <= c.window:
+        raise ConfigError(f"backend.kidnap.revert_window must be in [1, window], got {c.revert_window}")
     if not c.window <= c.ambiguous_window <= c.max_run:
         raise ConfigError(
             f"backend.kidnap.ambiguous_window must be in [window, max_run], got {c.ambiguous_window}"
@@ -279,7 +281,12 @@ class KidnapDetector:
         run0 = self._run_start()
         run = [i for i in range(run0, len(self._hist)) if self._hist[i].measurement is not None]
         run = run[-c.max_run :]
-        if self._shadow is not None and len(run) >= c.revert_window:
+        if self._shadow is not None and c.revert_window == 1:
+            back = self._shadow_agrees()
+            if back is not None:
+                self._reflag_since(self._shadow[0], back)
+                return self._declare(k, back, revert=True)
+        elif self._shadow is not None and len(run) >= c.revert_window:
             fit = self._fit(run[-c.revert_window :])
             if fit is not None and self._matches_shadow(fit):
                 self._reflag_since(self._shadow[0], fit)
@@ -366,6 +373,20 @@ class KidnapDetector:
         pose = np.asarray(compose(world_T_odo, newest), dtype=np.float64)
         cov = newest_pose_covariance(world_T_odo, newest, fit_cov)
         return _Fit(window, world_T_odo, pose, cov, float(value), int(dof), odo)
+
+    def _shadow_agrees(self) -> _Fit | None:
+        """The newest measurement agrees with the abandoned track propagated by odometry: that track
+        as a fit (its pose, covariance and transform world_T_odo), else None."""
+        assert self._shadow is not None
+        k0, pose0, cov0, _ = self._shadow
+        odo = np.array([f.odo for f in self._hist])
+        i0 = next(i for i, f in enumerate(self._hist) if f.utime == k0)
+        now = np.asarray(compose(pose0, between(odo[i0], odo[-1])), dtype=np.float64)
+        cov = cov0 + np.diag([1.0, 1.0, 1e-2])
+        if not self._agrees(self._hist[-1], now, cov):
+            return None
+        transform = np.asarray(compose(now, inverse(odo[-1])), dtype=np.float64)
+        return _Fit([len(self._hist) - 1], transform, now, cov, 0.0, 0, odo)
 
     def _matches_shadow(self, fit: _Fit) -> bool:
         """The fit's newest pose agrees with the abandoned track propagated by odometry."""
