@@ -6,7 +6,8 @@ frames per session condition, and the five ring cameras at one pose), ``syntheti
 errors along a route, odometry drift against distance); and prints the numbers of docs/synthetic.md
 (nearest-neighbour place recognition, ANEES of the simulated measurements and odometry) as markdown.
 
-    .venv/bin/python pipelines/synthetic_figures.py [--out docs/figures] [--duration-s 600] [--quick]
+    .venv/bin/python pipelines/synthetic_figures.py [--out docs/figures] [--duration-s 600]
+        [--place-duration-s 1200] [--quick | --skip-place]
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from relocalize.synth.config import (
     white_regressor,
 )
 from relocalize.synth.odometry_model import simulate_odometry, window_nees
-from relocalize.synth.place import image_descriptors, nearest_neighbour_poses, session_frames
+from relocalize.synth.place import nearest_neighbour_poses, session_descriptors
 from relocalize.synth.regressor_sim import simulate_measurements
 from relocalize.synth.render import Renderer, camera_azimuth_rad
 from relocalize.synth.session import make_session, session_conditions
@@ -45,6 +46,18 @@ from relocalize.types import Session, interpolate_poses
 
 TRAIN = ("2012-01-08", "2012-03-17", "2012-05-26", "2012-08-04", "2012-10-28")
 TEST = "2012-11-17"
+# place recognition: ten training sessions over all seasons and lights; the first test session is the
+# date outside them with the most look-alike frames (its route also crosses the field), the others are
+# reported beside it
+PLACE_TRAIN = (
+    *TRAIN,
+    "2012-01-22",
+    "2012-02-02",
+    "2012-04-29",
+    "2012-05-11",
+    "2012-11-04",
+)
+PLACE_TESTS = ("2012-12-01", "2012-09-28", "2012-06-15")
 CONDITION_DATES = ("2012-01-08", "2012-04-29", "2012-08-04", "2012-10-28", "2012-11-17")
 REGION_COLOURS = {ORDINARY: "tab:gray", FEATURELESS: "tab:orange", ALIASED: "tab:purple"}
 
@@ -112,19 +125,31 @@ def frame_strip(world: World, poses: np.ndarray, date: str, seed: int, cam: Came
 # Numbers
 
 
-def place_recognition(world: World, cfg: SynthConfig, seed: int) -> dict[str, float]:
+def place_recognition(world: World, cfg: SynthConfig, seed: int) -> dict[str, dict[str, float]]:
+    """Nearest-neighbour lookup of each of PLACE_TESTS against PLACE_TRAIN: share within 5 m, by region."""
     descriptors, poses = [], []
-    for date in TRAIN:
-        frames, truth = session_frames(make_session(world, date, cfg, seed, measurements=False))
-        descriptors.append(image_descriptors(frames))
+    for date in PLACE_TRAIN:
+        d, truth = session_descriptors(make_session(world, date, cfg, seed, measurements=False))
+        descriptors.append(d)
         poses.append(truth)
-    frames, truth = session_frames(make_session(world, TEST, cfg, seed, measurements=False))
-    found = nearest_neighbour_poses(
-        np.concatenate(descriptors), np.concatenate(poses), image_descriptors(frames)
-    )
+    train_d, train = np.concatenate(descriptors), np.concatenate(poses)
+    return {
+        test: _lookup_numbers(
+            world,
+            train_d,
+            train,
+            *session_descriptors(make_session(world, test, cfg, seed, measurements=False)),
+        )
+        for test in PLACE_TESTS
+    }
+
+
+def _lookup_numbers(
+    world: World, train_d: np.ndarray, train: np.ndarray, test_d: np.ndarray, truth: np.ndarray
+) -> dict[str, float]:
+    found = nearest_neighbour_poses(train_d, train, test_d)
     within = np.linalg.norm(found[:, :2] - truth[:, :2], axis=1) < 5.0
     labels = world.region_labels(truth[:, :2])
-    train = np.concatenate(poses)
     covered = np.zeros(truth.shape[0], dtype=bool)
     for k in range(truth.shape[0]):  # a training frame within 5 m and 30° exists
         near = np.linalg.norm(train[:, :2] - truth[k, :2], axis=1) < 5.0
@@ -257,7 +282,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("docs/figures"))
     parser.add_argument("--duration-s", type=float, default=600.0)
     parser.add_argument("--seeds", type=int, default=30)
-    parser.add_argument("--place-duration-s", type=float, default=1500.0, help="sessions of the place test")
+    parser.add_argument("--place-duration-s", type=float, default=1200.0, help="sessions of the place test")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="short sessions, no place-recognition run")
     parser.add_argument("--skip-place", action="store_true", help="no place-recognition run")
@@ -352,19 +377,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{odo[f'drift_{d}m_percent']:.2f} %"
         )
     if not args.quick and not args.skip_place:
-        pr = place_recognition(
+        place = place_recognition(
             world, replace(cfg, route=RouteConfig(duration_s=args.place_duration_s)), args.seed
         )
-        print(
-            f"- place recognition (nearest neighbour, 16×64 grey patch-normalised), {TEST} against "
-            f"{len(TRAIN)} sessions: {100 * pr['overall']:.1f} % of {pr['frames']:.0f} frames within 5 m"
-        )
-        print(
-            f"  - {100 * pr['covered']:.1f} % of the test frames have a training frame within 5 m and 30°; "
-            f"of those, {100 * pr['within_covered']:.1f} % are found within 5 m"
-        )
-        for name in REGION_NAMES:
-            print(f"  - {name}: {100 * pr[name]:.1f} % of {pr[f'{name}_frames']:.0f} frames")
+        for test, pr in place.items():
+            print(
+                f"- place recognition (nearest neighbour, 16×64 grey patch-normalised), {test} against "
+                f"{len(PLACE_TRAIN)} sessions of {args.place_duration_s:.0f} s: "
+                f"{100 * pr['overall']:.1f} % of {pr['frames']:.0f} frames within 5 m"
+            )
+            print(
+                f"  - {100 * pr['covered']:.1f} % of the test frames have a training frame within 5 m and "
+                f"30°; of those, {100 * pr['within_covered']:.1f} % are found within 5 m"
+            )
+            for name in REGION_NAMES:
+                print(f"  - {name}: {100 * pr[name]:.1f} % of {pr[f'{name}_frames']:.0f} frames")
     return 0
 
 
