@@ -57,7 +57,7 @@ def test_defaults_are_posenet_plus_plus() -> None:
     c = nclt.NcltStudyConfig()
     assert c.train_dates == ("2012-01-08", "2012-03-17", "2012-10-28", "2012-11-04")
     assert c.test_date == "2012-03-31"
-    assert c.heads == ("fixed", "mc-dropout", "svgp", "heteroscedastic")
+    assert c.heads == ("fixed", "mc-dropout", "svgp", "heteroscedastic", "mixture")
     assert c.priors == ("bad", "medium", "good")
     assert math.hypot(*c.medium_prior_offset[:2]) == pytest.approx(100.0)
     assert math.hypot(*c.bad_prior_offset[:2]) == pytest.approx(1000.0)

@@ -6,12 +6,12 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 BackboneName = Literal["small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet"]
-HeadName = Literal["fixed", "mc-dropout", "svgp", "heteroscedastic"]
+HeadName = Literal["fixed", "mc-dropout", "svgp", "heteroscedastic", "mixture"]
 LossName = Literal["posenet", "kendall"]
 McMode = Literal["full", "efficient"]
 DeviceName = Literal["auto", "cpu", "cuda"]
 
-HEADS: tuple[str, ...] = ("fixed", "mc-dropout", "svgp", "heteroscedastic")
+HEADS: tuple[str, ...] = ("fixed", "mc-dropout", "svgp", "heteroscedastic", "mixture")
 BACKBONES: tuple[str, ...] = ("small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet")
 
 
@@ -64,6 +64,12 @@ class ModelConfig:
         gp_inducing_fraction: inducing points as a fraction of the training images.
         gp_max_inducing: upper bound on the number of inducing points.
         gp_feature_dim: the CNN features are projected to this many dimensions before the GP.
+        mixture_anchors: ``mixture`` head: number of place anchors (k-means centres of the training
+            positions) it classifies over, each with its own regressed offset.
+        heading_bins: ``mixture`` head: number of heading classes over the full circle.
+        heading_concentration: ``mixture`` head: scale κ of the von Mises term κ ⟨v, u_b⟩ added to the
+            free score of each heading bin b (u_b its unit vector, v two regressed outputs): it lets one
+            direction be learnt quickly while the free scores keep room for several.
     """
 
     backbone: BackboneName = "small"
@@ -79,6 +85,9 @@ class ModelConfig:
     gp_min_inducing: int = 16
     gp_max_inducing: int = 256
     gp_feature_dim: int = 32
+    mixture_anchors: int = 256
+    heading_bins: int = 36
+    heading_concentration: float = 6.0
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,14 @@ mean (x, y, θ) and a covariance in **world axes** (x, y, θ order, m² / m·rad
 - ``svgp``: sparse variational GPs on the CNN features with a coregionalization kernel
   B = W Wᵀ + diag(κ) ⊗ RBF (GPoseNet), whose mean function is the CNN's linear regression; the 4-D
   predictive covariance is carried to θ by the Jacobian of θ = atan2(sin, cos);
-- ``heteroscedastic``: the network predicts a full 3×3 Cholesky factor (Gaussian NLL).
+- ``heteroscedastic``: the network predicts a full 3×3 Cholesky factor (Gaussian NLL);
+- ``mixture``: classification over K place anchors (k-means centres of the training positions), each
+  with its own regressed offset, and over heading bins (anchor-point relocalization, as in Saha et al.
+  2018, and a discrete heading): the mean is the most probable place and heading, the covariance the
+  spread of the whole predicted distribution around it. Regressing one mean with L2 averages the modes
+  of an ambiguous image (a street seen in one direction or the other, two look-alike places) into a pose
+  between them that fits neither; a classifier keeps the modes apart and its spread says how ambiguous
+  the image is.
 """
 
 from __future__ import annotations
@@ -160,6 +167,8 @@ class PoseRegressor(nn.Module):
     image_std: torch.Tensor
     fixed_covariance: torch.Tensor
     calibration: torch.Tensor
+    anchors: torch.Tensor  # ``mixture`` head only
+    anchor_radius: torch.Tensor  # ``mixture`` head only
 
     def __init__(self, config: RegressorConfig, num_inducing: int = 16) -> None:
         super().__init__()
@@ -167,9 +176,16 @@ class PoseRegressor(nn.Module):
         self.head = m.head
         self.mc_samples = m.mc_samples
         self.mc_mode: McMode = m.mc_mode
+        self.heading_bins = m.heading_bins
+        self.heading_concentration = m.heading_concentration
         self.backbone = build_backbone(m)
         f = self.backbone.feature_dim
-        self.out = nn.Linear(f, 10 if m.head == "heteroscedastic" else 4)
+        widths = {"heteroscedastic": 10, "mixture": 3 * m.mixture_anchors + m.heading_bins + 2}
+        self.out = nn.Linear(f, widths.get(m.head, 4))
+        if m.head == "mixture":
+            # set from the training positions by relocalize.regressor.train (normalised units)
+            self.register_buffer("anchors", torch.zeros(m.mixture_anchors, 2))
+            self.register_buffer("anchor_radius", torch.tensor(0.05))
         self.gp: CoregionalizedSVGP | None = None
         if m.head == "svgp":
             self.project = nn.Sequential(
@@ -199,6 +215,8 @@ class PoseRegressor(nn.Module):
         heteroscedastic head; ``gp_mean`` (B, 4) and ``gp_cov`` (B, 4, 4) for the GP head."""
         feat = self.features(x)
         raw = self.out(feat)
+        if self.head == "mixture":
+            return self._mixture_outputs(raw)
         result = {"out4": raw[:, :4]}
         if self.head == "heteroscedastic":
             result["chol"] = self.cholesky(raw[:, 4:])
@@ -209,6 +227,47 @@ class PoseRegressor(nn.Module):
             result["gp_mean"] = raw[:, :4].float() + mean
             result["gp_cov"] = cov
         return result
+
+    def _mixture_outputs(self, raw: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Raw outputs → ``logits`` (B, K), ``centres`` (B, K, 2) normalised positions of the anchors
+        moved by their offsets, ``heading_logits`` (B, H), and ``out4`` (B, 4) the most probable place
+        with the heading of the most probable bin (refined by its neighbours)."""
+        k = self.anchors.shape[0]
+        raw = raw.float()
+        logits = raw[:, :k]
+        centres = self.anchors + self.anchor_radius * raw[:, k : 3 * k].reshape(-1, k, 2)
+        # bin scores = free scores + a von Mises term κ ⟨v, u_b⟩ (u_b the bin's unit vector, v regressed):
+        # the von Mises part learns one direction fast, the free part keeps room for several modes
+        v = raw[:, -2:]
+        phi = self.bin_centres()
+        heading_logits = raw[:, 3 * k : -2] + self.heading_concentration * (
+            v[:, :1] * torch.cos(phi)[None] + v[:, 1:] * torch.sin(phi)[None]
+        )
+        top = logits.argmax(dim=1)
+        xy = centres[torch.arange(raw.shape[0], device=raw.device), top]
+        theta, _ = self.heading_moments(heading_logits)
+        out4 = torch.cat([xy, torch.cos(theta)[:, None], torch.sin(theta)[:, None]], dim=1)
+        return {"logits": logits, "centres": centres, "heading_logits": heading_logits, "out4": out4}
+
+    def bin_centres(self) -> torch.Tensor:
+        """(H,) heading of each bin's centre, in (−π, π)."""
+        h = self.heading_bins
+        return (torch.arange(h, device=self.anchors.device) + 0.5) * (2 * math.pi / h) - math.pi
+
+    def heading_moments(self, heading_logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, H) → heading (B,) at the most probable bin, refined by the circular mean over it and its two
+        neighbours, and the variance (B,) of the whole distribution around it (plus the bin's own
+        width²/12)."""
+        h = self.heading_bins
+        q = torch.softmax(heading_logits.float(), dim=1)
+        phi = self.bin_centres()
+        top = q.argmax(dim=1)
+        near = torch.stack([(top + d) % h for d in (-1, 0, 1)], dim=1)
+        w = q.gather(1, near)
+        theta = torch.atan2((w * torch.sin(phi[near])).sum(1), (w * torch.cos(phi[near])).sum(1))
+        d = wrap(phi[None, :] - theta[:, None])
+        var = (q * d * d).sum(1) + (2 * math.pi / h) ** 2 / 12.0
+        return theta, var
 
     @staticmethod
     def cholesky(raw6: torch.Tensor) -> torch.Tensor:
@@ -242,6 +301,8 @@ class PoseRegressor(nn.Module):
         if self.head == "fixed":
             mean = outputs_to_pose(out["out4"], self.pos_mean, self.pos_scale)
             return mean, self.fixed_covariance.expand(x.shape[0], 3, 3).clone()
+        if self.head == "mixture":
+            return self._mixture_distribution(out)
         if self.head == "heteroscedastic":
             mean = outputs_to_pose(out["out4"], self.pos_mean, self.pos_scale)
             L = out["chol"]
@@ -252,6 +313,21 @@ class PoseRegressor(nn.Module):
         cov4 = out["gp_cov"] + torch.diag(self.gp.noise())
         J = output_jacobian(mean4, self.pos_scale)
         return outputs_to_pose(mean4, self.pos_mean, self.pos_scale), J @ cov4 @ J.transpose(1, 2)
+
+    def _mixture_distribution(self, out: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean = the most probable place and heading; position covariance = the probability-weighted
+        spread of every anchor's place around it plus a within-anchor floor (radius² / 4 per axis);
+        heading variance from the bins (:meth:`heading_moments`); no position–heading correlation."""
+        mean = outputs_to_pose(out["out4"], self.pos_mean, self.pos_scale)
+        p = torch.softmax(out["logits"], dim=1)
+        d = out["centres"] - out["out4"][:, None, :2]
+        pos_cov = torch.einsum("bk,bki,bkj->bij", p, d, d)
+        pos_cov = pos_cov + 0.25 * self.anchor_radius**2 * torch.eye(2, device=p.device)
+        _, var = self.heading_moments(out["heading_logits"])
+        cov = torch.zeros(p.shape[0], 3, 3, dtype=p.dtype, device=p.device)
+        cov[:, :2, :2] = pos_cov * self.pos_scale**2
+        cov[:, 2, 2] = var
+        return mean, cov
 
     def _mc_distribution(self, x: torch.Tensor, mode: McMode) -> tuple[torch.Tensor, torch.Tensor]:
         s = self.mc_samples

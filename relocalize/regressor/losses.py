@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import torch
+from torch import nn
 
 from relocalize.regressor.heads import wrap
 
@@ -67,3 +68,33 @@ def svgp_negative_elbo(
     var_f = torch.diagonal(f_cov, dim1=1, dim2=2)
     ell = -0.5 * (((target4 - mean) ** 2 + var_f) / noise + torch.log(2 * math.pi * noise)).sum(dim=1)
     return -ell.mean() + kl / num_train
+
+
+def mixture_loss(
+    logits: torch.Tensor,
+    centres: torch.Tensor,
+    heading_logits: torch.Tensor,
+    target4: torch.Tensor,
+    anchors: torch.Tensor,
+    radius: torch.Tensor,
+    label_smoothing: float = 0.1,
+) -> torch.Tensor:
+    """The ``mixture`` head's loss: cross-entropy of the nearest anchor + the squared offset error of that
+    anchor's place (in anchor radii) + cross-entropy of the heading bin (with label smoothing, so that
+    neighbouring bins keep some probability for the refined heading).
+
+    Args:
+        logits: (B, K) anchor scores; centres: (B, K, 2) normalised places; heading_logits: (B, H).
+        target4: (B, 4) normalised targets (x̃, ỹ, cos θ, sin θ); anchors: (K, 2) normalised.
+        radius: () the anchors' offset scale (normalised units).
+    """
+    xy = target4[:, :2]
+    nearest = torch.cdist(xy, anchors).argmin(dim=1)
+    place = nn.functional.cross_entropy(logits, nearest)
+    picked = centres[torch.arange(xy.shape[0], device=xy.device), nearest]
+    offset = (((picked - xy) / radius) ** 2).sum(dim=1).mean()
+    h = heading_logits.shape[1]
+    theta = torch.atan2(target4[:, 3], target4[:, 2])
+    bins = ((theta + math.pi) / (2 * math.pi) * h).floor().long().clamp_(0, h - 1)
+    heading = nn.functional.cross_entropy(heading_logits, bins, label_smoothing=label_smoothing)
+    return place + offset + heading

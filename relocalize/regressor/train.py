@@ -37,6 +37,7 @@ from relocalize.regressor.heads import PoseRegressor
 from relocalize.regressor.losses import (
     gaussian_nll,
     kendall_loss,
+    mixture_loss,
     pose_residual,
     posenet_loss,
     svgp_negative_elbo,
@@ -112,6 +113,27 @@ def num_inducing_points(n_train: int, config: RegressorConfig) -> int:
     return int(np.clip(wanted, m.gp_min_inducing, min(m.gp_max_inducing, n_train)))
 
 
+def place_anchors(xy: FloatArray, k: int, seed: int, iterations: int = 20) -> tuple[FloatArray, float]:
+    """k-means centres (k, 2) of the training positions ``xy`` (N, 2) and their offset scale: the RMS
+    distance of a training position to its nearest centre (at least 1e-3). Seeded; k is capped at N (the
+    checkpoint keeps the configured count: surplus centres repeat the last one)."""
+    rng = np.random.default_rng(seed)
+    n = xy.shape[0]
+    m = min(k, n)
+    centres = xy[rng.choice(n, size=m, replace=False)].copy()
+    for _ in range(iterations):
+        label = ((xy[:, None, :] - centres[None]) ** 2).sum(-1).argmin(axis=1)
+        for j in range(m):
+            members = xy[label == j]
+            if members.shape[0]:
+                centres[j] = members.mean(axis=0)
+    d2 = ((xy[:, None, :] - centres[None]) ** 2).sum(-1).min(axis=1)
+    radius = float(max(np.sqrt(d2.mean()), 1e-3))
+    if m < k:
+        centres = np.concatenate([centres, np.repeat(centres[-1:], k - m, axis=0)])
+    return centres, radius
+
+
 def _init_model(
     train: LoadedSplit, config: RegressorConfig, num_inducing: int, device: torch.device
 ) -> PoseRegressor:
@@ -122,6 +144,12 @@ def _init_model(
     xy = train.pose[:, :2]
     model.pos_mean.copy_(torch.as_tensor(xy.mean(axis=0), dtype=torch.float32))
     model.pos_scale.fill_(float(max(xy.std(axis=0).max(), 1e-3)))
+    if config.model.head == "mixture":
+        anchors, radius = place_anchors(
+            (xy - xy.mean(axis=0)) / float(model.pos_scale), config.model.mixture_anchors, config.train.seed
+        )
+        model.anchors.copy_(torch.as_tensor(anchors, dtype=torch.float32))
+        model.anchor_radius.fill_(radius)
     model.to(device)
     _init_inducing(model, train, config, num_inducing, device)
     return model
@@ -170,6 +198,10 @@ def _loss(
     num_train: int,
 ) -> torch.Tensor:
     t = config.train
+    if config.model.head == "mixture":
+        return mixture_loss(
+            out["logits"], out["centres"], out["heading_logits"], target, model.anchors, model.anchor_radius
+        )
     out4 = out["out4"].float()
     if t.loss == "kendall":
         base = kendall_loss(out4, target, model.log_task_variance)

@@ -52,7 +52,14 @@ def tiny_config(head: str, **train: object) -> RegressorConfig:
             resize_short=HEIGHT, crop_height=HEIGHT, crop_width=WIDTH, per_image_normalisation=False
         ),
         model=ModelConfig(
-            head=head, width=8, feature_dim=64, mc_samples=10, gp_feature_dim=8, gp_min_inducing=8
+            head=head,
+            width=8,
+            feature_dim=64,
+            mc_samples=10,
+            gp_feature_dim=8,
+            gp_min_inducing=8,
+            mixture_anchors=16,
+            heading_bins=24,
         ),  # type: ignore[arg-type]
         train=TrainConfig(**t),  # type: ignore[arg-type]
     )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -97,6 +99,51 @@ def test_heteroscedastic_covariance_is_scaled_cholesky() -> None:
     S = torch.diag(torch.tensor([10.0, 10.0, 1.0]))
     torch.testing.assert_close(cov, S @ L @ L.transpose(1, 2) @ S)
     assert float(torch.linalg.eigvalsh(cov).min()) > 0
+
+
+def test_mixture_mean_is_the_top_mode_and_covariance_its_spread() -> None:
+    model = _model("mixture")  # 16 anchors, 24 heading bins
+    model.pos_scale.fill_(10.0)
+    model.pos_mean.copy_(torch.tensor([100.0, -50.0]))
+    model.anchors.copy_(torch.stack([torch.arange(16.0), torch.zeros(16)], dim=1))
+    model.anchor_radius.fill_(0.5)
+    k, h = 16, 24
+    raw = torch.full((1, 3 * k + h + 2), -30.0)
+    raw[0, 3 * k :] = -30.0
+    raw[0, 3] = math.log(0.7)  # anchor 3 (0.7) and anchor 9 (0.3): two places
+    raw[0, 9] = math.log(0.3)
+    raw[0, k : 3 * k] = 0.0  # no offsets
+    raw[0, k + 2 * 3] = 0.2  # anchor 3 moved +0.1 along x (radius 0.5)
+    bins = model.bin_centres()
+    raw[0, 3 * k + 0] = 5.0  # the first bin (−π + half a bin) and its neighbour across ±π
+    raw[0, 3 * k + h - 1] = 5.0
+    raw[0, -2:] = 0.0  # no von Mises term
+    out = model._mixture_outputs(raw)
+    mean, cov = model._mixture_distribution(out)
+    torch.testing.assert_close(mean[0, :2], torch.tensor([100.0 + 31.0, -50.0]))  # (3.1, 0) × 10 + μ
+    assert abs(abs(float(mean[0, 2])) - math.pi) < 1e-4  # the circular mean of the two bins, across ±π
+    assert float(bins[0]) < -3.0 and float(bins[-1]) > 3.0
+    # spread: 0.3 × (9 − 3.1)² along x (normalised) plus the floor radius²/4, times the scale²
+    expected_xx = (0.3 * 5.9**2 + 0.25 * 0.25) * 100.0
+    assert float(cov[0, 0, 0]) == pytest.approx(expected_xx, rel=1e-3)
+    assert float(cov[0, 1, 1]) == pytest.approx(0.25 * 0.25 * 100.0, rel=1e-3)
+    assert float(cov[0, 0, 2]) == 0.0
+    assert 0.0 < float(cov[0, 2, 2]) < (2 * math.pi / h) ** 2  # two neighbouring bins: a tight heading
+
+
+def test_place_anchors_are_seeded_cluster_centres() -> None:
+    from relocalize.regressor.train import place_anchors
+
+    rng = np.random.default_rng(0)
+    blobs = np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 5.0]])
+    xy = np.concatenate([c + 0.1 * rng.standard_normal((200, 2)) for c in blobs])
+    a, r = place_anchors(xy, 3, seed=1)
+    b, _ = place_anchors(xy, 3, seed=1)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(np.sort(a, axis=0) - np.sort(blobs, axis=0)).max() < 0.05
+    assert r == pytest.approx(0.1 * np.sqrt(2), rel=0.15)  # RMS distance to the centre of a 2-D blob
+    many, _ = place_anchors(xy[:5], 8, seed=0)  # fewer points than anchors: all kept, the rest repeated
+    assert many.shape == (8, 2)
 
 
 def test_calibration_scales_blocks() -> None:

@@ -19,7 +19,7 @@ from relocalize.types import ImageStream, Odometry, Session
 
 from .conftest import make_set, tiny_config
 
-HEADS = ("fixed", "mc-dropout", "svgp", "heteroscedastic")
+HEADS = ("fixed", "mc-dropout", "svgp", "heteroscedastic", "mixture")
 CPU = torch.device("cpu")
 
 
@@ -38,7 +38,9 @@ def trained(
     head = request.param
     torch.set_num_threads(1)
     path = tmp_path_factory.mktemp(head) / "model.pt"
-    result = train_model(toy_train, toy_val, tiny_config(head), path, progress=False)
+    # the classifier head needs more steps than the regressions on this tiny world
+    extra = {"epochs": 40} if head == "mixture" else {}
+    result = train_model(toy_train, toy_val, tiny_config(head, **extra), path, progress=False)
     return head, path, result
 
 
