@@ -19,18 +19,26 @@ Everything runs from the clone, with no dataset and no network:
    sigma × heading offset × strategy) by the sweep runner with a local process pool
    (``OUT/prior_sweep/results.csv``), and a heatmap of final error and convergence time per strategy
    (``OUT/prior_sweep/heatmap.png``);
-7. ``extras``: a "Demo extras" section appended to ``OUT/report.md``: the kidnap table and figure, the
-   prior heatmap, with links to their folders.
+7. ``train``: the small CNN pose regressor (``heteroscedastic`` head: a mean and a full 3×3 covariance
+   per image) trained on other synthetic sessions of the same world in other seasons and light
+   (``OUT/regressor/synthetic``), calibrated on one more, written to ``OUT/regressor/model.pt`` — the
+   same ``relocalize.regressor.train.train_model`` that ``relocalize train`` runs;
+8. ``regressor``: that model's measurements predicted from the demo session's rendered frames
+   (``OUT/regressor/measurements.csv``, an unseen session: winter) and replayed with the default
+   strategy (``OUT/regressor/replay/``, with its own report): the regressor alone against the fused
+   estimate;
+9. ``extras``: a "Demo extras" section appended to ``OUT/report.md``: the kidnap table and figure, the
+   prior heatmap, the regressor's table, with links to their folders.
 
     .venv/bin/python pipelines/demo.py --out out/demo [--seed 0] [--duration-s 480] [--model CKPT]
+                                       [--no-train]
 
 With ``--model CKPT`` (a checkpoint of ``relocalize train``, trained on other synthetic sessions of
-the same seed) a ``predict`` step replaces the simulated measurements with the regressor's predictions
-from the rendered frames.
+the same seed) the ``train`` step is skipped and a ``predict`` step replaces the simulated
+measurements of the main replay with the regressor's predictions from the rendered frames.
+``--no-train`` leaves the regressor steps out.
 
-Each step is a function of the demo's state; :data:`STEPS` is the chain, read top to bottom. Training
-the small CNN in the demo itself (or a shipped checkpoint) goes into that list when it fits the demo's
-time budget; it is not imitated here.
+Each step is a function of the demo's state; :data:`STEPS` is the chain, read top to bottom.
 """
 
 from __future__ import annotations
@@ -97,6 +105,14 @@ class DemoConfig:
         sweep_sigma_heading_deg: prior heading sigma of the sweep.
         sweep_strategies: the strategies the sweep compares.
         sweep_workers: worker processes of the sweep.
+        train: whether the demo trains (``train``) and evaluates (``regressor``) the small CNN.
+        train_dates: the regressor's training sessions (other seasons and light than ``date``).
+        val_date: the session its covariance is calibrated on (and its early stopping watches).
+        train_duration_s: length of each of those sessions (s).
+        train_frame_stride: every how many frames of them the regressor trains on (5 Hz frames are
+            nearly alike from one to the next).
+        train_overrides: ``key=value`` settings of the regressor (relocalize.regressor.config), as
+            ``relocalize train --set`` takes them.
     """
 
     out_dir: Path = Path("out/demo")
@@ -118,6 +134,22 @@ class DemoConfig:
     sweep_sigma_heading_deg: float = 10.0
     sweep_strategies: tuple[str, ...] = ("robust", "detect")
     sweep_workers: int = 2
+    train: bool = True
+    train_dates: tuple[str, ...] = ("2012-04-29", "2012-06-15", "2012-09-28")
+    val_date: str = "2012-02-04"
+    train_duration_s: float = 360.0
+    train_frame_stride: int = 2
+    train_overrides: tuple[str, ...] = (
+        'model.head="heteroscedastic"',
+        "input.resize_short=32",
+        "input.crop_height=32",
+        "input.crop_width=128",
+        "input.grayscale=true",
+        "input.local_contrast_px=7",
+        "train.epochs=8",
+        "train.patience=3",
+        "train.heteroscedastic_warmup_epochs=3",
+    )
 
     def synth_config(self) -> SynthConfig:
         """The synthetic world's config: the defaults, with this demo's route length and image size."""
@@ -127,6 +159,16 @@ class DemoConfig:
             route=replace(base.route, duration_s=self.duration_s),
             camera=replace(base.camera, width_px=self.image_width_px, height_px=self.image_height_px),
             dates=(self.date,),
+        )
+
+    def train_synth_config(self) -> SynthConfig:
+        """The regressor's training and calibration sessions: the demo's world and camera, other dates."""
+        base = self.synth_config()
+        return replace(
+            base,
+            route=replace(base.route, duration_s=self.train_duration_s),
+            dates=(*self.train_dates, self.val_date),
+            measurements=False,
         )
 
     def kidnap_synth_config(self) -> SynthConfig:
@@ -161,6 +203,7 @@ class DemoState:
     report: Path | None = None
     kidnap: list[dict[str, Any]] = field(default_factory=list)
     sweep: list[dict[str, str]] = field(default_factory=list)
+    trained: dict[str, Any] = field(default_factory=dict)
     timing_s: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -494,15 +537,123 @@ def extras(state: DemoState) -> None:
         *sweep_markdown(state.sweep, c, "prior_sweep/"),
         "",
     ]
+    if state.trained.get("metrics"):
+        section += ["### The trained regressor", "", *regressor_markdown(state.trained, c, "regressor/"), ""]
     text = state.report.read_text(encoding="utf-8")
     at = text.find("\n## Configuration")
     at = len(text) if at < 0 else at + 1
     write_text_atomic(state.report, text[:at].rstrip("\n") + "\n\n" + "\n".join(section) + "\n" + text[at:])
 
 
+# ------------------------------------------------------------------------------------------ the regressor
+
+#: The regressor's metrics shown in the extras table: (label, trajectory in metrics.json).
+REGRESSOR_ROWS = (
+    ("regressor alone", "measurements"),
+    ("fused, online", "online"),
+    ("fused, smoothed", "smoothed"),
+)
+
+
+def train(state: DemoState) -> None:
+    """Train and calibrate the small CNN on other synthetic sessions (``OUT/regressor/model.pt``)."""
+    from relocalize.config import resolve  # torch is loaded only by the regressor steps
+    from relocalize.regressor.config import RegressorConfig
+    from relocalize.regressor.datasets import open_dataset
+    from relocalize.regressor.train import train_model
+
+    c = state.config
+    folder = c.out_dir / "regressor"
+    root = folder / "synthetic"
+    write_synthetic_root(root, c.train_synth_config(), [*c.train_dates, c.val_date], seed=c.seed)
+    config = resolve(RegressorConfig, overrides=[f"train.seed={c.seed}", *c.train_overrides])
+    cam, stride = config.input.camera, c.train_frame_stride
+    train_data = open_dataset("nclt", root, list(c.train_dates), camera=cam, frame_stride=stride)
+    val_data = open_dataset("nclt", root, [c.val_date], camera=cam, frame_stride=stride)
+    result = train_model(train_data, val_data, config, folder / "model.pt", progress=False)
+    state.trained = {
+        "model": folder / "model.pt",
+        "train_frames": len(train_data),
+        "val_frames": len(val_data),
+        "epochs": result.epochs_run,
+        "seconds": result.seconds,
+        "calibration": [float(v) for v in result.calibration],
+    }
+    logger.info(
+        "trained %s on %d frames (%d epochs, %.0f s)",
+        folder / "model.pt",
+        len(train_data),
+        result.epochs_run,
+        result.seconds,
+    )
+
+
+def regressor(state: DemoState) -> None:
+    """The trained model's measurements on the demo session, replayed: regressor alone against fused."""
+    from relocalize.regressor.predict import predict_session  # torch is loaded only by the regressor steps
+
+    c = state.config
+    if state.session is None or not state.trained:
+        raise RelocalizeError("the regressor step needs the session (read step) and a model (train step)")
+    folder = c.out_dir / "regressor"
+    measurements = predict_session(state.session, state.trained["model"])
+    write_measurements(folder / "measurements.csv", measurements)
+    result = replay(state.session, measurements, ReplayConfig(strategy=c.strategy))
+    write_outputs(result, folder / "replay")
+    write_report(
+        folder / "replay",
+        title=f"relocalize demo: synthetic session {c.date} with the trained regressor's measurements",
+    )
+    metrics = json.loads((folder / "replay" / "metrics.json").read_text(encoding="utf-8"))
+    state.trained["metrics"] = {
+        key: metrics["trajectories"][key]["ate"]
+        for _, key in REGRESSOR_ROWS
+        if key in metrics["trajectories"]
+    }
+    state.trained["measurement_nis"] = metrics["consistency"].get("nis", {}).get("full_pose", {})
+    write_text_atomic(
+        folder / "summary.json",
+        json.dumps({**state.trained, "model": str(state.trained["model"])}, indent=2) + "\n",
+    )
+    logger.info("regressor on %s:\n%s", c.date, "\n".join(regressor_markdown(state.trained, c, "")))
+
+
+def regressor_markdown(trained: dict[str, Any], c: DemoConfig, link_prefix: str) -> list[str]:
+    """The regressor's paragraph and table (ATE of the regressor alone and fused with odometry)."""
+    metrics = trained.get("metrics", {})
+    lines = [
+        f"The small CNN (heteroscedastic head) trained on {trained['train_frames']} frames of "
+        f"{', '.join(c.train_dates)} ({trained['epochs']} epochs, {trained['seconds']:.0f} s), calibrated on "
+        f"{c.val_date}, then run on every frame of {c.date} (another season and light, never seen in "
+        f"training) and replayed with `{c.strategy}`. The synthetic world's sessions differ in season and "
+        "lighting, and a small CNN trained for a minute or two on a CPU generalises poorly across them: "
+        "expect errors of tens of metres from the regressor alone (docs/regressor.md, docs/results.md).",
+        "",
+        "| trajectory | ATE RMSE [m] | median [m] | heading RMSE [°] |",
+        "|---|---|---|---|",
+    ]
+    for label, key in REGRESSOR_ROWS:
+        if key in metrics:
+            t, h = metrics[key]["translation_m"], metrics[key]["heading_rad"]
+            lines.append(f"| {label} | {t['rmse']:.2f} | {t['median']:.2f} | {math.degrees(h['rmse']):.1f} |")
+    nis = trained.get("measurement_nis", {})
+    if nis:
+        lines += [
+            "",
+            f"Mean NIS of the measurements (χ²₃: 3): {nis['mean']:.2f}; median {nis['median']:.2f}.",
+        ]
+    lines += [
+        "",
+        f"[model]({link_prefix}model.pt) · [measurements]({link_prefix}measurements.csv) · "
+        f"[replay report]({link_prefix}replay/report.md)",
+    ]
+    return lines
+
+
 Step = Callable[[DemoState], None]
 
-#: The demo, top to bottom (``predict`` joins after ``read`` when a model is given).
+#: The demo, top to bottom (with a given model ``predict`` joins after ``read`` and the model is not
+#: trained; ``--no-train`` leaves ``train`` and ``regressor`` out).
 STEPS: tuple[tuple[str, Step], ...] = (
     ("synthesize", synthesize),
     ("read", read),
@@ -510,15 +661,20 @@ STEPS: tuple[tuple[str, Step], ...] = (
     ("report", report),
     ("kidnap", kidnap),
     ("prior sweep", prior_sweep),
+    ("train", train),
+    ("regressor", regressor),
     ("extras", extras),
 )
 
 
 def steps_for(config: DemoConfig) -> tuple[tuple[str, Step], ...]:
     """The chain this config runs."""
-    if config.model is None:
-        return STEPS
-    return (*STEPS[:2], ("predict", predict), *STEPS[2:])
+    steps = STEPS
+    if config.model is not None or not config.train:
+        steps = tuple(s for s in steps if s[0] not in ("train", "regressor"))
+    if config.model is not None:
+        steps = (*steps[:2], ("predict", predict), *steps[2:])
+    return steps
 
 
 def run(config: DemoConfig, steps: Sequence[tuple[str, Step]] | None = None) -> DemoState:
@@ -543,12 +699,21 @@ def parse_args(argv: Sequence[str] | None) -> DemoConfig:
     p.add_argument("--duration-s", type=float, default=d.duration_s, help="length of the synthetic drive (s)")
     p.add_argument("--strategy", default=d.strategy, help=f"back-end strategy preset (default {d.strategy})")
     p.add_argument("--model", type=Path, default=None, help="regressor checkpoint: predict the measurements")
+    p.add_argument("--no-train", action="store_true", help="leave out training and replaying the regressor")
     p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     a = p.parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING if a.quiet else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
-    return replace(d, out_dir=a.out, seed=a.seed, duration_s=a.duration_s, strategy=a.strategy, model=a.model)
+    return replace(
+        d,
+        out_dir=a.out,
+        seed=a.seed,
+        duration_s=a.duration_s,
+        strategy=a.strategy,
+        model=a.model,
+        train=not a.no_train,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -86,6 +86,28 @@ def test_demo_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     _check_kidnap(out / "kidnap", config.recovery_tolerance_m)
     _check_prior_sweep(out / "prior_sweep", config)
     _check_extras(out, text)
+    _check_regressor(out / "regressor", text)
+
+
+def _check_regressor(folder: Path, text: str) -> None:
+    """The trained model, its measurements on every demo frame, the replay, and the table showing them."""
+    from relocalize.io.csvfiles import read_measurements
+    from relocalize.io.nclt import read_session
+
+    summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+    assert (folder / "model.pt").is_file() and summary["epochs"] >= 1 and summary["train_frames"] > 500
+    frames = read_session(folder.parent / "synthetic", "2012-01-08").images[5]
+    measured = read_measurements(folder / "measurements.csv").measurements
+    assert np.array_equal(measured.utime, frames.utime)  # one prediction per rendered frame
+    assert np.all(np.linalg.eigvalsh(measured.covariance) > 0)  # a usable covariance on every frame
+    metrics = json.loads((folder / "replay" / "metrics.json").read_text(encoding="utf-8"))
+    ate = {k: v["ate"]["translation_m"]["rmse"] for k, v in metrics["trajectories"].items()}
+    # fusing the regressor with odometry beats the regressor alone, whatever the regressor's accuracy
+    assert ate["online"] < ate["measurements"]
+    extras = text[text.index("## Demo extras") : text.index("## Configuration")]
+    row = _row(extras, "regressor alone")
+    assert float(row[1]) == pytest.approx(ate["measurements"], abs=0.006)
+    assert "[replay report](regressor/replay/report.md)" in extras
 
 
 def _online_error(folder: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -159,7 +181,19 @@ def _check_extras(out: Path, text: str) -> None:
 def test_the_chain_of_steps() -> None:
     demo = _demo_module()
     plain = [name for name, _ in demo.steps_for(demo.DemoConfig())]
-    assert plain == ["synthesize", "read", "replay", "report", "kidnap", "prior sweep", "extras"]
+    assert plain == [
+        "synthesize",
+        "read",
+        "replay",
+        "report",
+        "kidnap",
+        "prior sweep",
+        "train",
+        "regressor",
+        "extras",
+    ]
+    no_train = [name for name, _ in demo.steps_for(demo.DemoConfig(train=False))]
+    assert no_train == [n for n in plain if n not in ("train", "regressor")]
     with_model = [name for name, _ in demo.steps_for(demo.DemoConfig(model=Path("m.pt")))]
     assert with_model == [
         "synthesize",
@@ -173,6 +207,7 @@ def test_the_chain_of_steps() -> None:
     ]
     config = demo.parse_args(["--out", "x", "--duration-s", "12", "--model", "m.pt", "-q"])
     assert (config.out_dir, config.duration_s, config.model) == (Path("x"), 12.0, Path("m.pt"))
+    assert demo.parse_args(["--no-train"]).train is False and demo.parse_args([]).train is True
 
 
 def test_sweep_cells_and_kidnap_table() -> None:
