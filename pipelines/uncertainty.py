@@ -25,9 +25,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from relocalize.config import resolve
 from relocalize.regressor.config import RegressorConfig
-from relocalize.regressor.datasets import open_dataset
+from relocalize.regressor.datasets import covered_by, open_dataset
 from relocalize.regressor.device import set_threads
 from relocalize.regressor.evaluate import evaluate_model, format_report
 from relocalize.regressor.train import derive_head, train_model
@@ -61,6 +63,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     val_data = open_dataset("nclt", args.root, val_dates, camera=base.input.camera, frame_stride=stride)
     test_data = open_dataset("nclt", args.root, [args.test], camera=base.input.camera, frame_stride=1)
     logger.info("frames: %d train, %d validation, %d test", len(train_data), len(val_data), len(test_data))
+    covered = np.flatnonzero(covered_by(train_data.pose, test_data.pose))
+    logger.info("test frames covered by training (5 m, 30°): %d of %d", covered.size, len(test_data))
     reports: dict[str, Any] = {}
     train_seconds: dict[str, float] = {}
     heads = args.heads.split(",")
@@ -80,6 +84,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             logger.info("%s: trained in %.0f s (%d epochs)", head, result.seconds, result.epochs_run)
         report = evaluate_model(ckpt, test_data, device="cpu" if args.threads else "auto")
         report["training_seconds"] = train_seconds[head]
+        if covered.size:
+            report["covered"] = evaluate_model(
+                ckpt, test_data.subset(covered), device="cpu" if args.threads else "auto", timing_frames=8
+            )
+        report["fused"] = fused_errors(args.root, args.test, ckpt)
         reports[head] = report
         (out / f"{head}.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
         print(format_report(report), flush=True)
@@ -89,13 +98,42 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "train": train_dates,
         "val": val_dates,
         "test": args.test,
-        "frames": {"train": len(train_data), "val": len(val_data), "test": len(test_data)},
+        "frames": {
+            "train": len(train_data),
+            "val": len(val_data),
+            "test": len(test_data),
+            "covered": int(covered.size),
+        },
         "load_average_1min": os.getloadavg()[0],
         "input": f"{base.input.crop_height}×{base.input.crop_width}",
         "reports": reports,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     return summary
+
+
+def fused_errors(root: str, date: str, checkpoint: Path) -> dict[str, Any]:
+    """The test session replayed with this model's measurements (default strategy, prior = the ground truth
+    at the first frame, PoseNet++'s good prior): ATE RMSE and median of the online, smoothed and
+    measurement trajectories, and what the back end did with the measurements."""
+    from relocalize.io.nclt import read_session
+    from relocalize.regressor.predict import predict_session
+    from relocalize.replay import ReplayConfig, replay
+    from relocalize.replay.config import PriorConfig
+
+    session = read_session(root, date)
+    measurements = predict_session(session, checkpoint)
+    result = replay(session, measurements, ReplayConfig(prior=PriorConfig(mode="truth")))
+    metrics = result.metrics
+    out = {
+        k: {
+            "rmse_m": metrics["trajectories"][k]["ate"]["translation_m"]["rmse"],
+            "median_m": metrics["trajectories"][k]["ate"]["translation_m"]["median"],
+        }
+        for k in ("online", "smoothed", "measurements", "odometry")
+    }
+    out["counts"] = metrics["counts"]
+    return out
 
 
 def markdown(summary: dict[str, Any], command: str) -> str:
@@ -134,6 +172,47 @@ def markdown(summary: dict[str, Any], command: str) -> str:
             f"{cal['pose_coverage_99']:.2f} | "
             f"{rho} | {ms_text} | {r['training_seconds']:.0f} |"
         )
+    f_cov = summary["frames"].get("covered", 0)
+    lines += [
+        "",
+        f"On the {f_cov} of {f['test']} test frames whose place and view the training sessions saw (a "
+        "training frame within 5 m and 30°: `relocalize.regressor.datasets.covered_by`, PoseNet++'s "
+        "evaluation on the overlap of the routes):",
+        "",
+        "| head | median pos (m) | mean pos (m) | median θ (°) | ANEES cal. | median NEES cal. "
+        "| coverage 68/95/99 % (cal.) |",
+        "|---|---:|---:|---:|---:|---:|---|",
+    ]
+    for head, r in summary["reports"].items():
+        c = r.get("covered")
+        if not c:
+            continue
+        cal = c["calibrated"]
+        lines.append(
+            f"| {head} | {c['position_error_median_m']:.2f} | {c['position_error_mean_m']:.2f} | "
+            f"{c['heading_error_median_deg']:.2f} | {cal['pose_nees_mean']:.2f} | "
+            f"{cal['pose_nees_median']:.2f} | {cal['pose_coverage_68']:.2f} / "
+            f"{cal['pose_coverage_95']:.2f} / {cal['pose_coverage_99']:.2f} |"
+        )
+    lines += [
+        "",
+        "The whole test session replayed with each head's own measurements (default strategy, prior = the "
+        "ground truth at the first frame), ATE RMSE / median (m):",
+        "",
+        "| head | regressor alone | fused online | fused smoothed | odometry alone | online / regressor "
+        "| measurements used / rejected |",
+        "|---|---|---|---|---|---:|---|",
+    ]
+    for head, r in summary["reports"].items():
+        fu = r.get("fused")
+        if not fu:
+            continue
+        cell = {k: f"{fu[k]['rmse_m']:.2f} / {fu[k]['median_m']:.2f}" for k in fu if k != "counts"}
+        ratio = fu["online"]["rmse_m"] / max(fu["measurements"]["rmse_m"], 1e-9)
+        lines.append(
+            f"| {head} | {cell['measurements']} | {cell['online']} | {cell['smoothed']} | {cell['odometry']} "
+            f"| {ratio:.2f} | {fu['counts']['used']} / {fu['counts']['rejected']} |"
+        )
     lines += [
         "",
         "χ²₃: mean 3, median 2.37. Coverage = fraction of test frames inside the 68/95/99 % χ²₃ region of "
@@ -157,7 +236,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--train", default=TRAIN_DATES)
     parser.add_argument("--val", default=VAL_DATES)
     parser.add_argument("--test", default=TEST_DATE)
-    parser.add_argument("--heads", default="fixed,mc-dropout,svgp,heteroscedastic")
+    parser.add_argument("--heads", default="fixed,mc-dropout,svgp,heteroscedastic,mixture")
     parser.add_argument("--frame-stride", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)

@@ -57,7 +57,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add_data_arguments(parser)
     parser.add_argument("--sessions", metavar="D1,D2", help="training session dates (NCLT layout)")
     parser.add_argument("--val-sessions", metavar="D3,...", help="validation session dates (NCLT layout)")
-    parser.add_argument("--head", choices=("fixed", "mc-dropout", "svgp", "heteroscedastic"), default=None)
+    parser.add_argument(
+        "--head", choices=("fixed", "mc-dropout", "svgp", "heteroscedastic", "mixture"), default=None
+    )
     parser.add_argument(
         "--backbone",
         default=None,

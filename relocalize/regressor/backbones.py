@@ -73,7 +73,7 @@ def small_cnn(config: ModelConfig) -> Backbone:
     """
     w = config.width
     stem = nn.Sequential(
-        _conv_block(3, w // 2, 2),
+        _conv_block(3, w // 2, config.first_stride),
         _conv_block(w // 2, w, 2),
         _conv_block(w, 2 * w, 2),
         _conv_block(2 * w, 4 * w, 2),

@@ -54,6 +54,9 @@ class ModelConfig:
     Attributes:
         backbone: ``small`` (the CPU default) or a torchvision architecture (needs the ``vision`` extra).
         pretrained_weights: a local ``.pth`` state dict for a torchvision backbone; nothing is downloaded.
+        width: channels of the small CNN's second block (the others scale with it).
+        first_stride: stride of the small CNN's first conv block (2; 1 keeps full resolution for small
+            inputs such as 16×64 frames).
         feature_dim: width of the feature vector the heads see.
         dropout: dropout probability before the last conv block and after the FC layer; active in
             training for every head (as in PoseNet) and kept on at test time by ``mc-dropout``.
@@ -76,6 +79,7 @@ class ModelConfig:
     head: HeadName = "fixed"
     pretrained_weights: str | None = None
     width: int = 32
+    first_stride: int = 2
     feature_dim: int = 256
     dropout: float = 0.2
     mc_samples: int = 40

@@ -181,6 +181,29 @@ def from_session(
     )
 
 
+def covered_by(
+    reference: FloatArray, query: FloatArray, radius_m: float = 5.0, heading_deg: float = 30.0
+) -> NDArray[np.bool_]:
+    """(M,) True where a ``query`` pose (M, 3) has a ``reference`` pose (N, 3) within ``radius_m`` and
+    ``heading_deg`` — the frames of a test session whose place and view the training sessions saw.
+
+    PoseNet++ evaluated on the part of the test route that overlapped the training routes: an appearance
+    regressor cannot localize where it never was, and its errors there measure coverage, not learning.
+    """
+    from scipy.spatial import cKDTree
+
+    if reference.shape[0] == 0 or query.shape[0] == 0:
+        return np.zeros(query.shape[0], dtype=bool)
+    tree = cKDTree(reference[:, :2])
+    limit = np.radians(heading_deg)
+    out = np.zeros(query.shape[0], dtype=bool)
+    for i, near in enumerate(tree.query_ball_point(query[:, :2], radius_m)):
+        if near:
+            dh = np.abs(np.angle(np.exp(1j * (reference[near, 2] - query[i, 2]))))
+            out[i] = bool((dh <= limit).any())
+    return out
+
+
 # ------------------------------------------------------------------------------------- 6-DoF datasets
 
 

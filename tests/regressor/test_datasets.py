@@ -189,3 +189,19 @@ def test_from_session_interpolates_and_counts_skipped_frames() -> None:
     assert data.loader(2)[0, 0, 0] == 4  # the frame index in the original stream
     with pytest.raises(MissingInputError, match="camera 1"):
         from_session(_session(frames, gt_t), camera=1)
+
+
+def test_covered_by_needs_place_and_view() -> None:
+    from relocalize.regressor.datasets import covered_by
+
+    reference = np.array([[0.0, 0.0, 0.0], [100.0, 0.0, np.pi - 0.1]])
+    query = np.array(
+        [
+            [3.0, 3.0, 0.4],  # 4.2 m away, 23° off: covered
+            [3.0, 4.5, 0.0],  # 5.4 m away: not
+            [0.0, 0.0, 0.7],  # same place, 40° off: not
+            [101.0, 0.0, -np.pi + 0.1],  # across ±π, 11° off: covered
+        ]
+    )
+    np.testing.assert_array_equal(covered_by(reference, query), [True, False, False, True])
+    assert covered_by(reference[:0], query).sum() == 0
