@@ -25,8 +25,8 @@ Everything runs from the clone, with no dataset and no network:
    same ``relocalize.regressor.train.train_model`` that ``relocalize train`` runs;
 8. ``regressor``: that model's measurements predicted from the demo session's rendered frames
    (``OUT/regressor/measurements.csv``, an unseen session: winter) and replayed with the default
-   strategy (``OUT/regressor/replay/``, with its own report): the regressor alone against the fused
-   estimate;
+   strategy from the ground-truth start pose (``OUT/regressor/replay/``, with its own report): the
+   regressor alone against the fused estimate;
 9. ``extras``: a "Demo extras" section appended to ``OUT/report.md``: the kidnap table and figure, the
    prior heatmap, the regressor's table, with links to their folders.
 
@@ -68,6 +68,7 @@ from relocalize.io.csvfiles import write_events, write_measurements
 from relocalize.io.nclt import read_session, write_session
 from relocalize.plots import new_figure, plot_heatmap, plot_kidnap_recovery, save_png, seconds_since
 from relocalize.replay import ReplayConfig, ReplayResult, replay, write_outputs
+from relocalize.replay.config import PriorConfig
 from relocalize.report import write_report
 from relocalize.synth import make_session, make_world
 from relocalize.synth.config import SynthConfig
@@ -552,6 +553,7 @@ REGRESSOR_ROWS = (
     ("regressor alone", "measurements"),
     ("fused, online", "online"),
     ("fused, smoothed", "smoothed"),
+    ("odometry alone", "odometry"),
 )
 
 
@@ -598,7 +600,9 @@ def regressor(state: DemoState) -> None:
     folder = c.out_dir / "regressor"
     measurements = predict_session(state.session, state.trained["model"])
     write_measurements(folder / "measurements.csv", measurements)
-    result = replay(state.session, measurements, ReplayConfig(strategy=c.strategy))
+    # from the known start pose (PoseNet++'s good prior): the regressor's first answer may be far off
+    config = ReplayConfig(strategy=c.strategy, prior=PriorConfig(mode="truth"))
+    result = replay(state.session, measurements, config)
     write_outputs(result, folder / "replay")
     write_report(
         folder / "replay",
@@ -625,9 +629,12 @@ def regressor_markdown(trained: dict[str, Any], c: DemoConfig, link_prefix: str)
         f"The small CNN (heteroscedastic head) trained on {trained['train_frames']} frames of "
         f"{', '.join(c.train_dates)} ({trained['epochs']} epochs, {trained['seconds']:.0f} s), calibrated on "
         f"{c.val_date}, then run on every frame of {c.date} (another season and light, never seen in "
-        f"training) and replayed with `{c.strategy}`. The synthetic world's sessions differ in season and "
+        f"training) and replayed with `{c.strategy}` from the known start pose. The synthetic world's "
+        "sessions differ in season and "
         "lighting, and a small CNN trained for a minute or two on a CPU generalises poorly across them: "
-        "expect errors of tens of metres from the regressor alone (docs/regressor.md, docs/results.md).",
+        "expect errors of tens of metres from the regressor alone, and a fused estimate better than the "
+        "regressor but worse than odometry alone over this short drive (docs/regressor.md, "
+        "docs/results.md).",
         "",
         "| trajectory | ATE RMSE [m] | median [m] | heading RMSE [°] |",
         "|---|---|---|---|",

@@ -131,13 +131,19 @@ def _check_kidnap(kidnap: Path, tolerance_m: float) -> None:
         assert (folder / "kidnap.png").read_bytes()[:4] == b"\x89PNG"
     assert (kidnap / "kidnap_recovery.png").stat().st_size > 10_000
     # detect recovers from every teleport and, from the recovery to the next teleport, stays within the
-    # tolerance (checked here from its files, not taken from the summary)
+    # tolerance (checked here from its files, not taken from the summary) — except while a provisional
+    # declaration in a look-alike place stands before it is retracted (docs/kidnap.md): the online
+    # estimates of those few frames stay where they were reported
     t, err = _online_error(kidnap / "detect")
+    counts = json.loads((kidnap / "detect" / "metrics.json").read_text(encoding="utf-8"))["counts"]
     ends = [*events.utime[1:].tolist(), int(t[-1]) + 1]
     for e, end in zip(by_strategy["detect"]["events"], ends, strict=True):
         assert e["recovered"] and e["time_to_recover_s"] < 30.0
         after = (t >= e["recovery_utime"]) & (t < end)
-        assert after.sum() > 50 and float(err[after].max()) <= tolerance_m
+        off = err[after] > tolerance_m
+        assert after.sum() > 50 and off.mean() <= 0.05 and not off[-10:].any()
+        if off.any():
+            assert counts["kidnaps_retracted"] >= 1
     # robust never finds the robot again after the first teleport
     assert not any(e["recovered"] for e in by_strategy["robust"]["events"])
     t, err = _online_error(kidnap / "robust")
