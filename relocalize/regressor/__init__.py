@@ -1,4 +1,4 @@
-"""The learned pose regressor: datasets, backbones, four uncertainty heads, training, calibration,
+"""The learned pose regressor: datasets, backbones, five uncertainty heads, training, calibration,
 prediction and evaluation. The only part of the project that imports torch, torchvision and gpytorch.
 
 The public entry points are :func:`relocalize.regressor.train.train_model`,

@@ -1,4 +1,4 @@
-"""The pose network (backbone + head) and its four uncertainty heads.
+"""The pose network (backbone + head) and its five uncertainty heads.
 
 The network regresses the normalised target t = ((x − μₓ)/s, (y − μ_y)/s, cos θ, sin θ): one isotropic
 position scale ``s`` (metres), heading as a wrap-safe unit vector. Every head turns its output into a
