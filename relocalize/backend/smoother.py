@@ -467,8 +467,7 @@ class Backend:
             nis_k, dim_k = self._frames.nis[k], self._frames.dimension[k]
             pred_world = scalar.covariance_body_to_world(pred_cov, pred[2]) if m is not None else None
             declared = self._detector.observe(k, delta, delta_cov, m, m_cov, nis_k, dim_k, pred, pred_world)
-            if declared is not None and declared.revert and self._probation is not None:
-                self._retract(k)
+            if declared is not None and declared.revert and self._probation is not None and self._retract(k):
                 return
             if declared is not None:
                 self._probation, self._probation_frames = None, []
@@ -490,7 +489,7 @@ class Backend:
         self._store(k)
         self._classify(k, m, m_cov, use)
 
-    def _retract(self, k: int) -> None:
+    def _retract(self, k: int) -> bool:
         """The track abandoned by the provisional declaration at frame k0 is confirmed again (within the
         probation): the declaration is retracted. The abandoned track is restored exactly as if it had
         never been abandoned: a fresh online smoother anchored at its last estimate before k0 (pose and
@@ -499,7 +498,11 @@ class Backend:
         (they were causal); from frame k on the estimate is the restored track's. In the whole-session
         graph the declaration's prior and everything added since are replaced by the restored factors.
         The declaration frame's status becomes ``rejected`` (its measurement disagreed with the track),
-        and the declaration is counted in ``kidnaps_retracted`` instead of ``kidnaps_declared``."""
+        and the declaration is counted in ``kidnaps_retracted`` instead of ``kidnaps_declared``.
+
+        Returns False, with the online state unchanged, when GTSAM cannot solve the restored track (an ill-posed
+        system on a poorly conditioned chain): the caller then reverts to the abandoned track by a new
+        declaration, as it does after the probation, and the run goes on."""
         assert self._probation is not None
         anchor, pose, cov_body, graph_size = self._probation
         frames, self._probation, self._probation_frames = self._probation_frames, None, []
@@ -521,7 +524,15 @@ class Backend:
             online.update(seed, seed_values, [anchor])
             pose, cov_body, used_k = self._replay_restored(online, restored, frames, pose, cov_body, k)
         except RuntimeError as e:
-            raise SolverError(f"restoring the abandoned track failed: {e}", frame=k) from None
+            first_line = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            logger.warning(
+                "frame %d: restoring the track abandoned at frame %d failed in GTSAM (%s); reverting to it "
+                "by a new declaration instead",
+                k,
+                k0,
+                first_line,
+            )
+            return False
         for slot in range(graph_size, self._graph.size()):
             self._graph.remove(slot)
         self._graph.push_back(restored)
@@ -533,6 +544,7 @@ class Backend:
         self.counts.kidnaps_retracted += 1
         self.counts.rejected += 1
         self._frames.status[k0] = "rejected"
+        return True
 
     def _replay_restored(
         self,

@@ -156,6 +156,39 @@ def test_look_alike_burst_is_declared_then_retracted_and_the_track_restored() ->
     assert np.max(np.linalg.norm(result.smoothed_pose[:, :2] - truth[:, :2], axis=1)) < 2.0
 
 
+def test_a_restore_that_gtsam_cannot_solve_reverts_by_a_new_declaration(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """When the restored track's system is ill-posed (GTSAM raises), the replay goes on: the back end
+    returns to the abandoned track by a second declaration instead of a retraction, and says so."""
+    from relocalize.backend.smoother import Backend, InitialPrior
+    from relocalize.backend.strategies import BackendConfig, resolve_backend
+
+    def fail(*_args: object, **_kwargs: object) -> None:
+        raise RuntimeError("Indeterminate linear system detected while working near variable x1")
+
+    monkeypatch.setattr(Backend, "_replay_restored", fail)
+    rng = np.random.default_rng(5)
+    n = 60
+    truth = truth_chain(n)
+    meas = truth + rng.normal(0.0, [0.5, 0.5, 0.02], truth.shape)
+    for k in range(20, 27):
+        meas[k] = compose(np.array([80.0, 0.0, 0.0]), truth[k]) + rng.normal(0.0, [0.5, 0.5, 0.02])
+    backend = Backend(
+        resolve_backend("detect", BackendConfig()), InitialPrior(truth[0], np.diag([1.0, 1.0, 0.01]))
+    )
+    with caplog.at_level("WARNING", logger="relocalize.backend.smoother"):
+        for k in range(n):
+            backend.add_frame(
+                1_000_000 * (k + 1), None if k == 0 else STEP, None if k == 0 else ODO_COV, meas[k], MEAS_COV
+            )
+    result = backend.result(backend.smooth())
+    assert result.counts["kidnaps_retracted"] == 0
+    assert result.counts["kidnaps_declared"] == 2  # the burst, then the way back
+    assert any("reverting to it by a new declaration" in r.message for r in caplog.records)
+    assert np.max(np.linalg.norm(result.online_pose[40:, :2] - truth[40:, :2], axis=1)) < 3.0
+
+
 def test_probation_is_checked() -> None:
     with pytest.raises(ConfigError, match="probation"):
         KidnapDetector(KidnapConfig(probation=0))
