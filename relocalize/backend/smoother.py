@@ -500,9 +500,9 @@ class Backend:
         The declaration frame's status becomes ``rejected`` (its measurement disagreed with the track),
         and the declaration is counted in ``kidnaps_retracted`` instead of ``kidnaps_declared``.
 
-        Returns False, with the online state unchanged, when GTSAM cannot solve the restored track (an ill-posed
-        system on a poorly conditioned chain): the caller then reverts to the abandoned track by a new
-        declaration, as it does after the probation, and the run goes on."""
+        Returns False, with the online state unchanged, when GTSAM cannot solve the restored track (an
+        ill-posed system on a poorly conditioned chain): the caller then reverts to the abandoned track by
+        a new declaration, as it does after the probation, and the run goes on."""
         assert self._probation is not None
         anchor, pose, cov_body, graph_size = self._probation
         frames, self._probation, self._probation_frames = self._probation_frames, None, []
