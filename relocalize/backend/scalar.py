@@ -37,6 +37,14 @@ def adjoint_of_inverse(d: FloatArray) -> FloatArray:
     return np.array([[c, s, iy], [-s, c, -ix], [0.0, 0.0, 1.0]])
 
 
+def predict(
+    pose: FloatArray, covariance_body: FloatArray, delta: FloatArray, delta_covariance: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """pose ∘ delta and its body-axes covariance J Σ Jᵀ + Σ_δ (J = Ad(δ⁻¹)): the odometry prediction."""
+    j = adjoint_of_inverse(delta)
+    return compose(pose, delta), j @ covariance_body @ j.T + delta_covariance
+
+
 def world_to_body(theta: float) -> FloatArray:
     """A = diag(R(θ)ᵀ, 1) (3, 3)."""
     c, s = math.cos(theta), math.sin(theta)

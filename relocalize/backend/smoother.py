@@ -406,6 +406,10 @@ class Backend:
             return pose_prior_factor(X(k), m, cov, kernel)
         return position_prior_factor(X(k), m[:2], cov[:2, :2], kernel)
 
+    def _passes_gate(self, nis: float, dim: int) -> bool:
+        """Whether a measurement with this NIS (of dimension ``dim``) passes the χ² gate (always, ungated)."""
+        return not (self.config.gate and nis > self._gate[dim])
+
     def _innovation(
         self, pred: FloatArray, pred_cov_body: FloatArray, m: FloatArray, m_cov: FloatArray
     ) -> tuple[float, int]:
@@ -446,9 +450,7 @@ class Backend:
         if self._probation is not None:
             self._probation_frames.append((k, utime, delta, delta_cov, m, m_cov))
         prev = self._last_pose
-        pred = scalar.compose(prev, delta)
-        j1 = scalar.adjoint_of_inverse(delta)
-        pred_cov = j1 @ self._last_covariance_body @ j1.T + delta_cov
+        pred, pred_cov = scalar.predict(prev, self._last_covariance_body, delta, delta_cov)
         graph = gtsam.NonlinearFactorGraph()
         graph.add(between_factor(X(k - 1), X(k), delta, delta_cov))
         use = False
@@ -456,7 +458,7 @@ class Backend:
             assert m_cov is not None
             nis, dim = self._innovation(pred, pred_cov, m, m_cov)
             self._frames.nis[k], self._frames.dimension[k] = nis, dim
-            use = not (self.config.gate and nis > self._gate[dim])
+            use = self._passes_gate(nis, dim)
             if use:
                 graph.add(
                     self._measurement_factor(k, m, m_cov, scalar.covariance_body_to_world(pred_cov, pred[2]))
@@ -560,16 +562,14 @@ class Backend:
         its body-axes marginal and whether frame k's measurement was used."""
         used_k = False
         for j, _utime, delta, delta_cov, m, m_cov in frames:
-            pred = scalar.compose(pose, delta)
-            j1 = scalar.adjoint_of_inverse(delta)
-            pred_cov = j1 @ cov_body @ j1.T + delta_cov
+            pred, pred_cov = scalar.predict(pose, cov_body, delta, delta_cov)
             graph = gtsam.NonlinearFactorGraph()
             graph.add(between_factor(X(j - 1), X(j), delta, delta_cov))
             use = False
             if m is not None:
                 assert m_cov is not None
                 nis, dim = self._innovation(pred, pred_cov, m, m_cov)
-                use = not (self.config.gate and nis > self._gate[dim])
+                use = self._passes_gate(nis, dim)
                 if use:
                     pred_world = scalar.covariance_body_to_world(pred_cov, pred[2])
                     graph.add(self._measurement_factor(j, m, m_cov, pred_world))
@@ -781,7 +781,7 @@ class Backend:
             prior_body = scalar.covariance_world_to_body(prior.covariance, prior.pose[2])
             nis, dim = self._innovation(np.asarray(prior.pose), prior_body, m, m_cov)
             self._frames.nis[0], self._frames.dimension[0] = nis, dim
-            used = not (self.config.gate and nis > self._gate[dim])
+            used = self._passes_gate(nis, dim)
             if used:
                 graph.add(self._measurement_factor(0, m, m_cov, prior.covariance))
         values = gtsam.Values()

@@ -32,6 +32,10 @@ def test_scalar_helpers_match_geometry() -> None:
         np.testing.assert_allclose(
             scalar.local_coordinates(a, b), geometry.local_coordinates(a, b), atol=1e-9
         )
+        pred, pred_cov = scalar.predict(a, cov, b, 0.5 * cov)
+        j = geometry.compose_jacobians(a, b)[0]
+        np.testing.assert_allclose(pred, geometry.compose(a, b), atol=1e-12)
+        np.testing.assert_allclose(pred_cov, j @ cov @ j.T + 0.5 * cov, atol=1e-9)
         assert (
             scalar.wrap(float(a[2] + 7.0)) == float(geometry.wrap_angle(a[2] + 7.0))
             or abs(scalar.wrap(float(a[2] + 7.0)) - float(geometry.wrap_angle(a[2] + 7.0))) < 1e-12
