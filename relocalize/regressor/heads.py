@@ -230,8 +230,9 @@ class PoseRegressor(nn.Module):
 
     def _mixture_outputs(self, raw: torch.Tensor) -> dict[str, torch.Tensor]:
         """Raw outputs → ``logits`` (B, K), ``centres`` (B, K, 2) normalised positions of the anchors
-        moved by their offsets, ``heading_logits`` (B, H), and ``out4`` (B, 4) the most probable place
-        with the heading of the most probable bin (refined by its neighbours)."""
+        moved by their offsets, ``heading_logits`` (B, H), ``out4`` (B, 4) the most probable place with
+        the heading of the most probable bin (refined by its neighbours), and that heading's variance
+        ``heading_variance`` (B,) (:meth:`heading_moments`)."""
         k = self.anchors.shape[0]
         raw = raw.float()
         logits = raw[:, :k]
@@ -245,9 +246,15 @@ class PoseRegressor(nn.Module):
         )
         top = logits.argmax(dim=1)
         xy = centres[torch.arange(raw.shape[0], device=raw.device), top]
-        theta, _ = self.heading_moments(heading_logits)
+        theta, variance = self.heading_moments(heading_logits)
         out4 = torch.cat([xy, torch.cos(theta)[:, None], torch.sin(theta)[:, None]], dim=1)
-        return {"logits": logits, "centres": centres, "heading_logits": heading_logits, "out4": out4}
+        return {
+            "logits": logits,
+            "centres": centres,
+            "heading_logits": heading_logits,
+            "out4": out4,
+            "heading_variance": variance,
+        }
 
     def bin_centres(self) -> torch.Tensor:
         """(H,) heading of each bin's centre, in (−π, π)."""
@@ -323,10 +330,9 @@ class PoseRegressor(nn.Module):
         d = out["centres"] - out["out4"][:, None, :2]
         pos_cov = torch.einsum("bk,bki,bkj->bij", p, d, d)
         pos_cov = pos_cov + 0.25 * self.anchor_radius**2 * torch.eye(2, device=p.device)
-        _, var = self.heading_moments(out["heading_logits"])
         cov = torch.zeros(p.shape[0], 3, 3, dtype=p.dtype, device=p.device)
         cov[:, :2, :2] = pos_cov * self.pos_scale**2
-        cov[:, 2, 2] = var
+        cov[:, 2, 2] = out["heading_variance"]
         return mean, cov
 
     def _mc_distribution(self, x: torch.Tensor, mode: McMode) -> tuple[torch.Tensor, torch.Tensor]:
