@@ -28,11 +28,13 @@ from typing import Any
 import numpy as np
 
 from relocalize.config import resolve
+from relocalize.io.nclt import read_session
 from relocalize.regressor.config import RegressorConfig
 from relocalize.regressor.datasets import covered_by, open_dataset
 from relocalize.regressor.device import set_threads
 from relocalize.regressor.evaluate import evaluate_model, format_report
 from relocalize.regressor.train import derive_head, train_model
+from relocalize.types import Session
 
 logger = logging.getLogger("uncertainty")
 
@@ -65,6 +67,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     logger.info("frames: %d train, %d validation, %d test", len(train_data), len(val_data), len(test_data))
     covered = np.flatnonzero(covered_by(train_data.pose, test_data.pose))
     logger.info("test frames covered by training (5 m, 30°): %d of %d", covered.size, len(test_data))
+    test_session = read_session(args.root, args.test)  # replayed with each head's measurements
     reports: dict[str, Any] = {}
     train_seconds: dict[str, float] = {}
     heads = args.heads.split(",")
@@ -88,7 +91,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             report["covered"] = evaluate_model(
                 ckpt, test_data.subset(covered), device="cpu" if args.threads else "auto", timing_frames=8
             )
-        report["fused"] = fused_errors(args.root, args.test, ckpt)
+        report["fused"] = fused_errors(test_session, ckpt)
         reports[head] = report
         (out / f"{head}.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
         print(format_report(report), flush=True)
@@ -112,16 +115,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return summary
 
 
-def fused_errors(root: str, date: str, checkpoint: Path) -> dict[str, Any]:
+def fused_errors(session: Session, checkpoint: Path) -> dict[str, Any]:
     """The test session replayed with this model's measurements (default strategy, prior = the ground truth
     at the first frame, PoseNet++'s good prior): ATE RMSE and median of the online, smoothed and
     measurement trajectories, and what the back end did with the measurements."""
-    from relocalize.io.nclt import read_session
     from relocalize.regressor.predict import predict_session
     from relocalize.replay import ReplayConfig, replay
     from relocalize.replay.config import PriorConfig
 
-    session = read_session(root, date)
     measurements = predict_session(session, checkpoint)
     result = replay(session, measurements, ReplayConfig(prior=PriorConfig(mode="truth")))
     metrics = result.metrics
