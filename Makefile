@@ -31,7 +31,7 @@ test-e2e: venv
 
 $(VISION_VENV)/.installed: pyproject.toml
 	test -x $(VISION_VENV)/bin/python || $(PYTHON) -m venv $(VISION_VENV)
-	$(VISION_VENV)/bin/pip install -q $(VISION_TORCH)
+	$(VISION_VENV)/bin/pip install -q --no-cache-dir $(VISION_TORCH)
 	$(VISION_VENV)/bin/pip install -q -e ".[dev,vision]"
 	touch $@
 

@@ -115,25 +115,33 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return summary
 
 
+FUSED_STRATEGIES = ("detect", "robust")
+
+
 def fused_errors(session: Session, checkpoint: Path) -> dict[str, Any]:
-    """The test session replayed with this model's measurements (default strategy, prior = the ground truth
-    at the first frame, PoseNet++'s good prior): ATE RMSE and median of the online, smoothed and
-    measurement trajectories, and what the back end did with the measurements."""
+    """The test session replayed with this model's measurements under each of :data:`FUSED_STRATEGIES`
+    (the default strategy first; prior = the ground truth at the first frame, PoseNet++'s good prior):
+    ATE RMSE and median of the online, smoothed and measurement trajectories, and what the back end did
+    with the measurements, keyed by strategy."""
     from relocalize.regressor.predict import predict_session
     from relocalize.replay import ReplayConfig, replay
     from relocalize.replay.config import PriorConfig
 
     measurements = predict_session(session, checkpoint)
-    result = replay(session, measurements, ReplayConfig(prior=PriorConfig(mode="truth")))
-    metrics = result.metrics
-    out = {
-        k: {
-            "rmse_m": metrics["trajectories"][k]["ate"]["translation_m"]["rmse"],
-            "median_m": metrics["trajectories"][k]["ate"]["translation_m"]["median"],
+    out: dict[str, Any] = {}
+    for strategy in FUSED_STRATEGIES:
+        config = ReplayConfig(prior=PriorConfig(mode="truth"), strategy=strategy)
+        result = replay(session, measurements, config)
+        metrics = result.metrics
+        one: dict[str, Any] = {
+            k: {
+                "rmse_m": metrics["trajectories"][k]["ate"]["translation_m"]["rmse"],
+                "median_m": metrics["trajectories"][k]["ate"]["translation_m"]["median"],
+            }
+            for k in ("online", "smoothed", "measurements", "odometry")
         }
-        for k in ("online", "smoothed", "measurements", "odometry")
-    }
-    out["counts"] = metrics["counts"]
+        one["counts"] = metrics["counts"]
+        out[strategy] = one
     return out
 
 
@@ -197,23 +205,25 @@ def markdown(summary: dict[str, Any], command: str) -> str:
         )
     lines += [
         "",
-        "The whole test session replayed with each head's own measurements (default strategy, prior = the "
-        "ground truth at the first frame), ATE RMSE / median (m):",
+        "The whole test session replayed with each head's own measurements (prior = the ground truth at the "
+        f"first frame) under the default strategy `{FUSED_STRATEGIES[0]}` and under "
+        + ", ".join(f"`{s}`" for s in FUSED_STRATEGIES[1:])
+        + "; ATE RMSE / median (m):",
         "",
-        "| head | regressor alone | fused online | fused smoothed | odometry alone | online / regressor "
-        "| measurements used / rejected |",
-        "|---|---|---|---|---|---:|---|",
+        "| head | strategy | regressor alone | fused online | fused smoothed | odometry alone "
+        "| online / regressor | measurements used / rejected | kidnaps declared / retracted |",
+        "|---|---|---|---|---|---|---:|---|---|",
     ]
     for head, r in summary["reports"].items():
-        fu = r.get("fused")
-        if not fu:
-            continue
-        cell = {k: f"{fu[k]['rmse_m']:.2f} / {fu[k]['median_m']:.2f}" for k in fu if k != "counts"}
-        ratio = fu["online"]["rmse_m"] / max(fu["measurements"]["rmse_m"], 1e-9)
-        lines.append(
-            f"| {head} | {cell['measurements']} | {cell['online']} | {cell['smoothed']} | {cell['odometry']} "
-            f"| {ratio:.2f} | {fu['counts']['used']} / {fu['counts']['rejected']} |"
-        )
+        for strategy, fu in r.get("fused", {}).items():
+            cell = {k: f"{fu[k]['rmse_m']:.2f} / {fu[k]['median_m']:.2f}" for k in fu if k != "counts"}
+            ratio = fu["online"]["rmse_m"] / max(fu["measurements"]["rmse_m"], 1e-9)
+            c = fu["counts"]
+            lines.append(
+                f"| {head} | {strategy} | {cell['measurements']} | {cell['online']} | {cell['smoothed']} "
+                f"| {cell['odometry']} | {ratio:.2f} | {c['used']} / {c['rejected']} "
+                f"| {c.get('kidnaps_declared', 0)} / {c.get('kidnaps_retracted', 0)} |"
+            )
     lines += [
         "",
         "χ²₃: mean 3, median 2.37. Coverage = fraction of test frames inside the 68/95/99 % χ²₃ region of "

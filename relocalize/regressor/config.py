@@ -73,6 +73,10 @@ class ModelConfig:
         heading_concentration: ``mixture`` head: scale κ of the von Mises term κ ⟨v, u_b⟩ added to the
             free score of each heading bin b (u_b its unit vector, v two regressed outputs): it lets one
             direction be learnt quickly while the free scores keep room for several.
+        mixture_mode_radius_m: ``mixture`` head: the predicted place is the anchor whose neighbourhood of
+            this radius (metres) holds the most probability, refined to the probability-weighted mean of
+            the places in it; 0 takes the single most probable anchor. Probability split between
+            neighbouring anchors (a place between two of them) then outweighs one stray anchor far away.
     """
 
     backbone: BackboneName = "small"
@@ -92,6 +96,7 @@ class ModelConfig:
     mixture_anchors: int = 256
     heading_bins: int = 36
     heading_concentration: float = 6.0
+    mixture_mode_radius_m: float = 5.0
 
 
 @dataclass(frozen=True)

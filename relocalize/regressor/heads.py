@@ -178,6 +178,7 @@ class PoseRegressor(nn.Module):
         self.mc_mode: McMode = m.mc_mode
         self.heading_bins = m.heading_bins
         self.heading_concentration = m.heading_concentration
+        self.mode_radius_m = m.mixture_mode_radius_m
         self.backbone = build_backbone(m)
         f = self.backbone.feature_dim
         widths = {"heteroscedastic": 10, "mixture": 3 * m.mixture_anchors + m.heading_bins + 2}
@@ -230,9 +231,9 @@ class PoseRegressor(nn.Module):
 
     def _mixture_outputs(self, raw: torch.Tensor) -> dict[str, torch.Tensor]:
         """Raw outputs → ``logits`` (B, K), ``centres`` (B, K, 2) normalised positions of the anchors
-        moved by their offsets, ``heading_logits`` (B, H), ``out4`` (B, 4) the most probable place with
-        the heading of the most probable bin (refined by its neighbours), and that heading's variance
-        ``heading_variance`` (B,) (:meth:`heading_moments`)."""
+        moved by their offsets, ``heading_logits`` (B, H), ``out4`` (B, 4) the most probable place
+        (:meth:`place_mode`) with the heading of the most probable bin (refined by its neighbours), and
+        that heading's variance ``heading_variance`` (B,) (:meth:`heading_moments`)."""
         k = self.anchors.shape[0]
         raw = raw.float()
         logits = raw[:, :k]
@@ -244,8 +245,7 @@ class PoseRegressor(nn.Module):
         heading_logits = raw[:, 3 * k : -2] + self.heading_concentration * (
             v[:, :1] * torch.cos(phi)[None] + v[:, 1:] * torch.sin(phi)[None]
         )
-        top = logits.argmax(dim=1)
-        xy = centres[torch.arange(raw.shape[0], device=raw.device), top]
+        xy = self.place_mode(logits, centres)
         theta, variance = self.heading_moments(heading_logits)
         out4 = torch.cat([xy, torch.cos(theta)[:, None], torch.sin(theta)[:, None]], dim=1)
         return {
@@ -255,6 +255,20 @@ class PoseRegressor(nn.Module):
             "out4": out4,
             "heading_variance": variance,
         }
+
+    def place_mode(self, logits: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+        """(B, K) scores, (B, K, 2) normalised places → (B, 2) the predicted place: the place whose
+        neighbourhood of ``mixture_mode_radius_m`` holds the most probability, refined to the
+        probability-weighted mean of the places inside it (0: the most probable anchor's place)."""
+        rows = torch.arange(logits.shape[0], device=logits.device)
+        if self.mode_radius_m <= 0:
+            return centres[rows, logits.argmax(dim=1)]
+        p = torch.softmax(logits, dim=1)
+        radius = self.mode_radius_m / self.pos_scale
+        near = (torch.cdist(centres, centres) <= radius).to(p.dtype)  # (B, K, K)
+        top = torch.einsum("bkj,bj->bk", near, p).argmax(dim=1)
+        w = p * near[rows, top]
+        return (w[:, :, None] * centres).sum(dim=1) / w.sum(dim=1, keepdim=True)
 
     def bin_centres(self) -> torch.Tensor:
         """(H,) heading of each bin's centre, in (−π, π)."""

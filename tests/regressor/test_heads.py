@@ -131,6 +131,26 @@ def test_mixture_mean_is_the_top_mode_and_covariance_its_spread() -> None:
     assert 0.0 < float(cov[0, 2, 2]) < (2 * math.pi / h) ** 2  # two neighbouring bins: a tight heading
 
 
+@pytest.mark.parametrize("radius_m, expected_x", [(5.0, 3.1), (0.0, 9.0)])
+def test_mixture_place_is_the_neighbourhood_with_the_most_probability(
+    radius_m: float, expected_x: float
+) -> None:
+    # anchor 9 alone holds 0.4; anchors 3 and 4 (moved to 3.2), 2 m apart, hold 0.3 each: the place with
+    # the most probability within 5 m is theirs, refined to their weighted mean (3.1); radius 0: anchor 9.
+    model = _model("mixture", mixture_mode_radius_m=radius_m)
+    model.pos_scale.fill_(10.0)
+    model.anchors.copy_(torch.stack([torch.arange(16.0), torch.zeros(16)], dim=1))
+    model.anchor_radius.fill_(0.5)
+    k, h = 16, 24
+    raw = torch.full((1, 3 * k + h + 2), -30.0)
+    raw[0, [3, 4, 9]] = torch.log(torch.tensor([0.3, 0.3, 0.4]))
+    raw[0, k : 3 * k] = 0.0
+    raw[0, k + 2 * 4] = -1.6  # anchor 4 moved −0.8 along x (radius 0.5): to 3.2
+    out = model._mixture_outputs(raw)
+    assert float(out["out4"][0, 0]) == pytest.approx(expected_x, abs=1e-5)
+    assert float(out["out4"][0, 1]) == pytest.approx(0.0, abs=1e-6)
+
+
 def test_place_anchors_are_seeded_cluster_centres() -> None:
     from relocalize.regressor.train import place_anchors
 
