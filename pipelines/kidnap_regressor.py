@@ -1,0 +1,178 @@
+"""Kidnapped-robot recovery with a trained regressor: pipelines/kidnap.py's protocol on rendered frames.
+
+    .venv/bin/python pipelines/kidnap_regressor.py --model out/uncertainty-long2/mixture.pt \\
+        --root out/synth-kidnap --free-root out/synth-long --out out/kidnap-regressor
+
+pipelines/kidnap.py measures the strategies with the regressor simulator (no images). Here the
+measurements come from a trained checkpoint predicting every rendered frame, so the errors are the
+network's own: long runs of one confident wrong place, look-alike confusions, frames it has never seen.
+
+Steps, top to bottom:
+
+1. ``ensure_sessions``: the teleport sessions under ``--root`` (a teleport every ``--piece-s`` seconds,
+   ``--kidnaps`` per session, the full 120 s give-up of the protocol fits between two) and the
+   kidnap-free sessions under ``--free-root``, rendered with ``relocalize.synth`` where missing (same
+   world seed as the model's training sessions, dates none of them used).
+2. ``session_measurements``: the checkpoint's calibrated measurements of every frame, cached as
+   OUT/measurements_<date>.csv.
+3. Each session replayed with each strategy (online estimates only, as in pipelines/kidnap.py) and judged
+   by ``relocalize.experiments.kidnap.evaluate_run``: recovered = within 5 m and 10° and staying there
+   for 10 s, given up after 120 s; false declarations per km on the kidnap-free sessions.
+4. OUT/events.csv, runs.csv, summary.json and kidnap_regressor.md (the tables with the command, date and
+   machine, for docs/results.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import logging
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from relocalize.experiments.kidnap import (
+    EVENT_COLUMNS,
+    RUN_COLUMNS,
+    KidnapStudyConfig,
+    StudyTask,
+    evaluate_run,
+    markdown_table,
+    summarize,
+)
+from relocalize.io.atomic import write_text_atomic
+from relocalize.io.csvfiles import read_measurements, write_measurements
+from relocalize.io.nclt import read_session
+from relocalize.replay import replay
+from relocalize.synth import KidnapConfig, SynthConfig, make_world
+from relocalize.synth.session import write_synthetic_root
+from relocalize.types import Measurements, Session
+
+logger = logging.getLogger("kidnap_regressor")
+
+# NCLT dates that none of the regressor studies trains, validates or tests on.
+KIDNAP_DATES = "2012-01-15,2012-03-25,2012-08-20,2012-11-16,2013-02-23,2013-04-05"
+FREE_DATES = "2012-10-28"
+
+
+def ensure_sessions(
+    root: Path, dates: Sequence[str], seed: int, *, kidnaps: int, duration_s: float
+) -> None:
+    """Render the sessions of ``dates`` missing under ``root`` (``kidnaps`` teleports each)."""
+    missing = [d for d in dates if not (root / f"groundtruth_{d}.csv").is_file()]
+    if not missing:
+        return
+    base = SynthConfig()
+    config = dataclasses.replace(
+        base,
+        kidnap=KidnapConfig(count=kidnaps, featureless_fraction=0.2),
+        route=dataclasses.replace(base.route, duration_s=duration_s),
+    )
+    logger.info("rendering %s under %s (%d teleports each, %.0f s)", missing, root, kidnaps, duration_s)
+    write_synthetic_root(root, config, missing, seed, progress=False)
+
+
+def session_measurements(session: Session, checkpoint: Path, cache: Path) -> Measurements:
+    """The checkpoint's measurements of every frame of ``session`` (cached in ``cache``)."""
+    if cache.is_file():
+        return read_measurements(cache).measurements
+    from relocalize.regressor.predict import predict_session
+
+    measurements = predict_session(session, checkpoint, device="cpu")
+    write_measurements(cache, measurements)
+    return measurements
+
+
+def _write_rows(path: Path, columns: Sequence[str], rows: list[dict[str, Any]]) -> None:
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", encoding="utf-8", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(columns), extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(path)
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    kidnap_dates = [d for d in args.dates.split(",") if d]
+    free_dates = [d for d in args.free_dates.split(",") if d]
+    duration_s = args.piece_s * (args.kidnaps + 1)
+    ensure_sessions(Path(args.root), kidnap_dates, args.seed, kidnaps=args.kidnaps, duration_s=duration_s)
+    ensure_sessions(Path(args.free_root), free_dates, args.seed, kidnaps=0, duration_s=args.free_duration_s)
+    strategies = tuple(s for s in args.strategies.split(",") if s)
+    c = KidnapStudyConfig(seed=args.seed, strategies=strategies, full_strategies=strategies)
+    world = make_world(c.synth.world, args.seed)
+    jobs = [("kidnap-long", Path(args.root), d) for d in kidnap_dates]
+    jobs += [("free", Path(args.free_root), d) for d in free_dates]
+    events: list[dict[str, Any]] = []
+    runs: list[dict[str, Any]] = []
+    for index, (set_name, root, date) in enumerate(jobs):
+        session = read_session(root, date)
+        measurements = session_measurements(session, Path(args.model), out / f"measurements_{date}.csv")
+        task = StudyTask(set_name, index, date, strategies)
+        for strategy in strategies:
+            t0 = time.perf_counter()
+            result = replay(session, measurements, dataclasses.replace(c.replay, strategy=strategy))
+            ev_rows, run_row = evaluate_run(c, world, session, result.online, strategy, task)
+            run_row["online_s"] = result.timing_s.get("online", time.perf_counter() - t0)
+            events += ev_rows
+            runs.append(run_row)
+            recovered = sum(bool(r["recovered"]) for r in ev_rows)
+            logger.info(
+                "%s %s %s: %d/%d teleports recovered, %d declarations, %d false",
+                set_name, date, strategy, recovered, len(ev_rows), run_row["declared"],
+                run_row["false_declarations"],
+            )  # fmt: skip
+    _write_rows(out / "events.csv", EVENT_COLUMNS, events)
+    _write_rows(out / "runs.csv", RUN_COLUMNS, runs)
+    summary = summarize(events, runs, c)
+    summary["model"] = str(args.model)
+    summary["sessions"] = {"kidnap-long": kidnap_dates, "free": free_dates}
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def markdown(summary: dict[str, Any], argv: Sequence[str], elapsed_s: float) -> str:
+    command = ".venv/bin/python pipelines/kidnap_regressor.py " + " ".join(shlex.quote(a) for a in argv)
+    when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    s = summary["sessions"]
+    return (
+        f"### Kidnap recovery with the trained regressor ({when})\n\n"
+        f"Command (wall time {elapsed_s / 60:.1f} min):\n\n    {command}\n\n"
+        f"Model `{summary['model']}`; teleport sessions {', '.join(s['kidnap-long'])}; kidnap-free "
+        f"{', '.join(s['free'])}. Machine: 2-core shared VM, Python 3.11.\n\n" + markdown_table(summary)
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--model", required=True, help="a trained checkpoint (relocalize train)")
+    parser.add_argument("--root", default="out/synth-kidnap", help="root of the teleport sessions")
+    parser.add_argument("--free-root", default="out/synth-long", help="root of the kidnap-free sessions")
+    parser.add_argument("--out", default="out/kidnap-regressor")
+    parser.add_argument("--dates", default=KIDNAP_DATES, help="teleport session dates")
+    parser.add_argument("--free-dates", default=FREE_DATES, help="kidnap-free session dates")
+    parser.add_argument("--kidnaps", type=int, default=6, help="teleports per session")
+    parser.add_argument("--piece-s", type=float, default=132.0, help="driving time between teleports (s)")
+    parser.add_argument("--free-duration-s", type=float, default=900.0)
+    parser.add_argument("--strategies", default="none,kernel,gate,robust,detect")
+    parser.add_argument("--seed", type=int, default=0, help="world seed (the model's training world)")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    t0 = time.perf_counter()
+    summary = run(args)
+    text = markdown(summary, list(argv if argv is not None else sys.argv[1:]), time.perf_counter() - t0)
+    write_text_atomic(Path(args.out) / "kidnap_regressor.md", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
