@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from relocalize.config import resolve
 from relocalize.io.nclt import read_session
@@ -91,6 +92,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             report["covered"] = evaluate_model(
                 ckpt, test_data.subset(covered), device="cpu" if args.threads else "auto", timing_frames=8
             )
+        report["calibrated_winsorized"] = winsorized_consistency(ckpt, val_data, test_data)
         report["fused"] = fused_errors(test_session, ckpt)
         reports[head] = report
         (out / f"{head}.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
@@ -113,6 +115,25 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     return summary
+
+
+def winsorized_consistency(checkpoint: Path, val_data: Any, test_data: Any) -> dict[str, Any]:
+    """The test session's consistency had the checkpoint been calibrated with the ``winsorized`` statistic
+    instead (scales fitted on the same validation frames)."""
+    from relocalize.regressor.calibrate import apply_calibration, consistency, fit_calibration, pose_errors
+    from relocalize.regressor.checkpoint import load_model
+    from relocalize.regressor.predict import predict_resized
+    from relocalize.regressor.preprocess import load_resized
+
+    model, config = load_model(checkpoint)
+    raw = {}
+    for name, data in (("val", val_data), ("test", test_data)):
+        images = load_resized(data.loader, len(data), config.input)
+        mean, cov = predict_resized(model, images, config.input, device=torch.device("cpu"), calibrated=False)
+        raw[name] = (pose_errors(mean, data.pose), cov)
+    scales = fit_calibration(*raw["val"], "winsorized")
+    err, cov = raw["test"]
+    return {"scales": list(scales), **consistency(err, apply_calibration(cov, scales))}
 
 
 FUSED_STRATEGIES = ("detect", "robust")
@@ -145,6 +166,16 @@ def fused_errors(session: Session, checkpoint: Path) -> dict[str, Any]:
     return out
 
 
+def _winsorized_cell(report: dict[str, Any]) -> str:
+    w = report.get("calibrated_winsorized")
+    if not w:
+        return "–"
+    return (
+        f"{w['pose_nees_mean']:.2f} / {w['pose_nees_median']:.2f} / {w['pose_coverage_68']:.2f}, "
+        f"{w['pose_coverage_95']:.2f}, {w['pose_coverage_99']:.2f}"
+    )
+
+
 def markdown(summary: dict[str, Any], command: str) -> str:
     f = summary["frames"]
     lines = [
@@ -157,9 +188,9 @@ def markdown(summary: dict[str, Any], command: str) -> str:
         "frames.",
         "",
         "| head | median pos (m) | mean pos (m) | median θ (°) | mean θ (°) | ANEES raw | ANEES cal. "
-        "| median NEES cal. | coverage 68/95/99 % (cal.) | Spearman σ–err (pos / θ) | ms / image "
-        "| train s |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---|---|---:|---:|",
+        "| median NEES cal. | coverage 68/95/99 % (cal.) | ANEES / median NEES / coverage, winsorized cal. "
+        "| Spearman σ–err (pos / θ) | ms / image | train s |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|---|---|---:|---:|",
     ]
     for head, r in summary["reports"].items():
         cal, raw = r["calibrated"], r["uncalibrated"]
@@ -178,7 +209,7 @@ def markdown(summary: dict[str, Any], command: str) -> str:
             f"{r['heading_error_median_deg']:.2f} | {r['heading_error_mean_deg']:.2f} | "
             f"{raw['pose_nees_mean']:.2f} | {cal['pose_nees_mean']:.2f} | {cal['pose_nees_median']:.2f} | "
             f"{cal['pose_coverage_68']:.2f} / {cal['pose_coverage_95']:.2f} / "
-            f"{cal['pose_coverage_99']:.2f} | "
+            f"{cal['pose_coverage_99']:.2f} | {_winsorized_cell(r)} | "
             f"{rho} | {ms_text} | {r['training_seconds']:.0f} |"
         )
     f_cov = summary["frames"].get("covered", 0)

@@ -1,21 +1,33 @@
 """Calibration of predicted covariances and the consistency statistics (NEES, χ² coverage).
 
 Position (2 dof) and heading (1 dof) get separate scale factors, fitted on a validation split so that
-the **median** NEES of each part equals the median of its χ² distribution, which is robust to the
-heavy tails a regressor's errors have (a few look-alike places give huge errors). The scales multiply
-the position block, the heading variance, and (by their geometric mean) the cross terms.
+each part's NEES matches its χ² distribution, robustly to the heavy tails a regressor's errors have (a
+few look-alike places give huge errors). Two statistics (``train.calibration``):
+
+- ``median`` (default): the median NEES equals the χ² median. A gross error moves it no more than any
+  other frame, but it ignores *how many* frames lie far out: where a third of the frames are gross
+  errors whose covariance is large but not large enough, the fit follows the good two thirds alone.
+- ``winsorized``: the mean of min(NEES / s, c) equals E[min(X, c)] for X ~ χ²ₖ, with c the χ²ₖ
+  quantile ``WINSOR_LEVEL``: one frame moves the mean by at most c / N, however wrong it is, yet a
+  share of frames outside c counts with that share.
+
+The scales multiply the position block, the heading variance, and (by their geometric mean) the cross
+terms.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+from scipy import optimize, stats
 
 from relocalize.errors import DataError
 from relocalize.geometry import wrap_angle
 from relocalize.types import FloatArray
 
 COVERAGE_LEVELS: tuple[float, ...] = (0.68, 0.95, 0.99)
+CALIBRATION_STATISTICS: tuple[str, ...] = ("median", "winsorized")
+#: χ² quantile at which the ``winsorized`` statistic caps each frame's NEES.
+WINSOR_LEVEL = 0.99
 
 
 def pose_errors(mean: FloatArray, truth: FloatArray) -> FloatArray:
@@ -41,15 +53,41 @@ def nees_parts(error: FloatArray, covariance: FloatArray) -> dict[str, FloatArra
     return {"position": pos, "heading": head, "pose": full}
 
 
-def fit_calibration(error: FloatArray, covariance: FloatArray) -> tuple[float, float]:
-    """Scales (a, b) for the position block and the heading variance such that the median position NEES
-    is χ²₂'s median and the median heading NEES is χ²₁'s median."""
+def fit_calibration(
+    error: FloatArray, covariance: FloatArray, statistic: str = "median"
+) -> tuple[float, float]:
+    """Scales (a, b) for the position block and the heading variance such that the position NEES matches
+    χ²₂ and the heading NEES χ²₁ by ``statistic`` (``median`` or ``winsorized``, module docstring)."""
     if error.shape[0] < 2:
         raise DataError(f"calibration needs at least 2 validation frames, got {error.shape[0]}")
+    if statistic not in CALIBRATION_STATISTICS:
+        raise DataError(f"calibration statistic must be one of {CALIBRATION_STATISTICS}, got {statistic!r}")
     parts = nees_parts(error, covariance)
-    a = float(np.median(parts["position"]) / stats.chi2.ppf(0.5, 2))
-    b = float(np.median(parts["heading"]) / stats.chi2.ppf(0.5, 1))
+    fit = _median_scale if statistic == "median" else _winsorized_scale
+    a = fit(parts["position"], 2)
+    b = fit(parts["heading"], 1)
     return max(a, 1e-12), max(b, 1e-12)
+
+
+def _median_scale(nees: FloatArray, dof: int) -> float:
+    return float(np.median(nees) / stats.chi2.ppf(0.5, dof))
+
+
+def _winsorized_scale(nees: FloatArray, dof: int) -> float:
+    """The s with mean(min(nees / s, c)) = E[min(X, c)], X ~ χ²_dof, c its ``WINSOR_LEVEL`` quantile."""
+    c = float(stats.chi2.ppf(WINSOR_LEVEL, dof))
+    # E[min(X, c)] = E[X; X ≤ c] + c P(X > c), and E[X; X ≤ c] = dof · F_{dof+2}(c)
+    target = dof * float(stats.chi2.cdf(c, dof + 2)) + c * (1.0 - WINSOR_LEVEL)
+    values = np.asarray(nees, dtype=np.float64)
+
+    def excess(log_s: float) -> float:
+        return float(np.mean(np.minimum(values / np.exp(log_s), c))) - target
+
+    # the mean is non-increasing in s: from c (every frame capped) down to 0
+    lo, hi = np.log(max(values.min(), 1e-300)) - 10.0, np.log(max(values.max(), 1e-300)) + 10.0
+    if excess(hi) >= 0.0:  # every NEES is (numerically) zero
+        return float(np.exp(lo))
+    return float(np.exp(optimize.brentq(excess, lo, hi, xtol=1e-10)))
 
 
 def apply_calibration(covariance: FloatArray, scales: tuple[float, float]) -> FloatArray:

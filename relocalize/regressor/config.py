@@ -8,6 +8,7 @@ from typing import Literal
 BackboneName = Literal["small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet"]
 HeadName = Literal["fixed", "mc-dropout", "svgp", "heteroscedastic", "mixture"]
 LossName = Literal["posenet", "kendall"]
+CalibrationStatistic = Literal["median", "winsorized"]
 McMode = Literal["full", "efficient"]
 DeviceName = Literal["auto", "cpu", "cuda"]
 
@@ -117,6 +118,8 @@ class TrainConfig:
         heteroscedastic_warmup_epochs: epochs of the plain L2 loss before the Gaussian NLL starts;
             ``heteroscedastic_l2_weight``: weight of the L2 loss kept beside the NLL (it steadies the mean).
         gp_l2_weight: weight of PoseNet's L2 on the CNN's own regression beside the GP's negative ELBO.
+        calibration: the statistic the calibration scales match on the validation split: ``median``
+            or ``winsorized`` (:mod:`relocalize.regressor.calibrate`).
     """
 
     epochs: int = 30
@@ -136,6 +139,7 @@ class TrainConfig:
     heteroscedastic_warmup_epochs: int = 3
     heteroscedastic_l2_weight: float = 1.0
     gp_l2_weight: float = 1.0
+    calibration: CalibrationStatistic = "median"
 
 
 @dataclass(frozen=True)

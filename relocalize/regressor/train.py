@@ -332,7 +332,7 @@ def _finish(
         model.fixed_covariance.copy_(torch.as_tensor(cov, dtype=torch.float32))
     model.calibration.fill_(1.0)
     mean, cov = predict_resized(model, val.images, config.input, device=device, calibrated=False)
-    scales = fit_calibration(pose_errors(mean, val.pose), cov)
+    scales = fit_calibration(pose_errors(mean, val.pose), cov, config.train.calibration)
     model.calibration.copy_(torch.as_tensor(scales, dtype=torch.float32))
     return scales
 

@@ -42,3 +42,41 @@ def test_calibration_recovers_separate_scales_despite_outliers() -> None:
     parts = nees_parts(err, calibrated)
     assert abs(np.median(parts["position"]) - stats.chi2.ppf(0.5, 2)) < 1e-6
     assert abs(np.median(parts["heading"]) - stats.chi2.ppf(0.5, 1)) < 1e-6
+
+
+def test_winsorized_calibration_matches_the_capped_chi2_mean() -> None:
+    from relocalize.regressor.calibrate import WINSOR_LEVEL
+
+    err, cov = _samples(8000, 2)
+    stated = apply_calibration(cov, (0.25, 3.0))
+    err = err.copy()
+    err[::10, :2] += 80.0  # 10 % gross outliers
+    a, b = fit_calibration(err, stated, "winsorized")
+    # the outliers count with their share, capped: above the median's scale, far below a plain mean's
+    a_median, _ = fit_calibration(err, stated, "median")
+    plain = float(np.mean(nees_parts(err, stated)["position"]) / 2.0)
+    assert a_median < a < 2.0 * a_median and a < plain / 100.0
+    assert 0.28 < b < 0.39  # the heading has no outliers: both statistics find the true 1/3
+    parts = nees_parts(err, apply_calibration(stated, (a, b)))
+    rng = np.random.default_rng(5)
+    for name, dof in (("position", 2), ("heading", 1)):
+        c = stats.chi2.ppf(WINSOR_LEVEL, dof)
+        expected = np.mean(np.minimum(rng.chisquare(dof, 400_000), c))  # Monte-Carlo, not the closed form
+        assert abs(np.mean(np.minimum(parts[name], c)) - expected) < 0.01
+
+
+def test_both_statistics_leave_consistent_covariances_alone() -> None:
+    err, cov = _samples(20000, 3)
+    for statistic in ("median", "winsorized"):
+        a, b = fit_calibration(err, cov, statistic)
+        assert abs(a - 1.0) < 0.05 and abs(b - 1.0) < 0.05, statistic
+
+
+def test_unknown_statistic_is_refused() -> None:
+    import pytest
+
+    from relocalize.errors import DataError
+
+    err, cov = _samples(10, 4)
+    with pytest.raises(DataError, match="winsorized"):
+        fit_calibration(err, cov, "mean")
