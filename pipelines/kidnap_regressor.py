@@ -18,6 +18,8 @@ Steps, top to bottom:
 3. Each session replayed with each strategy (online estimates only, as in pipelines/kidnap.py) and judged
    by ``relocalize.experiments.kidnap.evaluate_run``: recovered = within 5 m and 10° and staying there
    for 10 s, given up after 120 s; false declarations per km on the kidnap-free sessions.
+   ``--set KEY=VALUE`` sets a key of the study's config (``relocalize.experiments.kidnap.KidnapStudyConfig``),
+   e.g. ``--set replay.backend.kidnap.window=10``.
 4. OUT/events.csv, runs.csv, summary.json and kidnap_regressor.md (the tables with the command, date and
    machine, for docs/results.md).
 """
@@ -37,6 +39,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from relocalize.config import resolve, to_dict
 from relocalize.experiments.kidnap import (
     EVENT_COLUMNS,
     RUN_COLUMNS,
@@ -107,7 +110,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     ensure_sessions(Path(args.root), kidnap_dates, args.seed, kidnaps=args.kidnaps, duration_s=duration_s)
     ensure_sessions(Path(args.free_root), free_dates, args.seed, kidnaps=0, duration_s=args.free_duration_s)
     strategies = tuple(s for s in args.strategies.split(",") if s)
-    c = KidnapStudyConfig(seed=args.seed, strategies=strategies, full_strategies=strategies)
+    names = ",".join(f'"{s}"' for s in strategies)
+    chosen = [f"seed={args.seed}", f"strategies=[{names}]", f"full_strategies=[{names}]"]
+    c = resolve(KidnapStudyConfig, overrides=[*chosen, *args.overrides])
     world = make_world(c.synth.world, args.seed)
     jobs = [("kidnap-long", Path(args.root), d) for d in kidnap_dates]
     jobs += [("free", Path(args.free_root), d) for d in free_dates]
@@ -134,6 +139,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     _write_rows(out / "runs.csv", RUN_COLUMNS, runs)
     summary = summarize(events, runs, c)
     summary["model"] = str(args.model)
+    summary["config"] = to_dict(c)
     summary["sessions"] = {"kidnap-long": kidnap_dates, "free": free_dates}
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
@@ -164,6 +170,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--free-duration-s", type=float, default=900.0)
     parser.add_argument("--strategies", default="none,kernel,gate,robust,detect")
     parser.add_argument("--seed", type=int, default=0, help="world seed (the model's training world)")
+    parser.add_argument(
+        "--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
+        help="a key of the kidnap study's config, e.g. replay.backend.kidnap.window=10",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     t0 = time.perf_counter()

@@ -52,6 +52,7 @@ def test_kidnap_study_with_a_trained_model(tmp_path: Path) -> None:
         "--model", str(tmp_path / "model.pt"), "--root", str(kroot), "--free-root", str(froot),
         "--out", str(out), "--dates", "2012-01-15", "--free-dates", "2012-10-28",
         "--kidnaps", "1", "--piece-s", "40", "--strategies", "robust,detect",
+        "--set", "replay.backend.kidnap.window=6",
     ]  # fmt: skip
     assert pipe.main(argv) == 0
     cache = out / "measurements_2012-01-15.csv"
@@ -64,6 +65,7 @@ def test_kidnap_study_with_a_trained_model(tmp_path: Path) -> None:
     }  # fmt: skip
     assert all(float(r["km"]) > 0.0 for r in runs)
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert summary["config"]["replay"]["backend"]["kidnap"]["window"] == 6
     assert summary["sessions"] == {"kidnap-long": ["2012-01-15"], "free": ["2012-10-28"]}
     assert summary["strategies"]["detect"]["kidnap-long"]["teleport"]["n"] + summary["strategies"]["detect"][
         "kidnap-long"
