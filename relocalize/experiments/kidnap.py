@@ -100,6 +100,10 @@ class KidnapStudyConfig:
             simulator (look-alike confusions on).
         baseline_free_sessions: kidnap-free sessions of the other strategies (default simulator only).
         position_tolerance_m, heading_tolerance_deg, hold_s, give_up_s: the recovery criterion.
+        first_session: sessions take the dates of the synthetic date sequence
+            (:func:`relocalize.synth.session.session_dates`) from this index on, so that a second study
+            can run on sessions that a first one did not (another study with the same counts and
+            ``first_session`` replays the very same sessions).
         workers: worker processes (1: in this process).
         replay: the replay config the strategies start from (final smoothing off: only online
             estimates are judged).
@@ -124,6 +128,7 @@ class KidnapStudyConfig:
     heading_tolerance_deg: float = 10.0
     hold_s: float = 10.0
     give_up_s: float = 120.0
+    first_session: int = 0
     workers: int = 2
     replay: ReplayConfig = field(default_factory=lambda: study_replay_config())
     synth: SynthConfig = field(default_factory=SynthConfig)
@@ -139,6 +144,8 @@ def check_study(c: KidnapStudyConfig) -> None:
         raise ConfigError("kidnap study: session counts must be >= 0 and kidnaps_per_session >= 1")
     if c.workers < 1:
         raise ConfigError(f"kidnap study: workers must be >= 1, got {c.workers}")
+    if c.first_session < 0:
+        raise ConfigError(f"kidnap study: first_session must be >= 0, got {c.first_session}")
 
 
 @dataclass(frozen=True)
@@ -156,7 +163,7 @@ def tasks(c: KidnapStudyConfig) -> list[StudyTask]:
     n_free = c.free_sessions
     n_k, n_l = c.kidnap_sessions, c.long_kidnap_sessions
     total = n_k + n_l + n_free
-    dates = session_dates(c.synth, total) if total else ()
+    dates = session_dates(c.synth, c.first_session + total)[c.first_session :] if total else ()
     full = tuple(s for s in c.strategies if s in c.full_strategies)
     out = [StudyTask("kidnap", i, dates[i], full) for i in range(n_k) if full]
     out += [StudyTask("kidnap-long", i, dates[n_k + i], c.strategies) for i in range(n_l)]

@@ -64,3 +64,18 @@ def test_interval_helpers() -> None:
     # No event in 30 km: the rate is below 0.1 per km with 95 % confidence.
     bound = rate_upper_bound(0, 30.0)
     assert bound is not None and bound < 0.1
+
+
+def test_first_session_shifts_the_dates_and_nothing_else() -> None:
+    from relocalize.config import resolve
+    from relocalize.errors import ConfigError
+    from relocalize.experiments.kidnap import KidnapStudyConfig, check_study, tasks
+
+    base = resolve(KidnapStudyConfig, overrides=TINY)
+    shifted = resolve(KidnapStudyConfig, overrides=[*TINY, "first_session=3"])
+    a, b = tasks(base), tasks(shifted)
+    assert [(t.set, t.index, t.strategies) for t in a] == [(t.set, t.index, t.strategies) for t in b]
+    assert [t.date for t in a] == ["2012-01-08", "2012-01-15", "2012-01-22"]
+    assert [t.date for t in b] == ["2012-02-02", "2012-02-04", "2012-02-05"]  # the 4th to 6th NCLT dates
+    with pytest.raises(ConfigError, match="first_session"):
+        check_study(resolve(KidnapStudyConfig, overrides=[*TINY, "first_session=-1"]))
