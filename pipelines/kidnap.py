@@ -53,11 +53,12 @@ EXAMPLE_STRATEGIES = ("none", "robust", "detect")
 
 
 def figure_recovery_cdf(out: Path, c: KidnapStudyConfig) -> Path:
-    """CDF of the time to recover (ordinary teleports of the long-piece set, where every strategy ran)."""
+    """CDF of the time to recover of the ordinary teleports: of the long-piece set, where every strategy
+    ran, or of the short-piece set in a study without long pieces."""
     with (out / EVENTS_CSV).open(encoding="utf-8") as f:
-        rows = [
-            r for r in csv.DictReader(f) if r["set"] == "kidnap-long" and r["kind"] != TELEPORT_FEATURELESS
-        ]
+        ordinary = [r for r in csv.DictReader(f) if r["kind"] != TELEPORT_FEATURELESS]
+    set_name = "kidnap-long" if any(r["set"] == "kidnap-long" for r in ordinary) else "kidnap"
+    rows = [r for r in ordinary if r["set"] == set_name]
     fig, (ax,) = new_figure(7.5, 4.5)
     for s in c.strategies:
         mine = [r for r in rows if r["strategy"] == s]
@@ -73,8 +74,9 @@ def figure_recovery_cdf(out: Path, c: KidnapStudyConfig) -> Path:
     ax.set_ylim(0.0, 1.02)
     ax.set_xlabel("time from teleport to recovery [s] (symlog)")
     ax.set_ylabel("fraction of teleports recovered")
-    ax.set_title(f"Kidnap recovery: within {c.position_tolerance_m:g} m and {c.heading_tolerance_deg:g}° for "
-                 f"{c.hold_s:g} s, given up after {c.give_up_s:g} s")  # fmt: skip
+    ax.set_title(f"Kidnap recovery ({set_name} set): within {c.position_tolerance_m:g} m and "
+                 f"{c.heading_tolerance_deg:g}° for {c.hold_s:g} s, "
+                 f"given up after {c.give_up_s:g} s")  # fmt: skip
     ax.grid(True, color="#dddddd", lw=0.6)
     ax.legend(loc="lower right", fontsize="small")
     return save_png(fig, out / "kidnap_recovery_cdf.png")
