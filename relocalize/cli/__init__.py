@@ -28,6 +28,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "relocalize.cli.train",
     "relocalize.cli.predict",
     "relocalize.cli.evaluate_regressor",
+    "relocalize.cli.ensemble",
     "relocalize.cli.synth",
     "relocalize.cli.evaluate",
 )

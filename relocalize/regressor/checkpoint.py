@@ -25,7 +25,11 @@ from relocalize.config import from_dict, to_dict
 from relocalize.errors import ConfigError, ModelError
 from relocalize.io.atomic import write_bytes_atomic
 from relocalize.regressor.config import RegressorConfig
+from relocalize.regressor.ensemble import EnsembleRegressor, ensemble_from_checkpoint
 from relocalize.regressor.heads import PoseRegressor
+
+#: What prediction takes: one network, or an ensemble of them (:mod:`relocalize.regressor.ensemble`).
+Predictor = PoseRegressor | EnsembleRegressor
 
 FORMAT = "relocalize-regressor"
 VERSION = 1
@@ -109,9 +113,27 @@ def load_model(
 ) -> tuple[PoseRegressor, RegressorConfig]:
     """A trained regressor from ``path``; ``expect`` refuses a different head or input size."""
     data = load_checkpoint(path)
+    if data.get("members"):
+        raise ModelError(
+            f"{path}: an ensemble checkpoint (relocalize ensemble); it predicts (predict, "
+            "evaluate-regressor, replay --model) but does not train"
+        )
     if require_complete and not data.get("complete", False):
         raise ModelError(f"{path}: training did not finish (no calibration stored); resume it first")
     model, config = model_from_checkpoint(data, where=str(path))
+    if expect is not None:
+        check_compatible(config, expect, str(path))
+    return model, config
+
+
+def load_predictor(
+    path: str | Path, *, expect: RegressorConfig | None = None
+) -> tuple[Predictor, RegressorConfig]:
+    """A trained regressor or ensemble from ``path`` (the configuration of its first member)."""
+    data = load_checkpoint(path)
+    if not data.get("members"):
+        return load_model(path, expect=expect)
+    model, config = ensemble_from_checkpoint(data, str(path))
     if expect is not None:
         check_compatible(config, expect, str(path))
     return model, config

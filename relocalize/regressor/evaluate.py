@@ -20,11 +20,10 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from relocalize.regressor.calibrate import apply_calibration, consistency, pose_errors
-from relocalize.regressor.checkpoint import load_model
+from relocalize.regressor.checkpoint import Predictor, load_predictor
 from relocalize.regressor.config import InputConfig, McMode
 from relocalize.regressor.datasets import PoseImageSet
 from relocalize.regressor.device import select_device
-from relocalize.regressor.heads import PoseRegressor
 from relocalize.regressor.predict import predict_resized
 from relocalize.regressor.preprocess import load_resized
 from relocalize.types import FloatArray
@@ -72,7 +71,7 @@ def uncertainty_summary(error: FloatArray, covariance: FloatArray) -> dict[str, 
 
 
 def time_distribution(
-    model: PoseRegressor,
+    model: Predictor,
     images: NDArray[np.uint8],
     input_config: InputConfig,
     device: torch.device,
@@ -120,7 +119,7 @@ def evaluate_model(
         A JSON-serialisable dict (keys documented in docs/regressor.md).
     """
     dev = select_device(device)
-    model, config = load_model(checkpoint_path)
+    model, config = load_predictor(checkpoint_path)
     images = load_resized(data.loader, len(data), config.input)
     mean, raw_cov = predict_resized(
         model, images, config.input, device=dev, batch_size=batch_size, calibrated=False

@@ -75,6 +75,26 @@ def sample_distribution(poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor
     return mean, cov
 
 
+def place_mode(p: torch.Tensor, centres: torch.Tensor, radius: float | torch.Tensor) -> torch.Tensor:
+    """(B, K) probabilities of (B, K, 2) places → (B, 2) the place whose neighbourhood of ``radius`` (the
+    places' unit) holds the most probability, refined to the probability-weighted mean of the places in
+    it; ``radius`` ≤ 0: the most probable place."""
+    rows = torch.arange(p.shape[0], device=p.device)
+    if float(radius) <= 0:
+        return centres[rows, p.argmax(dim=1)]
+    near = (torch.cdist(centres, centres) <= radius).to(p.dtype)  # (B, K, K)
+    top = torch.einsum("bkj,bj->bk", near, p).argmax(dim=1)
+    w = p * near[rows, top]
+    return (w[:, :, None] * centres).sum(dim=1) / w.sum(dim=1, keepdim=True)
+
+
+def scale_covariance(cov: torch.Tensor, calibration: torch.Tensor) -> torch.Tensor:
+    """(B, 3, 3) covariances with the position block × a, heading × b, cross terms × √(ab)."""
+    a, b = calibration[0], calibration[1]
+    scale = torch.stack([a.sqrt(), a.sqrt(), b.sqrt()])
+    return cov * scale.view(1, 3, 1) * scale.view(1, 1, 3)
+
+
 def _softplus_inv(y: float) -> float:
     return math.log(math.expm1(y))
 
@@ -260,15 +280,7 @@ class PoseRegressor(nn.Module):
         """(B, K) scores, (B, K, 2) normalised places → (B, 2) the predicted place: the place whose
         neighbourhood of ``mixture_mode_radius_m`` holds the most probability, refined to the
         probability-weighted mean of the places inside it (0: the most probable anchor's place)."""
-        rows = torch.arange(logits.shape[0], device=logits.device)
-        if self.mode_radius_m <= 0:
-            return centres[rows, logits.argmax(dim=1)]
-        p = torch.softmax(logits, dim=1)
-        radius = self.mode_radius_m / self.pos_scale
-        near = (torch.cdist(centres, centres) <= radius).to(p.dtype)  # (B, K, K)
-        top = torch.einsum("bkj,bj->bk", near, p).argmax(dim=1)
-        w = p * near[rows, top]
-        return (w[:, :, None] * centres).sum(dim=1) / w.sum(dim=1, keepdim=True)
+        return place_mode(torch.softmax(logits, dim=1), centres, self.mode_radius_m / self.pos_scale)
 
     def bin_centres(self) -> torch.Tensor:
         """(H,) heading of each bin's centre, in (−π, π)."""
@@ -373,6 +385,4 @@ class PoseRegressor(nn.Module):
 
     def calibrate_covariance(self, cov: torch.Tensor) -> torch.Tensor:
         """Apply the stored scales: position block × a, heading × b, cross terms × √(ab)."""
-        a, b = self.calibration[0], self.calibration[1]
-        scale = torch.stack([a.sqrt(), a.sqrt(), b.sqrt()])
-        return cov * scale.view(1, 3, 1) * scale.view(1, 1, 3)
+        return scale_covariance(cov, self.calibration)

@@ -11,10 +11,9 @@ import torch
 from numpy.typing import NDArray
 
 from relocalize.errors import MissingInputError
-from relocalize.regressor.checkpoint import load_model
+from relocalize.regressor.checkpoint import Predictor, load_predictor
 from relocalize.regressor.config import InputConfig, McMode
 from relocalize.regressor.device import select_device, use_amp
-from relocalize.regressor.heads import PoseRegressor
 from relocalize.regressor.preprocess import load_resized, to_network_input
 from relocalize.types import FloatArray, Measurements, Session
 
@@ -22,7 +21,7 @@ logger = logging.getLogger(__name__)
 
 
 def predict_resized(
-    model: PoseRegressor,
+    model: Predictor,
     images: NDArray[np.uint8],
     input_config: InputConfig,
     *,
@@ -70,7 +69,7 @@ def predict_resized(
 
 
 def predict_frames(
-    model: PoseRegressor,
+    model: Predictor,
     loader: Callable[[int], NDArray[np.uint8]],
     n: int,
     input_config: InputConfig,
@@ -116,7 +115,7 @@ def predict_session(
         world axes, calibrated).
     """
     dev = select_device(device)
-    model, config = load_model(checkpoint_path)
+    model, config = load_predictor(checkpoint_path)
     cam = config.input.camera if camera is None else camera
     if cam not in session.images:
         raise MissingInputError(

@@ -107,6 +107,22 @@ def test_train_predict_evaluate(tmp_path: Path) -> None:
     )
     report = json.loads(report_path.read_text())
     assert report["frames"] == 64 and report["head"] == "heteroscedastic"
+    # a second seed, the two as one ensemble, and the ensemble predicting like any model
+    ckpt2 = tmp_path / "model-seed1.pt"
+    train_args = ["-q", "train", "--data", str(root), "--sessions", "2012-01-08", "--val-sessions",
+                  "2012-01-15", "--head", "heteroscedastic", "--device", "cpu", "--no-progress",
+                  *sets]  # fmt: skip
+    assert main([*train_args, "--out", str(ckpt2), "--set", "train.seed=1"]) == 0
+    ens = tmp_path / "ensemble.pt"
+    assert main(["-q", "ensemble", "--data", str(root), "--val-sessions", "2012-01-15", "--model", str(ckpt),
+                 "--model", str(ckpt2), "--device", "cpu", "--out", str(ens)]) == 0  # fmt: skip
+    out_ens = tmp_path / "measurements-ensemble.csv"
+    assert main(["-q", "predict", str(root), "--session", "2012-01-15", "--model", str(ens), "--out",
+                 str(out_ens), "--device", "cpu"]) == 0  # fmt: skip
+    ens_meas = read_measurements(out_ens).measurements
+    assert len(ens_meas) == 64 and not np.allclose(ens_meas.pose, meas.pose)
+    # without --val-sessions there is nothing to calibrate on
+    assert main(["ensemble", "--data", str(root), "--model", str(ckpt), "--out", str(ens)]) == 2
 
 
 def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

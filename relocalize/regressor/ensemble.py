@@ -1,0 +1,198 @@
+"""Ensembles of trained regressors (deep ensembles, Lakshminarayanan et al. 2017): one predictive
+distribution from several checkpoints of the same head and input, e.g. trained with different seeds.
+
+Members that agree make a tight distribution; members that disagree — the usual sign of an image unlike
+the training images — make a wide one, which a single network's softmax or covariance does not show.
+
+- ``mixture`` members: the ensemble is the mixture of their mixtures (every member's anchors, each
+  with its probability / M; the heading bins averaged). Its mean is the place with the most probability
+  within ``model.mixture_mode_radius_m`` (:func:`relocalize.regressor.heads.place_mode`), its covariance
+  the spread of the whole mixture around it plus the members' mean within-anchor floor, as for one
+  mixture head.
+- the other heads: the members' Gaussians as an equal-weight mixture, moment-matched — mean of the
+  means (circular for θ), covariance = mean of the covariances + the spread of the means.
+
+The ensemble has its own calibration scales, fitted on a validation split like a single model's
+(:func:`build_ensemble`); the members' own scales are not used. Checkpoint layout: the regressor
+checkpoint's (``relocalize.regressor.checkpoint``) with ``members``, a list of the members'
+``config_json`` / ``num_inducing`` / ``model_state``, and the ensemble's ``calibration``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from relocalize.errors import ModelError
+from relocalize.regressor.calibrate import fit_calibration, pose_errors
+from relocalize.regressor.config import McMode, RegressorConfig
+from relocalize.regressor.heads import PoseRegressor, place_mode, scale_covariance, wrap
+
+logger = logging.getLogger(__name__)
+
+
+class EnsembleRegressor(nn.Module):
+    """Several :class:`PoseRegressor` of one head and input as one model with the same prediction
+    interface (``distribution``, ``calibrate_covariance``, the image normalisation buffers)."""
+
+    image_mean: torch.Tensor
+    image_std: torch.Tensor
+    calibration: torch.Tensor
+
+    def __init__(self, members: Sequence[PoseRegressor]) -> None:
+        super().__init__()
+        if not members:
+            raise ModelError("an ensemble needs at least one member")
+        first = members[0]
+        for i, m in enumerate(members[1:], start=1):
+            if m.head != first.head:
+                raise ModelError(f"ensemble member {i} has head {m.head!r}, member 0 {first.head!r}")
+            same_mean = torch.allclose(m.image_mean, first.image_mean)
+            if not (same_mean and torch.allclose(m.image_std, first.image_std)):
+                raise ModelError(
+                    f"ensemble member {i} normalises its images differently from member 0: train the members "
+                    "on the same training and validation sessions"
+                )
+            if m.head == "mixture" and m.heading_bins != first.heading_bins:
+                raise ModelError(f"ensemble member {i} has {m.heading_bins} heading bins, member 0 "
+                                 f"{first.heading_bins}")  # fmt: skip
+        self.members = nn.ModuleList(members)
+        self.head = first.head
+        self.register_buffer("image_mean", first.image_mean.clone())
+        self.register_buffer("image_std", first.image_std.clone())
+        self.register_buffer("calibration", torch.ones(2))
+
+    def _members(self) -> list[PoseRegressor]:
+        return [m for m in self.members if isinstance(m, PoseRegressor)]
+
+    @torch.no_grad()
+    def distribution(
+        self, x: torch.Tensor, mc_mode: McMode | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 3, h, w) → mean (B, 3) world (x, y, θ) and **uncalibrated** covariance (B, 3, 3)."""
+        if self.head == "mixture":
+            return self._mixture_distribution(x)
+        parts = [m.distribution(x, mc_mode) for m in self._members()]
+        means = torch.stack([p[0] for p in parts])  # (M, B, 3)
+        covs = torch.stack([p[1] for p in parts])  # (M, B, 3, 3)
+        theta = torch.atan2(torch.sin(means[..., 2]).mean(0), torch.cos(means[..., 2]).mean(0))
+        mean = torch.cat([means[..., :2].mean(0), theta[:, None]], dim=1)
+        d = means - mean[None]
+        d[..., 2] = wrap(d[..., 2])
+        spread = torch.einsum("mbi,mbj->bij", d, d) / means.shape[0]
+        return mean, covs.mean(0) + spread
+
+    def _mixture_distribution(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        members = self._members()
+        p_all, c_all, q_all, floor = [], [], [], 0.0
+        for m in members:
+            out = m(x)
+            p_all.append(torch.softmax(out["logits"].float(), dim=1) / len(members))
+            c_all.append(out["centres"].float() * m.pos_scale + m.pos_mean)
+            q_all.append(torch.softmax(out["heading_logits"].float(), dim=1))
+            floor = floor + 0.25 * float(m.anchor_radius * m.pos_scale) ** 2 / len(members)
+        p, centres = torch.cat(p_all, dim=1), torch.cat(c_all, dim=1)
+        xy = place_mode(p, centres, members[0].mode_radius_m)
+        q = torch.stack(q_all).mean(0)
+        theta, heading_var = members[0].heading_moments(torch.log(q.clamp_min(1e-30)))
+        d = centres - xy[:, None, :]
+        cov = torch.zeros(x.shape[0], 3, 3, dtype=p.dtype, device=p.device)
+        cov[:, :2, :2] = torch.einsum("bk,bki,bkj->bij", p, d, d) + floor * torch.eye(2, device=p.device)
+        cov[:, 2, 2] = heading_var
+        return torch.cat([xy, theta[:, None]], dim=1), cov
+
+    def calibrate_covariance(self, cov: torch.Tensor) -> torch.Tensor:
+        """Apply the ensemble's scales (position block × a, heading × b, cross terms × √(ab))."""
+        return scale_covariance(cov, self.calibration)
+
+
+def ensemble_from_checkpoint(data: dict[str, Any], where: str) -> tuple[EnsembleRegressor, RegressorConfig]:
+    """Rebuild an ensemble from a loaded checkpoint dict (on the CPU, eval mode)."""
+    from relocalize.regressor.checkpoint import model_from_checkpoint
+
+    members, configs = [], []
+    for i, member in enumerate(data["members"]):
+        if not isinstance(member, dict):
+            raise ModelError(f"{where}: ensemble member {i} is not a checkpoint entry")
+        model, config = model_from_checkpoint(member, where=f"{where} (member {i})")
+        members.append(model)
+        configs.append(config)
+    ensemble = EnsembleRegressor(members)
+    ensemble.calibration.copy_(torch.as_tensor(data["calibration"], dtype=torch.float32))
+    ensemble.eval()
+    return ensemble, configs[0]
+
+
+def build_ensemble(
+    member_paths: Sequence[str | Path],
+    val_data: Any,
+    out_path: str | Path,
+    *,
+    statistic: str | None = None,
+    device: str = "auto",
+) -> tuple[float, float]:
+    """Combine trained checkpoints into one ensemble checkpoint, calibrated on ``val_data``.
+
+    Args:
+        member_paths: finished checkpoints of the same head and input size.
+        val_data: a :class:`~relocalize.regressor.datasets.PoseImageSet` for the calibration (not used
+            by any member's training).
+        statistic: ``median`` or ``winsorized``; default the first member's ``train.calibration``.
+
+    Returns:
+        The ensemble's calibration scales (position, heading).
+    """
+    from relocalize.regressor.checkpoint import (
+        FORMAT,
+        VERSION,
+        check_compatible,
+        config_to_json,
+        load_checkpoint,
+        load_model,
+        save_checkpoint,
+    )
+    from relocalize.regressor.device import select_device
+    from relocalize.regressor.predict import predict_resized
+    from relocalize.regressor.preprocess import load_resized
+
+    if not member_paths:
+        raise ModelError("ensemble: no member checkpoints given")
+    entries: list[dict[str, Any]] = []
+    models: list[PoseRegressor] = []
+    configs: list[RegressorConfig] = []
+    for path in member_paths:
+        data = load_checkpoint(path)
+        if data.get("members"):
+            raise ModelError(f"{path}: is already an ensemble; give its members instead")
+        model, config = load_model(path)
+        if configs:
+            check_compatible(config, configs[0], str(path))
+        entries.append(
+            {"config_json": config_to_json(config), "num_inducing": int(data["num_inducing"]),
+             "model_state": data["model_state"]}
+        )  # fmt: skip
+        models.append(model)
+        configs.append(config)
+    ensemble = EnsembleRegressor(models)
+    dev = select_device(device)
+    images = load_resized(val_data.loader, len(val_data), configs[0].input)
+    mean, cov = predict_resized(ensemble, images, configs[0].input, device=dev, calibrated=False)
+    scales = fit_calibration(pose_errors(mean, val_data.pose), cov, statistic or configs[0].train.calibration)
+    if not all(math.isfinite(s) for s in scales):
+        raise ModelError(f"ensemble: calibration on {val_data.name} gave {scales}")
+    save_checkpoint(
+        out_path,
+        {"config_json": config_to_json(configs[0]), "num_inducing": 0, "model_state": {}, "complete": True,
+         "members": entries, "calibration": torch.tensor(scales, dtype=torch.float32)},
+    )  # fmt: skip
+    logger.info(
+        "ensemble of %d %s models written to %s (%s %s v%d), calibration %.3g / %.3g",
+        len(models), configs[0].model.head, out_path, FORMAT, "ensemble", VERSION, *scales,
+    )  # fmt: skip
+    return scales
