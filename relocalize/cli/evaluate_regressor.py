@@ -27,6 +27,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--model", required=True, metavar="CKPT")
     parser.add_argument("--json", metavar="OUT", help="also write the full report as JSON")
     parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument(
+        "--mixture-mode-radius", type=float, default=None, metavar="M",
+        help="mixture models: evaluate with this model.mixture_mode_radius_m (0: the most probable anchor)",
+    )  # fmt: skip
     parser.set_defaults(func=run)
 
 
@@ -51,7 +55,10 @@ def run(args: argparse.Namespace) -> int:
         frame_stride=args.frame_stride or 1,
         max_frames=args.max_frames,
     )
-    report = evaluate_model(args.model, data, batch_size=args.batch_size, device=args.device or "auto")
+    report = evaluate_model(
+        args.model, data, batch_size=args.batch_size, device=args.device or "auto",
+        mixture_mode_radius_m=args.mixture_mode_radius,
+    )  # fmt: skip
     print(format_report(report))
     if args.json:
         write_text_atomic(args.json, json.dumps(report, indent=2, sort_keys=True) + "\n")

@@ -19,11 +19,13 @@ import torch
 from numpy.typing import NDArray
 from scipy import stats
 
+from relocalize.errors import ConfigError
 from relocalize.regressor.calibrate import apply_calibration, consistency, pose_errors
 from relocalize.regressor.checkpoint import Predictor, load_predictor
 from relocalize.regressor.config import InputConfig, McMode
 from relocalize.regressor.datasets import PoseImageSet
 from relocalize.regressor.device import select_device
+from relocalize.regressor.heads import PoseRegressor
 from relocalize.regressor.predict import predict_resized
 from relocalize.regressor.preprocess import load_resized
 from relocalize.types import FloatArray
@@ -105,6 +107,16 @@ def time_distribution(
     return best
 
 
+def set_mode_radius(model: Predictor, radius_m: float) -> None:
+    """Use ``radius_m`` as the ``mixture`` head's mode radius (every member of an ensemble)."""
+    nets = [m for m in model.modules() if isinstance(m, PoseRegressor)]
+    if not nets or nets[0].head != "mixture":
+        head = nets[0].head if nets else type(model).__name__
+        raise ConfigError(f"the mixture mode radius applies to a mixture model, not a {head!r} one")
+    for net in nets:
+        net.mode_radius_m = float(radius_m)
+
+
 def evaluate_model(
     checkpoint_path: str | Path,
     data: PoseImageSet,
@@ -112,14 +124,21 @@ def evaluate_model(
     batch_size: int = 64,
     device: str = "auto",
     timing_frames: int = 256,
+    mixture_mode_radius_m: float | None = None,
 ) -> dict[str, Any]:
     """Errors, consistency before/after calibration, uncertainty statistics and timing on ``data``.
+
+    Args:
+        mixture_mode_radius_m: evaluate a ``mixture`` model (or ensemble) with this
+            ``model.mixture_mode_radius_m`` instead of its stored one (0: the most probable anchor).
 
     Returns:
         A JSON-serialisable dict (keys documented in docs/regressor.md).
     """
     dev = select_device(device)
     model, config = load_predictor(checkpoint_path)
+    if mixture_mode_radius_m is not None:
+        set_mode_radius(model, mixture_mode_radius_m)
     images = load_resized(data.loader, len(data), config.input)
     mean, raw_cov = predict_resized(
         model, images, config.input, device=dev, batch_size=batch_size, calibrated=False

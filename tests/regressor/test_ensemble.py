@@ -138,3 +138,19 @@ def test_built_ensemble_round_trips_and_is_calibrated(tmp_path: Path, toy_train:
         load_model(out)
     with pytest.raises(ModelError, match="already an ensemble"):
         build_ensemble([out], val, tmp_path / "again.pt", device="cpu")
+
+
+def test_mode_radius_can_be_changed_for_an_evaluation() -> None:
+    from relocalize.errors import ConfigError
+    from relocalize.regressor.evaluate import set_mode_radius
+
+    # anchors 10 m apart: 3 and 4 hold 0.3 each, 9 holds 0.4
+    single = _mixture_member({3: 0.3, 4: 0.3, 9: 0.4}, 1)
+    ensemble = EnsembleRegressor([single, _mixture_member({3: 0.3, 4: 0.3, 9: 0.4}, 2)])
+    for model in (single, ensemble):
+        set_mode_radius(model, 15.0)  # 3 and 4 together outweigh 9
+        assert float(model.distribution(X)[0][0, 0]) == pytest.approx(135.0, abs=1e-3)
+        set_mode_radius(model, 0.0)  # the single most probable anchor
+        assert float(model.distribution(X)[0][0, 0]) == pytest.approx(190.0, abs=1e-3)
+    with pytest.raises(ConfigError, match="heteroscedastic"):
+        set_mode_radius(_member("heteroscedastic", 1), 5.0)
