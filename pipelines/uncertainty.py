@@ -121,11 +121,11 @@ def winsorized_consistency(checkpoint: Path, val_data: Any, test_data: Any) -> d
     """The test session's consistency had the checkpoint been calibrated with the ``winsorized`` statistic
     instead (scales fitted on the same validation frames)."""
     from relocalize.regressor.calibrate import apply_calibration, consistency, fit_calibration, pose_errors
-    from relocalize.regressor.checkpoint import load_model
+    from relocalize.regressor.checkpoint import load_predictor
     from relocalize.regressor.predict import predict_resized
     from relocalize.regressor.preprocess import load_resized
 
-    model, config = load_model(checkpoint)
+    model, config = load_predictor(checkpoint)
     raw = {}
     for name, data in (("val", val_data), ("test", test_data)):
         images = load_resized(data.loader, len(data), config.input)
