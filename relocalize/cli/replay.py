@@ -1,11 +1,11 @@
 """``relocalize replay SOURCE --out DIR``: replay a log through the back end and write the results.
 
 Measurements come from ``--measurements FILE`` (a measurements CSV), ``--model CKPT`` (the regressor run
-on the session's images), or else the session's own (``measurements_<date>.csv`` beside an NCLT log, or
-the MCAP measurement topic). The flags ``--prior``, ``--prior-offset``, ``--prior-sigmas``,
-``--strategy`` and ``--outputs`` are shorthands for config keys; the order of precedence is defaults ←
-``--config`` files ← these flags ← ``--set key=value``. Write negative values with ``=``, e.g.
-``--prior-offset=-5,0,0``.
+on the session's images, cached in ``CKPT.cache/``), or else the session's own
+(``measurements_<date>.csv`` beside an NCLT log, or the MCAP measurement topic). The flags ``--prior``,
+``--prior-offset``, ``--prior-sigmas``, ``--strategy`` and ``--outputs`` are shorthands for config keys;
+the order of precedence is defaults ← ``--config`` files ← these flags ← ``--set key=value``. Write
+negative values with ``=``, e.g. ``--prior-offset=-5,0,0``.
 """
 
 from __future__ import annotations
@@ -39,7 +39,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--measurements", metavar="FILE", help="a measurements CSV (covariance in world axes)")
-    src.add_argument("--model", metavar="CKPT", help="a regressor checkpoint, run on the session's images")
+    src.add_argument(
+        "--model", metavar="CKPT",
+        help="a regressor checkpoint, run on the session's images (cached in CKPT.cache/)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-model-cache", action="store_true",
+        help="with --model: predict again instead of reading or writing CKPT.cache/",
+    )  # fmt: skip
     parser.add_argument(
         "--prior", metavar="MODE", help="first (default) | truth | none | X,Y,THETA (m, m, rad, world frame)"
     )
@@ -97,9 +104,11 @@ def load_measurements(args: argparse.Namespace, session: Session, config: Replay
             logger.info("%s", note)
         return found.measurements
     if args.model is not None:
-        from relocalize.regressor.predict import predict_session
+        from relocalize.regressor.predict import cached_predict_session, predict_session
 
-        return predict_session(session, args.model)
+        if getattr(args, "no_model_cache", False):
+            return predict_session(session, args.model)
+        return cached_predict_session(session, args.model)
     if session.measurements is None:
         raise MissingInputError(
             f"{args.source}: the session has no measurements; give --measurements FILE or --model CKPT"

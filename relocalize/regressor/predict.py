@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -11,6 +14,8 @@ import torch
 from numpy.typing import NDArray
 
 from relocalize.errors import MissingInputError
+from relocalize.io.atomic import write_text_atomic
+from relocalize.io.csvfiles import read_measurements, write_measurements
 from relocalize.regressor.checkpoint import Predictor, load_predictor
 from relocalize.regressor.config import InputConfig, McMode
 from relocalize.regressor.device import select_device, use_amp
@@ -133,3 +138,66 @@ def predict_session(
     )
     logger.info("predicted %d frames of session %s camera %d", len(stream), session.name, cam)
     return Measurements(stream.utime.copy(), mean, cov, name=f"regressor {config.model.head}")
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def cached_predict_session(
+    session: Session,
+    checkpoint_path: str | Path,
+    *,
+    cache_dir: str | Path | None = None,
+    batch_size: int = 128,
+    device: str = "auto",
+    camera: int | None = None,
+) -> Measurements:
+    """:func:`predict_session`, cached: the measurements of one (checkpoint, session, camera) are written
+    once to ``cache_dir`` (default ``<checkpoint>.cache/``) and read back by later calls.
+
+    The cache entry is ``<session>_cam<k>.csv`` (a measurements CSV) with a ``.json`` key beside it: the
+    checkpoint's SHA-256, the session, camera and frame count and a digest of the frame times. An entry
+    whose key differs (the checkpoint retrained, other frames) is predicted again and replaced.
+    """
+    ckpt = Path(checkpoint_path)
+    if not ckpt.is_file():
+        raise MissingInputError(f"{ckpt}: checkpoint not found")
+    folder = Path(cache_dir) if cache_dir is not None else ckpt.with_name(ckpt.name + ".cache")
+    if camera is None:
+        from relocalize.regressor.checkpoint import read_config
+
+        camera = read_config(ckpt).input.camera
+    if camera not in session.images:
+        raise MissingInputError(
+            f"session {session.name}: no images of camera {camera}; have {sorted(session.images)}"
+        )
+    utime = np.ascontiguousarray(session.images[camera].utime, dtype=np.int64)
+    key = {
+        "checkpoint_sha256": _file_digest(ckpt),
+        "session": session.name,
+        "camera": int(camera),
+        "frames": int(utime.size),
+        "utime_sha256": hashlib.sha256(utime.tobytes()).hexdigest(),
+    }
+    stem = re.sub(r"[^A-Za-z0-9._-]", "_", f"{session.name}_cam{camera}")
+    entry, meta = folder / f"{stem}.csv", folder / f"{stem}.json"
+    if entry.is_file() and meta.is_file():
+        try:
+            stored = json.loads(meta.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            stored = None
+        if stored == key:
+            logger.info("measurements of %s camera %d read from the cache %s", session.name, camera, entry)
+            found = read_measurements(entry).measurements
+            return Measurements(found.utime, found.pose, found.covariance, name=f"regressor ({ckpt.name})")
+    measurements = predict_session(session, ckpt, batch_size=batch_size, device=device, camera=camera)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_measurements(entry, measurements)
+    write_text_atomic(meta, json.dumps(key, indent=2, sort_keys=True) + "\n")
+    logger.info("measurements of %s camera %d cached in %s", session.name, camera, entry)
+    return measurements

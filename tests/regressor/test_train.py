@@ -145,6 +145,40 @@ def test_holdout_split_keeps_blocks_whole() -> None:
     assert np.all(np.isin(np.unique(va // 25), va // 25)) and set(np.bincount(va // 25)[va // 25]) == {25}
 
 
+def test_cached_predictions_are_read_back_until_the_checkpoint_changes(
+    tmp_path: Path, toy_train: PoseImageSet, toy_val: PoseImageSet, toy_test: PoseImageSet,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:  # fmt: skip
+    import relocalize.regressor.predict as predict
+
+    path = tmp_path / "m.pt"
+    subset = toy_train.subset(np.arange(96))
+    train_model(subset, toy_val, tiny_config("fixed", epochs=1), path, progress=False)
+    utime = np.arange(len(toy_test), dtype=np.int64) * 200_000 + 5_000_000
+    odo = Odometry(utime, np.zeros((len(utime), 3)), "absolute")
+    images = {5: ImageStream(utime, 5, toy_test.loader)}
+    session = Session("2012-01-08", "NED", {"odometry_100hz": odo}, images=images)
+    first = predict.cached_predict_session(session, path, device="cpu")
+    assert (tmp_path / "m.pt.cache" / "2012-01-08_cam5.csv").is_file()
+    calls: list[int] = []
+    real = predict.predict_session
+
+    def counting(*args: object, **kwargs: object) -> object:
+        calls.append(1)
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(predict, "predict_session", counting)
+    again = predict.cached_predict_session(session, path, device="cpu")
+    assert calls == []  # read from the cache
+    np.testing.assert_array_equal(again.utime, first.utime)
+    np.testing.assert_allclose(again.pose, first.pose, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(again.covariance, first.covariance, rtol=1e-12)
+    # retrained (another seed): a new checkpoint file, the stale entry is replaced
+    train_model(subset, toy_val, tiny_config("fixed", epochs=1, seed=5), path, progress=False)
+    third = predict.cached_predict_session(session, path, device="cpu")
+    assert calls == [1] and not np.allclose(third.pose, first.pose)
+
+
 def test_predict_session_gives_measurements(
     tmp_path: Path, toy_train: PoseImageSet, toy_val: PoseImageSet, toy_test: PoseImageSet
 ) -> None:
