@@ -608,7 +608,7 @@ def regressor(state: DemoState) -> None:
         folder / "replay",
         title=f"relocalize demo: synthetic session {c.date} with the trained regressor's measurements",
     )
-    metrics = json.loads((folder / "replay" / "metrics.json").read_text(encoding="utf-8"))
+    metrics = result.metrics  # what metrics.json holds
     state.trained["metrics"] = {
         key: metrics["trajectories"][key]["ate"]
         for _, key in REGRESSOR_ROWS
