@@ -112,7 +112,17 @@ def load_model(
     path: str | Path, *, expect: RegressorConfig | None = None, require_complete: bool = True
 ) -> tuple[PoseRegressor, RegressorConfig]:
     """A trained regressor from ``path``; ``expect`` refuses a different head or input size."""
-    data = load_checkpoint(path)
+    return single_model(load_checkpoint(path), path, expect=expect, require_complete=require_complete)
+
+
+def single_model(
+    data: dict[str, Any],
+    path: str | Path,
+    *,
+    expect: RegressorConfig | None = None,
+    require_complete: bool = True,
+) -> tuple[PoseRegressor, RegressorConfig]:
+    """The regressor of a checkpoint already read from ``path`` (:func:`load_model`'s checks)."""
     if data.get("members"):
         raise ModelError(
             f"{path}: an ensemble checkpoint (relocalize ensemble); it predicts (predict, "
@@ -132,7 +142,7 @@ def load_predictor(
     """A trained regressor or ensemble from ``path`` (the configuration of its first member)."""
     data = load_checkpoint(path)
     if not data.get("members"):
-        return load_model(path, expect=expect)
+        return single_model(data, path, expect=expect)
     model, config = ensemble_from_checkpoint(data, str(path))
     if expect is not None:
         check_compatible(config, expect, str(path))

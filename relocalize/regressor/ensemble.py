@@ -32,7 +32,13 @@ from torch import nn
 from relocalize.errors import ModelError
 from relocalize.regressor.calibrate import fit_calibration, pose_errors
 from relocalize.regressor.config import McMode, RegressorConfig
-from relocalize.regressor.heads import PoseRegressor, place_mode, scale_covariance, wrap
+from relocalize.regressor.heads import (
+    PoseRegressor,
+    mixture_covariance,
+    place_mode,
+    scale_covariance,
+    wrap,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -101,10 +107,7 @@ class EnsembleRegressor(nn.Module):
         xy = place_mode(p, centres, members[0].mode_radius_m)
         q = torch.stack(q_all).mean(0)
         theta, heading_var = members[0].heading_moments(torch.log(q.clamp_min(1e-30)))
-        d = centres - xy[:, None, :]
-        cov = torch.zeros(x.shape[0], 3, 3, dtype=p.dtype, device=p.device)
-        cov[:, :2, :2] = torch.einsum("bk,bki,bkj->bij", p, d, d) + floor * torch.eye(2, device=p.device)
-        cov[:, 2, 2] = heading_var
+        cov = mixture_covariance(p, centres, xy, floor, heading_var)
         return torch.cat([xy, theta[:, None]], dim=1), cov
 
     def calibrate_covariance(self, cov: torch.Tensor) -> torch.Tensor:
@@ -149,13 +152,11 @@ def build_ensemble(
         The ensemble's calibration scales (position, heading).
     """
     from relocalize.regressor.checkpoint import (
-        FORMAT,
-        VERSION,
         check_compatible,
         config_to_json,
         load_checkpoint,
-        load_model,
         save_checkpoint,
+        single_model,
     )
     from relocalize.regressor.device import select_device
     from relocalize.regressor.predict import predict_resized
@@ -170,7 +171,7 @@ def build_ensemble(
         data = load_checkpoint(path)
         if data.get("members"):
             raise ModelError(f"{path}: is already an ensemble; give its members instead")
-        model, config = load_model(path)
+        model, config = single_model(data, path)
         if configs:
             check_compatible(config, configs[0], str(path))
         entries.append(
@@ -192,7 +193,7 @@ def build_ensemble(
          "members": entries, "calibration": torch.tensor(scales, dtype=torch.float32)},
     )  # fmt: skip
     logger.info(
-        "ensemble of %d %s models written to %s (%s %s v%d), calibration %.3g / %.3g",
-        len(models), configs[0].model.head, out_path, FORMAT, "ensemble", VERSION, *scales,
+        "ensemble of %d %s models written to %s, calibration %.3g / %.3g",
+        len(models), configs[0].model.head, out_path, *scales,
     )  # fmt: skip
     return scales

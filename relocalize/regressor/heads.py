@@ -88,6 +88,23 @@ def place_mode(p: torch.Tensor, centres: torch.Tensor, radius: float | torch.Ten
     return (w[:, :, None] * centres).sum(dim=1) / w.sum(dim=1, keepdim=True)
 
 
+def mixture_covariance(
+    p: torch.Tensor,
+    centres: torch.Tensor,
+    xy: torch.Tensor,
+    floor: float | torch.Tensor,
+    heading_variance: torch.Tensor,
+) -> torch.Tensor:
+    """(B, 3, 3) covariance of a place mixture: the position block is the probability-weighted spread of
+    the (B, K, 2) places around the predicted place ``xy`` (B, 2) plus ``floor`` per axis (a within-place
+    variance), the heading variance (B,) on the diagonal, no position–heading correlation."""
+    d = centres - xy[:, None, :]
+    cov = torch.zeros(p.shape[0], 3, 3, dtype=p.dtype, device=p.device)
+    cov[:, :2, :2] = torch.einsum("bk,bki,bkj->bij", p, d, d) + floor * torch.eye(2, device=p.device)
+    cov[:, 2, 2] = heading_variance
+    return cov
+
+
 def scale_covariance(cov: torch.Tensor, calibration: torch.Tensor) -> torch.Tensor:
     """(B, 3, 3) covariances with the position block × a, heading × b, cross terms × √(ab)."""
     a, b = calibration[0], calibration[1]
@@ -352,13 +369,11 @@ class PoseRegressor(nn.Module):
         spread of every anchor's place around it plus a within-anchor floor (radius² / 4 per axis);
         heading variance from the bins (:meth:`heading_moments`); no position–heading correlation."""
         mean = outputs_to_pose(out["out4"], self.pos_mean, self.pos_scale)
-        p = torch.softmax(out["logits"], dim=1)
-        d = out["centres"] - out["out4"][:, None, :2]
-        pos_cov = torch.einsum("bk,bki,bkj->bij", p, d, d)
-        pos_cov = pos_cov + 0.25 * self.anchor_radius**2 * torch.eye(2, device=p.device)
-        cov = torch.zeros(p.shape[0], 3, 3, dtype=p.dtype, device=p.device)
-        cov[:, :2, :2] = pos_cov * self.pos_scale**2
-        cov[:, 2, 2] = out["heading_variance"]
+        s = self.pos_scale
+        cov = mixture_covariance(
+            torch.softmax(out["logits"], dim=1), out["centres"] * s, out["out4"][:, :2] * s,
+            0.25 * (self.anchor_radius * s) ** 2, out["heading_variance"],
+        )  # fmt: skip
         return mean, cov
 
     def _mc_distribution(self, x: torch.Tensor, mode: McMode) -> tuple[torch.Tensor, torch.Tensor]:
