@@ -13,8 +13,8 @@ Steps, top to bottom:
    ``--kidnaps`` per session, the full 120 s give-up of the protocol fits between two) and the
    kidnap-free sessions under ``--free-root``, rendered with ``relocalize.synth`` where missing (same
    world seed as the model's training sessions, dates none of them used).
-2. ``session_measurements``: the checkpoint's calibrated measurements of every frame, cached as
-   OUT/measurements_<date>.csv.
+2. ``cached_predict_session`` (relocalize.regressor.predict): the checkpoint's calibrated measurements
+   of every frame, cached in OUT/measurements/ (keyed by the checkpoint's SHA-256 and the frame times).
 3. Each session replayed with each strategy (online estimates only, as in pipelines/kidnap.py) and judged
    by ``relocalize.experiments.kidnap.evaluate_run``: recovered = within 5 m and 10° and staying there
    for 10 s, given up after 120 s; false declarations per km on the kidnap-free sessions.
@@ -27,7 +27,6 @@ Steps, top to bottom:
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import logging
@@ -48,14 +47,13 @@ from relocalize.experiments.kidnap import (
     evaluate_run,
     markdown_table,
     summarize,
+    write_table,
 )
 from relocalize.io.atomic import write_text_atomic
-from relocalize.io.csvfiles import read_measurements, write_measurements
 from relocalize.io.nclt import read_session
 from relocalize.replay import replay
 from relocalize.synth import KidnapConfig, SynthConfig, make_world
 from relocalize.synth.session import write_synthetic_root
-from relocalize.types import Measurements, Session
 
 logger = logging.getLogger("kidnap_regressor")
 
@@ -81,27 +79,9 @@ def ensure_sessions(
     write_synthetic_root(root, config, missing, seed, progress=False)
 
 
-def session_measurements(session: Session, checkpoint: Path, cache: Path) -> Measurements:
-    """The checkpoint's measurements of every frame of ``session`` (cached in ``cache``)."""
-    if cache.is_file():
-        return read_measurements(cache).measurements
-    from relocalize.regressor.predict import predict_session
-
-    measurements = predict_session(session, checkpoint, device="cpu")
-    write_measurements(cache, measurements)
-    return measurements
-
-
-def _write_rows(path: Path, columns: Sequence[str], rows: list[dict[str, Any]]) -> None:
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("w", encoding="utf-8", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(columns), extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
-    tmp.replace(path)
-
-
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    from relocalize.regressor.predict import cached_predict_session  # torch only here
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     kidnap_dates = [d for d in args.dates.split(",") if d]
@@ -120,7 +100,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     runs: list[dict[str, Any]] = []
     for index, (set_name, root, date) in enumerate(jobs):
         session = read_session(root, date)
-        measurements = session_measurements(session, Path(args.model), out / f"measurements_{date}.csv")
+        cache = out / "measurements"
+        measurements = cached_predict_session(session, args.model, cache_dir=cache, device="cpu")
         task = StudyTask(set_name, index, date, strategies)
         for strategy in strategies:
             t0 = time.perf_counter()
@@ -135,8 +116,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 set_name, date, strategy, recovered, len(ev_rows), run_row["declared"],
                 run_row["false_declarations"],
             )  # fmt: skip
-    _write_rows(out / "events.csv", EVENT_COLUMNS, events)
-    _write_rows(out / "runs.csv", RUN_COLUMNS, runs)
+    write_table(out / "events.csv", EVENT_COLUMNS, events)
+    write_table(out / "runs.csv", RUN_COLUMNS, runs)
     summary = summarize(events, runs, c)
     summary["model"] = str(args.model)
     summary["config"] = to_dict(c)

@@ -55,7 +55,7 @@ def test_kidnap_study_with_a_trained_model(tmp_path: Path) -> None:
         "--set", "replay.backend.kidnap.window=6",
     ]  # fmt: skip
     assert pipe.main(argv) == 0
-    cache = out / "measurements_2012-01-15.csv"
+    cache = out / "measurements" / "2012-01-15_cam5.csv"
     stamp = cache.stat().st_mtime_ns
     rows = list(csv.DictReader((out / "events.csv").open(encoding="utf-8")))
     assert sorted(r["strategy"] for r in rows) == ["detect", "robust"]  # one teleport, two strategies

@@ -19,6 +19,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import csv
 import dataclasses
+import io
 import json
 import logging
 import math
@@ -330,6 +331,20 @@ def _cell(v: Any) -> str:
     return str(v)
 
 
+def _cells(row: dict[str, Any], columns: Sequence[str]) -> list[str]:
+    return [_cell(row.get(k)) for k in columns]
+
+
+def write_table(path: str | Path, columns: Sequence[str], rows: Sequence[dict[str, Any]]) -> None:
+    """``rows`` as one CSV written atomically, cells as the study's own events.csv and runs.csv have them
+    (for a study that writes its table at the end, e.g. pipelines/kidnap_regressor.py)."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    writer.writerows(_cells(r, columns) for r in rows)
+    write_text_atomic(path, buffer.getvalue())
+
+
 class _Table:
     """A CSV appended row by row (flushed), header first."""
 
@@ -340,8 +355,7 @@ class _Table:
         self._w.writerow(self.columns)
 
     def append(self, rows: Sequence[dict[str, Any]]) -> None:
-        for r in rows:
-            self._w.writerow([_cell(r.get(k)) for k in self.columns])
+        self._w.writerows(_cells(r, self.columns) for r in rows)
         self._f.flush()
 
     def close(self) -> None:

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from relocalize.errors import MissingInputError
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import read_measurements, write_measurements
-from relocalize.regressor.checkpoint import Predictor, load_predictor
+from relocalize.regressor.checkpoint import Predictor, load_predictor, read_config
 from relocalize.regressor.config import InputConfig, McMode
 from relocalize.regressor.device import select_device, use_amp
 from relocalize.regressor.preprocess import load_resized, to_network_input
@@ -168,10 +168,9 @@ def cached_predict_session(
     if not ckpt.is_file():
         raise MissingInputError(f"{ckpt}: checkpoint not found")
     folder = Path(cache_dir) if cache_dir is not None else ckpt.with_name(ckpt.name + ".cache")
+    config = read_config(ckpt)
     if camera is None:
-        from relocalize.regressor.checkpoint import read_config
-
-        camera = read_config(ckpt).input.camera
+        camera = config.input.camera
     if camera not in session.images:
         raise MissingInputError(
             f"session {session.name}: no images of camera {camera}; have {sorted(session.images)}"
@@ -194,7 +193,8 @@ def cached_predict_session(
         if stored == key:
             logger.info("measurements of %s camera %d read from the cache %s", session.name, camera, entry)
             found = read_measurements(entry).measurements
-            return Measurements(found.utime, found.pose, found.covariance, name=f"regressor ({ckpt.name})")
+            name = f"regressor {config.model.head}"  # as predict_session names them
+            return Measurements(found.utime, found.pose, found.covariance, name=name)
     measurements = predict_session(session, ckpt, batch_size=batch_size, device=device, camera=camera)
     folder.mkdir(parents=True, exist_ok=True)
     write_measurements(entry, measurements)

@@ -173,6 +173,7 @@ def test_cached_predictions_are_read_back_until_the_checkpoint_changes(
     np.testing.assert_array_equal(again.utime, first.utime)
     np.testing.assert_allclose(again.pose, first.pose, rtol=0, atol=1e-9)
     np.testing.assert_allclose(again.covariance, first.covariance, rtol=1e-12)
+    assert again.name == first.name
     # retrained (another seed): a new checkpoint file, the stale entry is replaced
     train_model(subset, toy_val, tiny_config("fixed", epochs=1, seed=5), path, progress=False)
     third = predict.cached_predict_session(session, path, device="cpu")
