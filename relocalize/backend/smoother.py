@@ -451,19 +451,12 @@ class Backend:
             self._probation_frames.append((k, utime, delta, delta_cov, m, m_cov))
         prev = self._last_pose
         pred, pred_cov = scalar.predict(prev, self._last_covariance_body, delta, delta_cov)
-        graph = gtsam.NonlinearFactorGraph()
-        graph.add(between_factor(X(k - 1), X(k), delta, delta_cov))
-        use = False
-        if m is not None:
-            assert m_cov is not None
-            nis, dim = self._innovation(pred, pred_cov, m, m_cov)
-            self._frames.nis[k], self._frames.dimension[k] = nis, dim
-            use = self._passes_gate(nis, dim)
-            if use:
-                graph.add(
-                    self._measurement_factor(k, m, m_cov, scalar.covariance_body_to_world(pred_cov, pred[2]))
-                )
-            elif self._detector is not None and self._prior_slots and self._no_measurement_accepted():
+        graph, gated, use = self._frame_factors(k, pred, pred_cov, delta, delta_cov, m, m_cov)
+        if gated is not None:
+            self._frames.nis[k], self._frames.dimension[k] = gated
+            held = self._detector is not None and self._prior_slots and self._no_measurement_accepted()
+            if not use and held:
+                assert m is not None and m_cov is not None
                 self._rejected_before_agreement.append(self._measurement_factor(k, m, m_cov))
         if self._detector is not None:
             nis_k, dim_k = self._frames.nis[k], self._frames.dimension[k]
@@ -490,6 +483,31 @@ class Backend:
         self._update(k, utime, graph, values, [k])
         self._store(k)
         self._classify(k, m, m_cov, use)
+
+    def _frame_factors(
+        self,
+        k: int,
+        pred: FloatArray,
+        pred_cov: FloatArray,
+        delta: FloatArray,
+        delta_cov: FloatArray,
+        m: FloatArray | None,
+        m_cov: FloatArray | None,
+    ) -> tuple[gtsam.NonlinearFactorGraph, tuple[float, int] | None, bool]:
+        """Frame k's new factors given its odometry prediction (pose, body-axes covariance): the odometry
+        link, and the measurement when it passes the gate. Returns the factors, the measurement's (NIS,
+        dimension) (None without one) and whether it is used."""
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(between_factor(X(k - 1), X(k), delta, delta_cov))
+        if m is None:
+            return graph, None, False
+        assert m_cov is not None
+        nis, dim = self._innovation(pred, pred_cov, m, m_cov)
+        use = self._passes_gate(nis, dim)
+        if use:
+            pred_world = scalar.covariance_body_to_world(pred_cov, pred[2])
+            graph.add(self._measurement_factor(k, m, m_cov, pred_world))
+        return graph, (nis, dim), use
 
     def _retract(self, k: int) -> bool:
         """The track abandoned by the provisional declaration at frame k0 is confirmed again (within the
@@ -563,18 +581,9 @@ class Backend:
         used_k = False
         for j, _utime, delta, delta_cov, m, m_cov in frames:
             pred, pred_cov = scalar.predict(pose, cov_body, delta, delta_cov)
-            graph = gtsam.NonlinearFactorGraph()
-            graph.add(between_factor(X(j - 1), X(j), delta, delta_cov))
-            use = False
-            if m is not None:
-                assert m_cov is not None
-                nis, dim = self._innovation(pred, pred_cov, m, m_cov)
-                use = self._passes_gate(nis, dim)
-                if use:
-                    pred_world = scalar.covariance_body_to_world(pred_cov, pred[2])
-                    graph.add(self._measurement_factor(j, m, m_cov, pred_world))
-                if j == k:
-                    self._frames.nis[k], self._frames.dimension[k] = nis, dim
+            graph, gated, use = self._frame_factors(j, pred, pred_cov, delta, delta_cov, m, m_cov)
+            if j == k and gated is not None:
+                self._frames.nis[k], self._frames.dimension[k] = gated
             values = gtsam.Values()
             values.insert(X(j), pose2(pred))
             online.update(graph, values, [j])
