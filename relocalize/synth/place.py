@@ -34,15 +34,6 @@ def image_descriptors(frames: NDArray[np.uint8], patch: int = 4) -> NDArray[np.f
     return (d / (np.linalg.norm(d, axis=1, keepdims=True) + 1e-6)).astype(np.float32)
 
 
-def session_frames(session: Session, camera: int = 5) -> tuple[NDArray[np.uint8], FloatArray]:
-    """All frames of one camera of a session, (N, H, W, 3), and the true poses at their times (N, 3)."""
-    if session.groundtruth is None:
-        raise ValueError(f"session {session.name} has no ground truth")
-    stream = session.images[camera]
-    frames = np.stack([stream.load(i) for i in range(len(stream))]) if len(stream) else np.zeros((0, 1, 1, 3))
-    return frames.astype(np.uint8), interpolate_poses(session.groundtruth, stream.utime)
-
-
 def session_descriptors(
     session: Session, camera: int = 5, chunk: int = 256
 ) -> tuple[NDArray[np.float32], FloatArray]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from relocalize.synth.place import image_descriptors, nearest_neighbour_poses, session_frames
+from relocalize.synth.place import nearest_neighbour_poses, session_descriptors
 from relocalize.synth.session import make_session
 from relocalize.synth.world import ALIASED, FEATURELESS, ORDINARY, World
 from tests.synth.conftest import small_config
@@ -19,13 +19,11 @@ def test_nearest_neighbour_lookup_finds_the_place(small_world: World) -> None:
     cfg = small_config(duration_s=300.0)
     descriptors, poses = [], []
     for date in TRAIN:
-        frames, truth = session_frames(make_session(small_world, date, cfg, 0, measurements=False))
-        descriptors.append(image_descriptors(frames))
+        d, truth = session_descriptors(make_session(small_world, date, cfg, 0, measurements=False))
+        descriptors.append(d)
         poses.append(truth)
-    frames, truth = session_frames(make_session(small_world, TEST, cfg, 0, measurements=False))
-    found = nearest_neighbour_poses(
-        np.concatenate(descriptors), np.concatenate(poses), image_descriptors(frames)
-    )
+    test_d, truth = session_descriptors(make_session(small_world, TEST, cfg, 0, measurements=False))
+    found = nearest_neighbour_poses(np.concatenate(descriptors), np.concatenate(poses), test_d)
     within = np.linalg.norm(found[:, :2] - truth[:, :2], axis=1) < 5.0
     labels = small_world.region_labels(truth[:, :2])
     assert min(np.sum(labels == k) for k in (ORDINARY, FEATURELESS, ALIASED)) > 50
