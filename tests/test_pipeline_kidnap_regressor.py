@@ -34,6 +34,7 @@ def test_kidnap_study_with_a_trained_model(tmp_path: Path) -> None:
     kroot, froot, out = tmp_path / "kidnap", tmp_path / "free", tmp_path / "out"
     pipe.ensure_sessions(kroot, ["2012-01-15"], 0, kidnaps=1, duration_s=80.0)
     pipe.ensure_sessions(froot, ["2012-10-28"], 0, kidnaps=0, duration_s=60.0)
+
     def events(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(path.open(encoding="utf-8")))
 
@@ -67,9 +68,11 @@ def test_kidnap_study_with_a_trained_model(tmp_path: Path) -> None:
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["config"]["replay"]["backend"]["kidnap"]["window"] == 6
     assert summary["sessions"] == {"kidnap-long": ["2012-01-15"], "free": ["2012-10-28"]}
-    assert summary["strategies"]["detect"]["kidnap-long"]["teleport"]["n"] + summary["strategies"]["detect"][
-        "kidnap-long"
-    ]["teleport_featureless"]["n"] == 1
+    assert (
+        summary["strategies"]["detect"]["kidnap-long"]["teleport"]["n"]
+        + summary["strategies"]["detect"]["kidnap-long"]["teleport_featureless"]["n"]
+        == 1
+    )
     text = (out / "kidnap_regressor.md").read_text(encoding="utf-8")
     assert "| detect | kidnap-long |" in text and "| robust | free |" in text
     # a second run reads the cached measurements instead of predicting again

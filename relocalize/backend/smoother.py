@@ -762,7 +762,6 @@ class Backend:
             self.counts.window_held_frames = k - started
             self._online.set_lag(float(self.config.lag_frames))
 
-
     # ------------------------------------------------------------------ initialization
 
     def _prior_factors(self, key: int, prior: InitialPrior) -> gtsam.NonlinearFactorGraph:

@@ -29,6 +29,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "relocalize.cli.predict",
     "relocalize.cli.evaluate_regressor",
     "relocalize.cli.ensemble",
+    "relocalize.cli.calibrate",
     "relocalize.cli.synth",
     "relocalize.cli.evaluate",
 )

@@ -8,6 +8,8 @@ from relocalize.cli.train import _dates, add_data_arguments
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from relocalize.regressor.calibrate import CALIBRATION_CHOICES
+
     parser = subparsers.add_parser(
         "ensemble",
         help="combine trained checkpoints into one calibrated ensemble",
@@ -23,7 +25,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="Cambridge / 7-Scenes split to calibrate on (default test)",
     )  # fmt: skip
     parser.add_argument(
-        "--calibration", choices=("median", "winsorized"), default=None,
+        "--calibration", choices=CALIBRATION_CHOICES, default=None,
         help="the calibration statistic (default: the first member's train.calibration)",
     )  # fmt: skip
     parser.add_argument("--out", required=True, metavar="CKPT", help="the ensemble checkpoint to write")
@@ -46,7 +48,10 @@ def run(args: argparse.Namespace) -> int:
         args.dataset, args.data, sessions, split=args.split, camera=inp.camera,
         frame_stride=args.frame_stride or inp.frame_stride, max_frames=args.max_frames,
     )  # fmt: skip
-    a, b = build_ensemble(args.model, val, args.out, statistic=args.calibration, device=args.device or "auto")
-    print(f"ensemble of {len(args.model)} models written to {args.out} (calibration {a:.4g} position, "
-          f"{b:.4g} heading, on {len(val)} frames of {val.name})")  # fmt: skip
+    fitted = build_ensemble(
+        args.model, val, args.out, statistic=args.calibration, device=args.device or "auto"
+    )
+    parts = ", ".join(f"{k} {v:.4g}" for k, v in fitted.items())
+    print(f"ensemble of {len(args.model)} models written to {args.out} (calibrated on {len(val)} frames of "
+          f"{val.name}: {parts})")  # fmt: skip
     return 0

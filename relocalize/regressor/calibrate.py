@@ -13,19 +13,33 @@ few look-alike places give huge errors). Two statistics (``train.calibration``):
 
 The scales multiply the position block, the heading variance, and (by their geometric mean) the cross
 terms.
+
+A ``mixture`` head (a distribution over places and heading bins) is calibrated in its own terms instead
+(``likelihood``, the default for it): a place temperature, a heading temperature (temperature scaling,
+Guo et al. 2017) and the within-place variance, fitted by maximum likelihood of the validation poses
+under the mixture (:func:`fit_mixture_likelihood`). The covariance is then the calibrated mixture's
+second moment about the predicted pose, with scales 1. The χ² statistics above do not suit it: where a
+tenth of an image's probability lies on a look-alike place 80 m away, the honest second moment is wide
+while the error is usually small, so its NEES is far below χ² for most frames and far above it for the
+few whose far place was the true one — a median match shrinks every such covariance until the gross
+errors are 100× outside. The likelihood is robust in the way the issue of heavy tails needs: a frame
+whose true place has little probability costs the log of that probability, not the square of its error.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy import optimize, stats
+from scipy import optimize, special, stats
 
-from relocalize.errors import DataError
+from relocalize.errors import ConfigError, DataError
 from relocalize.geometry import wrap_angle
 from relocalize.types import FloatArray
 
 COVERAGE_LEVELS: tuple[float, ...] = (0.68, 0.95, 0.99)
+#: the χ² statistics of :func:`fit_calibration`.
 CALIBRATION_STATISTICS: tuple[str, ...] = ("median", "winsorized")
+#: every value of ``train.calibration``: ``auto`` is ``likelihood`` for a mixture head, else ``median``.
+CALIBRATION_CHOICES: tuple[str, ...] = ("auto", "median", "winsorized", "likelihood")
 #: χ² quantile at which the ``winsorized`` statistic caps each frame's NEES.
 WINSOR_LEVEL = 0.99
 
@@ -88,6 +102,76 @@ def _winsorized_scale(nees: FloatArray, dof: int) -> float:
     if excess(hi) >= 0.0:  # every NEES is (numerically) zero
         return float(np.exp(lo))
     return float(np.exp(optimize.brentq(excess, lo, hi, xtol=1e-10)))
+
+
+def resolve_statistic(statistic: str, head: str) -> str:
+    """``train.calibration`` for a model of ``head``: ``auto`` → ``likelihood`` (mixture) or ``median``;
+    ``likelihood`` refused for a Gaussian head (its likelihood fit is the plain mean NEES match)."""
+    if statistic not in CALIBRATION_CHOICES:
+        raise ConfigError(f"calibration statistic must be one of {CALIBRATION_CHOICES}, got {statistic!r}")
+    if statistic == "auto":
+        return "likelihood" if head == "mixture" else "median"
+    if statistic == "likelihood" and head != "mixture":
+        raise ConfigError(
+            f"the likelihood calibration fits a mixture head's temperatures; a {head!r} head takes median "
+            "or winsorized (for a Gaussian its likelihood fit is the plain mean NEES match)"
+        )
+    return statistic
+
+
+def fit_mixture_likelihood(
+    place_logp: FloatArray,
+    centres: FloatArray,
+    heading_logp: FloatArray,
+    bins: FloatArray,
+    truth: FloatArray,
+    floor_m2: float,
+) -> tuple[float, float, float]:
+    """Place temperature, heading temperature and within-place variance factor that maximise the
+    validation poses' mean log-likelihood under a place-and-heading mixture.
+
+    The position density is Σₖ softmax(ℓ / T)ₖ N(x; cₖ, f·floor·I); the heading's is the tempered
+    softmax of the bin scores at the bin nearest θ (piecewise constant over the bins).
+
+    Args:
+        place_logp: (N, K) log-probabilities of the (N, K, 2) world places ``centres``.
+        heading_logp: (N, H) log-probabilities of the (H,) heading ``bins`` (radians).
+        truth: (N, 3) validation poses.
+        floor_m2: the within-place variance per axis before calibration.
+
+    Returns:
+        (T_place, T_heading, f), each within [1e-3, 1e3].
+    """
+    n = truth.shape[0]
+    if n < 2:
+        raise DataError(f"calibration needs at least 2 validation frames, got {n}")
+    if not floor_m2 > 0:
+        raise DataError(f"the within-place variance must be positive, got {floor_m2}")
+    logp = np.asarray(place_logp, dtype=np.float64)
+    d2 = ((np.asarray(centres, dtype=np.float64) - truth[:, None, :2]) ** 2).sum(-1)  # (N, K)
+    nearest = np.abs(wrap_angle(np.asarray(bins)[None, :] - truth[:, 2:3])).argmin(axis=1)
+    hlogp = np.asarray(heading_logp, dtype=np.float64)
+
+    def place_nll(v: FloatArray) -> float:
+        t, var = np.exp(v[0]), floor_m2 * np.exp(v[1])
+        lg = special.log_softmax(logp / t, axis=1) - d2 / (2 * var) - np.log(2 * np.pi * var)
+        return float(-special.logsumexp(lg, axis=1).mean())
+
+    def heading_nll(v: float) -> float:
+        q = special.log_softmax(hlogp / np.exp(v), axis=1)
+        return float(-q[np.arange(n), nearest].mean())
+
+    lo, hi = np.log(1e-3), np.log(1e3)
+    place = optimize.minimize(
+        place_nll, np.zeros(2), method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-8}
+    )
+    heading = optimize.minimize_scalar(
+        heading_nll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-5}
+    )
+    v = np.clip(np.append(place.x, heading.x), lo, hi)
+    if not np.all(np.isfinite(v)):
+        raise DataError(f"the mixture likelihood fit did not converge on {n} validation frames")
+    return float(np.exp(v[0])), float(np.exp(v[2])), float(np.exp(v[1]))
 
 
 def apply_calibration(covariance: FloatArray, scales: tuple[float, float]) -> FloatArray:

@@ -100,8 +100,12 @@ def model_from_checkpoint(
     """Rebuild the network of a loaded checkpoint (on the CPU, eval mode)."""
     config = config_from_json(data["config_json"], where)
     model = PoseRegressor(config, num_inducing=max(1, int(data["num_inducing"])))
+    state = data[state_key]
+    if config.model.head == "mixture" and isinstance(state, dict) and "mixture_calibration" not in state:
+        # written before the likelihood calibration existed: the network's own mixture
+        state = {**state, "mixture_calibration": torch.ones(3)}
     try:
-        model.load_state_dict(data[state_key])
+        model.load_state_dict(state)
     except (RuntimeError, KeyError) as e:
         raise ModelError(f"{where}: weights do not fit the stored configuration ({e})") from None
     model.eval()

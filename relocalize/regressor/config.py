@@ -8,7 +8,7 @@ from typing import Literal
 BackboneName = Literal["small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet"]
 HeadName = Literal["fixed", "mc-dropout", "svgp", "heteroscedastic", "mixture"]
 LossName = Literal["posenet", "kendall"]
-CalibrationStatistic = Literal["median", "winsorized"]
+CalibrationStatistic = Literal["auto", "median", "winsorized", "likelihood"]
 McMode = Literal["full", "efficient"]
 DeviceName = Literal["auto", "cpu", "cuda"]
 
@@ -118,8 +118,11 @@ class TrainConfig:
         heteroscedastic_warmup_epochs: epochs of the plain L2 loss before the Gaussian NLL starts;
             ``heteroscedastic_l2_weight``: weight of the L2 loss kept beside the NLL (it steadies the mean).
         gp_l2_weight: weight of PoseNet's L2 on the CNN's own regression beside the GP's negative ELBO.
-        calibration: the statistic the calibration scales match on the validation split: ``median``
-            or ``winsorized`` (:mod:`relocalize.regressor.calibrate`).
+        calibration: how the covariance is calibrated on the validation split
+            (:mod:`relocalize.regressor.calibrate`): ``median`` or ``winsorized`` fit the position and
+            heading scales; ``likelihood`` (``mixture`` head only) fits the mixture's place and heading
+            temperatures and within-place variance by maximum likelihood; ``auto`` is ``likelihood`` for
+            a ``mixture`` head and ``median`` for the others.
     """
 
     epochs: int = 30
@@ -139,7 +142,7 @@ class TrainConfig:
     heteroscedastic_warmup_epochs: int = 3
     heteroscedastic_l2_weight: float = 1.0
     gp_l2_weight: float = 1.0
-    calibration: CalibrationStatistic = "median"
+    calibration: CalibrationStatistic = "auto"
 
 
 @dataclass(frozen=True)

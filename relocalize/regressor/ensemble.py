@@ -12,10 +12,11 @@ the training images — make a wide one, which a single network's softmax or cov
 - the other heads: the members' Gaussians as an equal-weight mixture, moment-matched — mean of the
   means (circular for θ), covariance = mean of the covariances + the spread of the means.
 
-The ensemble has its own calibration scales, fitted on a validation split like a single model's
-(:func:`build_ensemble`); the members' own scales are not used. Checkpoint layout: the regressor
-checkpoint's (``relocalize.regressor.checkpoint``) with ``members``, a list of the members'
-``config_json`` / ``num_inducing`` / ``model_state``, and the ensemble's ``calibration``.
+The ensemble has its own calibration, fitted on a validation split like a single model's
+(:func:`build_ensemble`): scales, or for ``mixture`` members the pooled mixture's temperatures; the
+members' own are not used. Checkpoint layout: the regressor checkpoint's
+(``relocalize.regressor.checkpoint``) with ``members``, a list of the members' ``config_json`` /
+``num_inducing`` / ``model_state``, and the ensemble's ``calibration`` and ``mixture_calibration``.
 """
 
 from __future__ import annotations
@@ -30,15 +31,8 @@ import torch
 from torch import nn
 
 from relocalize.errors import ModelError
-from relocalize.regressor.calibrate import fit_calibration, pose_errors
 from relocalize.regressor.config import McMode, RegressorConfig
-from relocalize.regressor.heads import (
-    PoseRegressor,
-    mixture_covariance,
-    place_mode,
-    scale_covariance,
-    wrap,
-)
+from relocalize.regressor.heads import PoseRegressor, mixture_gaussian, scale_covariance, wrap
 
 logger = logging.getLogger(__name__)
 
@@ -50,6 +44,7 @@ class EnsembleRegressor(nn.Module):
     image_mean: torch.Tensor
     image_std: torch.Tensor
     calibration: torch.Tensor
+    mixture_calibration: torch.Tensor
 
     def __init__(self, members: Sequence[PoseRegressor]) -> None:
         super().__init__()
@@ -73,6 +68,7 @@ class EnsembleRegressor(nn.Module):
         self.register_buffer("image_mean", first.image_mean.clone())
         self.register_buffer("image_std", first.image_std.clone())
         self.register_buffer("calibration", torch.ones(2))
+        self.register_buffer("mixture_calibration", torch.ones(3))
 
     def _members(self) -> list[PoseRegressor]:
         return [m for m in self.members if isinstance(m, PoseRegressor)]
@@ -94,21 +90,31 @@ class EnsembleRegressor(nn.Module):
         spread = torch.einsum("mbi,mbj->bij", d, d) / means.shape[0]
         return mean, covs.mean(0) + spread
 
-    def _mixture_distribution(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def mixture_parts(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``mixture`` members → one mixture (:meth:`PoseRegressor.mixture_parts`' keys): every
+        member's places with its probabilities / M, the heading bins' probabilities averaged, the
+        members' mean within-place variance; the members' own ``mixture_calibration`` is not used."""
         members = self._members()
-        p_all, c_all, q_all, floor = [], [], [], 0.0
-        for m in members:
-            out = m(x)
-            p_all.append(torch.softmax(out["logits"].float(), dim=1) / len(members))
-            c_all.append(out["centres"].float() * m.pos_scale + m.pos_mean)
-            q_all.append(torch.softmax(out["heading_logits"].float(), dim=1))
-            floor = floor + 0.25 * float(m.anchor_radius * m.pos_scale) ** 2 / len(members)
-        p, centres = torch.cat(p_all, dim=1), torch.cat(c_all, dim=1)
-        xy = place_mode(p, centres, members[0].mode_radius_m)
-        q = torch.stack(q_all).mean(0)
-        theta, heading_var = members[0].heading_moments(torch.log(q.clamp_min(1e-30)))
-        cov = mixture_covariance(p, centres, xy, floor, heading_var)
-        return torch.cat([xy, theta[:, None]], dim=1), cov
+        parts = [m.mixture_parts(x) for m in members]
+        n = len(members)
+        heading_p = torch.stack([torch.softmax(p["heading_logp"], dim=1) for p in parts]).mean(0)
+        return {
+            "place_logp": torch.cat([p["place_logp"] for p in parts], dim=1) - math.log(n),
+            "centres": torch.cat([p["centres"] for p in parts], dim=1),
+            "heading_logp": torch.log(heading_p.clamp_min(1e-30)),
+            "floor_m2": torch.stack([p["floor_m2"] for p in parts]).mean(),
+        }
+
+    def bin_centres(self) -> torch.Tensor:
+        """(H,) the ``mixture`` members' heading bins."""
+        return self._members()[0].bin_centres()
+
+    def _mixture_distribution(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        parts = self.mixture_parts(x)
+        return mixture_gaussian(
+            parts["place_logp"], parts["centres"], parts["heading_logp"], self.bin_centres(),
+            self._members()[0].mode_radius_m, parts["floor_m2"], self.mixture_calibration,
+        )  # fmt: skip
 
     def calibrate_covariance(self, cov: torch.Tensor) -> torch.Tensor:
         """Apply the ensemble's scales (position block × a, heading × b, cross terms × √(ab))."""
@@ -128,6 +134,8 @@ def ensemble_from_checkpoint(data: dict[str, Any], where: str) -> tuple[Ensemble
         configs.append(config)
     ensemble = EnsembleRegressor(members)
     ensemble.calibration.copy_(torch.as_tensor(data["calibration"], dtype=torch.float32))
+    if "mixture_calibration" in data:
+        ensemble.mixture_calibration.copy_(torch.as_tensor(data["mixture_calibration"], dtype=torch.float32))
     ensemble.eval()
     return ensemble, configs[0]
 
@@ -139,17 +147,19 @@ def build_ensemble(
     *,
     statistic: str | None = None,
     device: str = "auto",
-) -> tuple[float, float]:
+) -> dict[str, float]:
     """Combine trained checkpoints into one ensemble checkpoint, calibrated on ``val_data``.
 
     Args:
         member_paths: finished checkpoints of the same head and input size.
         val_data: a :class:`~relocalize.regressor.datasets.PoseImageSet` for the calibration (not used
             by any member's training).
-        statistic: ``median`` or ``winsorized``; default the first member's ``train.calibration``.
+        statistic: ``median``, ``winsorized``, ``likelihood`` (mixture members) or ``auto``; default the
+            first member's ``train.calibration``.
 
     Returns:
-        The ensemble's calibration scales (position, heading).
+        What :func:`~relocalize.regressor.predict.fit_predictor_calibration` fitted (``position`` and
+        ``heading`` scales; a mixture's temperatures).
     """
     from relocalize.regressor.checkpoint import (
         check_compatible,
@@ -159,7 +169,7 @@ def build_ensemble(
         single_model,
     )
     from relocalize.regressor.device import select_device
-    from relocalize.regressor.predict import predict_resized
+    from relocalize.regressor.predict import fit_predictor_calibration
     from relocalize.regressor.preprocess import load_resized
 
     if not member_paths:
@@ -183,17 +193,20 @@ def build_ensemble(
     ensemble = EnsembleRegressor(models)
     dev = select_device(device)
     images = load_resized(val_data.loader, len(val_data), configs[0].input)
-    mean, cov = predict_resized(ensemble, images, configs[0].input, device=dev, calibrated=False)
-    scales = fit_calibration(pose_errors(mean, val_data.pose), cov, statistic or configs[0].train.calibration)
-    if not all(math.isfinite(s) for s in scales):
-        raise ModelError(f"ensemble: calibration on {val_data.name} gave {scales}")
+    fitted = fit_predictor_calibration(
+        ensemble, images, val_data.pose, configs[0].input, statistic or configs[0].train.calibration,
+        device=dev,
+    )  # fmt: skip
+    if not all(math.isfinite(v) for v in fitted.values()):
+        raise ModelError(f"ensemble: calibration on {val_data.name} gave {fitted}")
     save_checkpoint(
         out_path,
         {"config_json": config_to_json(configs[0]), "num_inducing": 0, "model_state": {}, "complete": True,
-         "members": entries, "calibration": torch.tensor(scales, dtype=torch.float32)},
+         "members": entries, "calibration": ensemble.calibration.detach().cpu().clone(),
+         "mixture_calibration": ensemble.mixture_calibration.detach().cpu().clone()},
     )  # fmt: skip
     logger.info(
-        "ensemble of %d %s models written to %s, calibration %.3g / %.3g",
-        len(models), configs[0].model.head, out_path, *scales,
+        "ensemble of %d %s models written to %s, calibration %s",
+        len(models), configs[0].model.head, out_path, fitted,
     )  # fmt: skip
-    return scales
+    return fitted

@@ -146,6 +146,23 @@ def evaluate_model(
     scales = (float(model.calibration[0]), float(model.calibration[1]))
     cov = apply_calibration(raw_cov, scales)
     err = pose_errors(mean, data.pose)
+    # "uncalibrated": the network's own distribution, without the scales or a mixture's temperatures
+    raw_err = err
+    extra: dict[str, Any] = {}
+    if config.model.head == "mixture":
+        stored = model.mixture_calibration.clone()
+        t_place, t_heading, factor = (float(v) for v in stored)
+        extra["mixture_calibration"] = {
+            "place_temperature": t_place, "heading_temperature": t_heading, "within_place_factor": factor,
+        }  # fmt: skip
+        model.mixture_calibration.fill_(1.0)
+        try:
+            raw_mean, raw_cov = predict_resized(
+                model, images, config.input, device=dev, batch_size=batch_size, calibrated=False
+            )
+        finally:
+            model.mixture_calibration.copy_(stored)
+        raw_err = pose_errors(raw_mean, data.pose)
     report: dict[str, Any] = {
         "checkpoint": str(checkpoint_path),
         "data": data.name,
@@ -153,8 +170,9 @@ def evaluate_model(
         "head": config.model.head,
         "backbone": config.model.backbone,
         "calibration_scales": {"position": scales[0], "heading": scales[1]},
+        **extra,
         **error_summary(err),
-        "uncalibrated": consistency(err, raw_cov),
+        "uncalibrated": consistency(raw_err, raw_cov),
         "calibrated": consistency(err, cov),
         **uncertainty_summary(err, cov),
     }
@@ -190,6 +208,14 @@ def format_report(report: dict[str, Any]) -> str:
         f"{cal['pose_coverage_99']:.2f}",
         f"  time per image {report['seconds_per_image'] * 1e3:.2f} ms",
     ]
+    if "mixture_calibration" in report:
+        m, sc = report["mixture_calibration"], report["calibration_scales"]
+        lines.insert(
+            4,
+            f"  calibration: place temperature {m['place_temperature']:.3g}, heading temperature "
+            f"{m['heading_temperature']:.3g}, within-place variance x {m['within_place_factor']:.3g}, "
+            f"scales {sc['position']:.3g} / {sc['heading']:.3g}",
+        )
     if "spearman_position_sigma_vs_error" in report:
         lines.append(
             f"  Spearman(sigma, error) position {report['spearman_position_sigma_vs_error']:.2f}, "

@@ -105,6 +105,50 @@ def mixture_covariance(
     return cov
 
 
+def heading_moments(heading_logits: torch.Tensor, bins: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, H) scores of the (H,) heading bins → heading (B,) at the most probable bin, refined by the
+    circular mean over it and its two neighbours, and the variance (B,) of the whole distribution around
+    it (plus the bin's own width²/12)."""
+    h = bins.shape[0]
+    q = torch.softmax(heading_logits.float(), dim=1)
+    top = q.argmax(dim=1)
+    near = torch.stack([(top + d) % h for d in (-1, 0, 1)], dim=1)
+    w = q.gather(1, near)
+    theta = torch.atan2((w * torch.sin(bins[near])).sum(1), (w * torch.cos(bins[near])).sum(1))
+    d = wrap(bins[None, :] - theta[:, None])
+    var = (q * d * d).sum(1) + (2 * math.pi / h) ** 2 / 12.0
+    return theta, var
+
+
+def mixture_gaussian(
+    place_logp: torch.Tensor,
+    centres: torch.Tensor,
+    heading_logp: torch.Tensor,
+    bins: torch.Tensor,
+    radius_m: float,
+    floor_m2: float | torch.Tensor,
+    mixture_calibration: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """A place-and-heading mixture → its Gaussian summary: mean (B, 3) world (x, y, θ) at the place
+    with the most probability within ``radius_m`` (:func:`place_mode`) and the most probable heading,
+    covariance (B, 3, 3) the mixture's second moment about that mean (:func:`mixture_covariance`).
+
+    Args:
+        place_logp: (B, K) log-probabilities of the (B, K, 2) world ``centres``.
+        heading_logp: (B, H) log-probabilities of the (H,) heading ``bins``.
+        floor_m2: the within-place variance per axis before calibration.
+        mixture_calibration: (3,) place temperature, heading temperature and within-place variance
+            factor (ones: the network's own mixture;
+            :func:`relocalize.regressor.calibrate.fit_mixture_likelihood`).
+    """
+    t_place, t_heading, floor_factor = mixture_calibration.to(place_logp.device).unbind()
+    p = torch.softmax(place_logp.float() / t_place, dim=1)
+    xy = place_mode(p, centres, radius_m)
+    theta, variance = heading_moments(heading_logp.float() / t_heading, bins)
+    cov = mixture_covariance(p, centres, xy, floor_m2 * floor_factor, variance)
+    return torch.cat([xy, theta[:, None]], dim=1), cov
+
+
 def scale_covariance(cov: torch.Tensor, calibration: torch.Tensor) -> torch.Tensor:
     """(B, 3, 3) covariances with the position block × a, heading × b, cross terms × √(ab)."""
     a, b = calibration[0], calibration[1]
@@ -195,7 +239,9 @@ class PoseRegressor(nn.Module):
     """Backbone + head; buffers hold the normalisation, the fixed covariance and the calibration.
 
     Buffers: ``pos_mean`` (2,) m, ``pos_scale`` () m, ``image_mean``/``image_std`` (3,) in [0, 1] units,
-    ``fixed_covariance`` (3, 3) world axes, ``calibration`` (2,) position and heading scales.
+    ``fixed_covariance`` (3, 3) world axes, ``calibration`` (2,) position and heading scales; the
+    ``mixture`` head also ``anchors`` (K, 2), ``anchor_radius`` () (normalised units) and
+    ``mixture_calibration`` (3,) (:func:`mixture_gaussian`).
     """
 
     pos_mean: torch.Tensor
@@ -206,6 +252,7 @@ class PoseRegressor(nn.Module):
     calibration: torch.Tensor
     anchors: torch.Tensor  # ``mixture`` head only
     anchor_radius: torch.Tensor  # ``mixture`` head only
+    mixture_calibration: torch.Tensor  # ``mixture`` head only
 
     def __init__(self, config: RegressorConfig, num_inducing: int = 16) -> None:
         super().__init__()
@@ -224,6 +271,9 @@ class PoseRegressor(nn.Module):
             # set from the training positions by relocalize.regressor.train (normalised units)
             self.register_buffer("anchors", torch.zeros(m.mixture_anchors, 2))
             self.register_buffer("anchor_radius", torch.tensor(0.05))
+            # place temperature, heading temperature, within-place variance factor (``likelihood``
+            # calibration; ones = the network's own mixture)
+            self.register_buffer("mixture_calibration", torch.ones(3))
         self.gp: CoregionalizedSVGP | None = None
         if m.head == "svgp":
             self.project = nn.Sequential(
@@ -249,8 +299,9 @@ class PoseRegressor(nn.Module):
         return self.project(features)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Raw outputs for the losses: ``out4`` (B, 4) always; ``chol`` (B, 3, 3) for the
-        heteroscedastic head; ``gp_mean`` (B, 4) and ``gp_cov`` (B, 4, 4) for the GP head."""
+        """Raw outputs for the losses: ``out4`` (B, 4) for every head but ``mixture`` (whose outputs
+        :meth:`_mixture_outputs` lists); ``chol`` (B, 3, 3) for the heteroscedastic head; ``gp_mean``
+        (B, 4) and ``gp_cov`` (B, 4, 4) for the GP head."""
         feat = self.features(x)
         raw = self.out(feat)
         if self.head == "mixture":
@@ -268,9 +319,8 @@ class PoseRegressor(nn.Module):
 
     def _mixture_outputs(self, raw: torch.Tensor) -> dict[str, torch.Tensor]:
         """Raw outputs → ``logits`` (B, K), ``centres`` (B, K, 2) normalised positions of the anchors
-        moved by their offsets, ``heading_logits`` (B, H), ``out4`` (B, 4) the most probable place
-        (:meth:`place_mode`) with the heading of the most probable bin (refined by its neighbours), and
-        that heading's variance ``heading_variance`` (B,) (:meth:`heading_moments`)."""
+        moved by their offsets and ``heading_logits`` (B, H); :meth:`mixture_parts` reads them as a
+        mixture, :meth:`distribution` summarises it."""
         k = self.anchors.shape[0]
         raw = raw.float()
         logits = raw[:, :k]
@@ -282,22 +332,7 @@ class PoseRegressor(nn.Module):
         heading_logits = raw[:, 3 * k : -2] + self.heading_concentration * (
             v[:, :1] * torch.cos(phi)[None] + v[:, 1:] * torch.sin(phi)[None]
         )
-        xy = self.place_mode(logits, centres)
-        theta, variance = self.heading_moments(heading_logits)
-        out4 = torch.cat([xy, torch.cos(theta)[:, None], torch.sin(theta)[:, None]], dim=1)
-        return {
-            "logits": logits,
-            "centres": centres,
-            "heading_logits": heading_logits,
-            "out4": out4,
-            "heading_variance": variance,
-        }
-
-    def place_mode(self, logits: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
-        """(B, K) scores, (B, K, 2) normalised places → (B, 2) the predicted place: the place whose
-        neighbourhood of ``mixture_mode_radius_m`` holds the most probability, refined to the
-        probability-weighted mean of the places inside it (0: the most probable anchor's place)."""
-        return place_mode(torch.softmax(logits, dim=1), centres, self.mode_radius_m / self.pos_scale)
+        return {"logits": logits, "centres": centres, "heading_logits": heading_logits}
 
     def bin_centres(self) -> torch.Tensor:
         """(H,) heading of each bin's centre, in (−π, π)."""
@@ -305,19 +340,8 @@ class PoseRegressor(nn.Module):
         return (torch.arange(h, device=self.anchors.device) + 0.5) * (2 * math.pi / h) - math.pi
 
     def heading_moments(self, heading_logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, H) → heading (B,) at the most probable bin, refined by the circular mean over it and its two
-        neighbours, and the variance (B,) of the whole distribution around it (plus the bin's own
-        width²/12)."""
-        h = self.heading_bins
-        q = torch.softmax(heading_logits.float(), dim=1)
-        phi = self.bin_centres()
-        top = q.argmax(dim=1)
-        near = torch.stack([(top + d) % h for d in (-1, 0, 1)], dim=1)
-        w = q.gather(1, near)
-        theta = torch.atan2((w * torch.sin(phi[near])).sum(1), (w * torch.cos(phi[near])).sum(1))
-        d = wrap(phi[None, :] - theta[:, None])
-        var = (q * d * d).sum(1) + (2 * math.pi / h) ** 2 / 12.0
-        return theta, var
+        """(B, H) → heading (B,) and its variance (B,) (:func:`heading_moments` over this head's bins)."""
+        return heading_moments(heading_logits, self.bin_centres())
 
     @staticmethod
     def cholesky(raw6: torch.Tensor) -> torch.Tensor:
@@ -364,17 +388,31 @@ class PoseRegressor(nn.Module):
         J = output_jacobian(mean4, self.pos_scale)
         return outputs_to_pose(mean4, self.pos_mean, self.pos_scale), J @ cov4 @ J.transpose(1, 2)
 
-    def _mixture_distribution(self, out: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean = the most probable place and heading; position covariance = the probability-weighted
-        spread of every anchor's place around it plus a within-anchor floor (radius² / 4 per axis);
-        heading variance from the bins (:meth:`heading_moments`); no position–heading correlation."""
-        mean = outputs_to_pose(out["out4"], self.pos_mean, self.pos_scale)
+    def mixture_parts(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """(B, 3, h, w) → the ``mixture`` head's mixture (:meth:`mixture_parts_of` its outputs)."""
+        return self.mixture_parts_of(self(x))
+
+    def mixture_parts_of(self, out: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The ``mixture`` head's outputs (:meth:`forward`) as a mixture in world units: ``place_logp``
+        (B, K) log-probabilities of the places ``centres`` (B, K, 2) world metres, ``heading_logp``
+        (B, H) of the heading bins, and ``floor_m2`` () the within-place variance per axis
+        (radius² / 4), all before calibration."""
         s = self.pos_scale
-        cov = mixture_covariance(
-            torch.softmax(out["logits"], dim=1), out["centres"] * s, out["out4"][:, :2] * s,
-            0.25 * (self.anchor_radius * s) ** 2, out["heading_variance"],
+        return {
+            "place_logp": torch.log_softmax(out["logits"].float(), dim=1),
+            "centres": out["centres"].float() * s + self.pos_mean,
+            "heading_logp": torch.log_softmax(out["heading_logits"].float(), dim=1),
+            "floor_m2": 0.25 * (self.anchor_radius * s) ** 2,
+        }
+
+    def _mixture_distribution(self, out: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean = the most probable place and heading; covariance = the mixture's spread around it
+        (:func:`mixture_gaussian`), with the stored ``mixture_calibration``."""
+        parts = self.mixture_parts_of(out)
+        return mixture_gaussian(
+            parts["place_logp"], parts["centres"], parts["heading_logp"], self.bin_centres(),
+            self.mode_radius_m, parts["floor_m2"], self.mixture_calibration,
         )  # fmt: skip
-        return mean, cov
 
     def _mc_distribution(self, x: torch.Tensor, mode: McMode) -> tuple[torch.Tensor, torch.Tensor]:
         s = self.mc_samples

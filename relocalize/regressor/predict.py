@@ -6,7 +6,7 @@ import hashlib
 import json
 import logging
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +16,12 @@ from numpy.typing import NDArray
 from relocalize.errors import MissingInputError
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import read_measurements, write_measurements
+from relocalize.regressor.calibrate import (
+    fit_calibration,
+    fit_mixture_likelihood,
+    pose_errors,
+    resolve_statistic,
+)
 from relocalize.regressor.checkpoint import Predictor, load_predictor, read_config
 from relocalize.regressor.config import InputConfig, McMode
 from relocalize.regressor.device import select_device, use_amp
@@ -23,6 +29,29 @@ from relocalize.regressor.preprocess import load_resized, to_network_input
 from relocalize.types import FloatArray, Measurements, Session
 
 logger = logging.getLogger(__name__)
+
+
+def _network_batches(
+    model: Predictor,
+    images: NDArray[np.uint8],
+    input_config: InputConfig,
+    device: torch.device,
+    batch_size: int,
+) -> Iterator[torch.Tensor]:
+    """Frames already resized → the network's normalised, centre-cropped input, ``batch_size`` at a time."""
+    crop = (input_config.crop_height, input_config.crop_width)
+    mean_c = model.image_mean.to(device)
+    std_c = model.image_std.to(device)
+    for start in range(0, images.shape[0], batch_size):
+        batch = torch.from_numpy(images[start : start + batch_size]).to(device)
+        yield to_network_input(
+            batch,
+            mean_c,
+            std_c,
+            crop,
+            per_image=input_config.per_image_normalisation,
+            local_contrast_px=input_config.local_contrast_px,
+        )
 
 
 def predict_resized(
@@ -46,21 +75,9 @@ def predict_resized(
     """
     model.eval()
     model.to(device)
-    crop = (input_config.crop_height, input_config.crop_width)
     means, covs = [], []
-    mean_c = model.image_mean.to(device)
-    std_c = model.image_std.to(device)
     with torch.no_grad():
-        for start in range(0, images.shape[0], batch_size):
-            batch = torch.from_numpy(images[start : start + batch_size]).to(device)
-            x = to_network_input(
-                batch,
-                mean_c,
-                std_c,
-                crop,
-                per_image=input_config.per_image_normalisation,
-                local_contrast_px=input_config.local_contrast_px,
-            )
+        for x in _network_batches(model, images, input_config, device, batch_size):
             with torch.autocast(device_type=device.type, enabled=use_amp(device, amp)):
                 mean, cov = model.distribution(x, mc_mode)
             mean, cov = mean.float(), cov.float()
@@ -71,6 +88,78 @@ def predict_resized(
     cov_all = np.concatenate(covs)
     cov_all = 0.5 * (cov_all + np.transpose(cov_all, (0, 2, 1)))
     return np.concatenate(means), cov_all
+
+
+def mixture_parts_resized(
+    model: Predictor,
+    images: NDArray[np.uint8],
+    input_config: InputConfig,
+    *,
+    device: torch.device,
+    batch_size: int = 128,
+) -> dict[str, FloatArray]:
+    """A ``mixture`` model's (or ensemble's) uncalibrated mixture for frames already resized:
+    ``place_logp`` (N, K), ``centres`` (N, K, 2) world metres, ``heading_logp`` (N, H), ``bins`` (H,)
+    and ``floor_m2`` (the keys of :meth:`~relocalize.regressor.heads.PoseRegressor.mixture_parts`)."""
+    model.eval()
+    model.to(device)
+    chunks: dict[str, list[FloatArray]] = {"place_logp": [], "centres": [], "heading_logp": []}
+    floor = 0.0
+    with torch.no_grad():
+        for x in _network_batches(model, images, input_config, device, batch_size):
+            parts = model.mixture_parts(x)
+            for key, values in chunks.items():
+                values.append(parts[key].float().cpu().numpy().astype(np.float64))
+            floor = float(parts["floor_m2"])
+    out = {key: np.concatenate(values) for key, values in chunks.items()}
+    out["bins"] = model.bin_centres().cpu().numpy().astype(np.float64)
+    out["floor_m2"] = np.asarray(floor)
+    return out
+
+
+def fit_predictor_calibration(
+    model: Predictor,
+    images: NDArray[np.uint8],
+    pose: FloatArray,
+    input_config: InputConfig,
+    statistic: str,
+    *,
+    device: torch.device,
+    batch_size: int = 128,
+) -> dict[str, float]:
+    """Fit and store ``model``'s calibration on validation frames (already resized) with true ``pose``.
+
+    ``statistic`` is ``train.calibration`` (``auto`` resolved by
+    :func:`~relocalize.regressor.calibrate.resolve_statistic`): ``median`` / ``winsorized`` fit the
+    position and heading scales; ``likelihood`` (mixture heads) fits the mixture's temperatures and
+    within-place variance and leaves the scales at 1.
+
+    Returns:
+        ``position`` and ``heading`` scales, and for ``likelihood`` ``place_temperature``,
+        ``heading_temperature`` and ``within_place_factor``.
+    """
+    statistic = resolve_statistic(statistic, model.head)
+    model.calibration.fill_(1.0)
+    result: dict[str, float] = {}
+    if statistic == "likelihood":
+        parts = mixture_parts_resized(model, images, input_config, device=device, batch_size=batch_size)
+        t_place, t_heading, factor = fit_mixture_likelihood(
+            parts["place_logp"], parts["centres"], parts["heading_logp"], parts["bins"], pose,
+            float(parts["floor_m2"]),
+        )  # fmt: skip
+        model.mixture_calibration.copy_(torch.tensor([t_place, t_heading, factor], dtype=torch.float32))
+        result.update(place_temperature=t_place, heading_temperature=t_heading, within_place_factor=factor)
+        scales = (1.0, 1.0)
+    else:
+        if model.head == "mixture":
+            model.mixture_calibration.fill_(1.0)
+        mean, cov = predict_resized(
+            model, images, input_config, device=device, batch_size=batch_size, calibrated=False
+        )
+        scales = fit_calibration(pose_errors(mean, pose), cov, statistic)
+        model.calibration.copy_(torch.as_tensor(scales, dtype=torch.float32))
+    result.update(position=scales[0], heading=scales[1])
+    return result
 
 
 def predict_frames(

@@ -19,10 +19,11 @@ from typing import Any
 import numpy as np
 import torch
 from numpy.typing import NDArray
+from torch import nn
 from tqdm import tqdm
 
 from relocalize.errors import DataError, ModelError
-from relocalize.regressor.calibrate import fit_calibration, pose_errors
+from relocalize.regressor.calibrate import pose_errors
 from relocalize.regressor.checkpoint import (
     check_compatible,
     config_to_json,
@@ -42,7 +43,7 @@ from relocalize.regressor.losses import (
     posenet_loss,
     svgp_negative_elbo,
 )
-from relocalize.regressor.predict import predict_resized
+from relocalize.regressor.predict import fit_predictor_calibration, predict_resized
 from relocalize.regressor.preprocess import (
     channel_stats,
     crop_offsets,
@@ -330,14 +331,19 @@ def _finish(
         err = pose_errors(mean, val.pose)
         cov = np.cov(err.T) + np.diag([1e-6, 1e-6, 1e-8])
         model.fixed_covariance.copy_(torch.as_tensor(cov, dtype=torch.float32))
-    model.calibration.fill_(1.0)
-    mean, cov = predict_resized(model, val.images, config.input, device=device, calibrated=False)
-    scales = fit_calibration(pose_errors(mean, val.pose), cov, config.train.calibration)
-    model.calibration.copy_(torch.as_tensor(scales, dtype=torch.float32))
-    return scales
+    fitted = fit_predictor_calibration(
+        model, val.images, val.pose, config.input, config.train.calibration, device=device
+    )
+    if "place_temperature" in fitted:
+        logger.info(
+            "mixture calibration: place temperature %.3g, heading temperature %.3g, within-place "
+            "variance × %.3g", fitted["place_temperature"], fitted["heading_temperature"],
+            fitted["within_place_factor"],
+        )  # fmt: skip
+    return fitted["position"], fitted["heading"]
 
 
-def _state(model: PoseRegressor) -> dict[str, torch.Tensor]:
+def _state(model: nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
 
 
@@ -553,3 +559,54 @@ def derive_head(
         },
     )
     return scales
+
+
+def recalibrate(
+    checkpoint_path: str | Path,
+    val_data: PoseImageSet,
+    out_path: str | Path,
+    *,
+    statistic: str | None = None,
+    device: str = "auto",
+) -> dict[str, float]:
+    """A copy of a finished checkpoint (one model or an ensemble) with its calibration fitted anew on
+    ``val_data`` — e.g. on more held-out sessions than training had — the weights unchanged.
+
+    Args:
+        statistic: ``train.calibration``'s choices; default the checkpoint's own. The one used is stored
+            in the copy's configuration.
+
+    Returns:
+        What :func:`~relocalize.regressor.predict.fit_predictor_calibration` fitted.
+    """
+    import dataclasses
+
+    from relocalize.regressor.calibrate import resolve_statistic
+    from relocalize.regressor.checkpoint import single_model
+    from relocalize.regressor.ensemble import ensemble_from_checkpoint
+
+    data = load_checkpoint(checkpoint_path)
+    ensemble = bool(data.get("members"))
+    model, config = (
+        ensemble_from_checkpoint(data, str(checkpoint_path))
+        if ensemble
+        else single_model(data, checkpoint_path)
+    )
+    chosen = resolve_statistic(statistic or config.train.calibration, config.model.head)
+    train_cfg = dataclasses.replace(config.train, calibration=chosen)  # type: ignore[arg-type]
+    new_config = dataclasses.replace(config, train=train_cfg)
+    dev = select_device(device)
+    images = load_resized(val_data.loader, len(val_data), config.input)
+    fitted = fit_predictor_calibration(model, images, val_data.pose, config.input, chosen, device=dev)
+    if not all(math.isfinite(v) for v in fitted.values()):
+        raise ModelError(f"{checkpoint_path}: calibration on {val_data.name} gave {fitted}")
+    payload = {**data, "config_json": config_to_json(new_config)}
+    if ensemble:
+        payload["calibration"] = model.calibration.detach().cpu().clone()
+        payload["mixture_calibration"] = model.mixture_calibration.detach().cpu().clone()
+    else:
+        payload["model_state"] = _state(model)
+    save_checkpoint(out_path, payload)
+    logger.info("%s recalibrated (%s) on %d frames of %s → %s", checkpoint_path, chosen, len(val_data),
+                val_data.name, out_path)  # fmt: skip
+    return fitted

@@ -123,6 +123,19 @@ def test_train_predict_evaluate(tmp_path: Path) -> None:
     assert len(ens_meas) == 64 and not np.allclose(ens_meas.pose, meas.pose)
     # without --val-sessions there is nothing to calibrate on
     assert main(["ensemble", "--data", str(root), "--model", str(ckpt), "--out", str(ens)]) == 2
+    # calibrated anew with another statistic: same weights, same means, other covariances
+    recal = tmp_path / "model-winsorized.pt"
+    assert main(["-q", "calibrate", "--data", str(root), "--val-sessions", "2012-01-15", "--model", str(ckpt),
+                 "--calibration", "winsorized", "--device", "cpu", "--out", str(recal)]) == 0  # fmt: skip
+    out_recal = tmp_path / "measurements-winsorized.csv"
+    assert main(["-q", "predict", str(root), "--session", "2012-01-15", "--model", str(recal), "--out",
+                 str(out_recal), "--device", "cpu"]) == 0  # fmt: skip
+    recal_meas = read_measurements(out_recal).measurements
+    np.testing.assert_allclose(recal_meas.pose, meas.pose, atol=1e-6)
+    assert not np.allclose(recal_meas.covariance, meas.covariance)
+    # a heteroscedastic model has no temperatures to fit
+    assert main(["calibrate", "--data", str(root), "--val-sessions", "2012-01-15", "--model", str(ckpt),
+                 "--calibration", "likelihood", "--device", "cpu", "--out", str(recal)]) == 2  # fmt: skip
 
 
 def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -112,7 +112,8 @@ def test_built_ensemble_round_trips_and_is_calibrated(tmp_path: Path, toy_train:
         train_model(toy_train, val, tiny_config("heteroscedastic", epochs=4, seed=seed), path, progress=False)
         paths.append(path)
     out = tmp_path / "ensemble.pt"
-    scales = build_ensemble(paths, val, out, device="cpu")
+    fitted = build_ensemble(paths, val, out, device="cpu")
+    scales = (fitted["position"], fitted["heading"])
     assert all(0.0 < s < 1e6 for s in scales)
     model, config = load_predictor(out)
     assert isinstance(model, EnsembleRegressor) and len(model.members) == 2

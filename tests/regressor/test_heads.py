@@ -146,9 +146,9 @@ def test_mixture_place_is_the_neighbourhood_with_the_most_probability(
     raw[0, [3, 4, 9]] = torch.log(torch.tensor([0.3, 0.3, 0.4]))
     raw[0, k : 3 * k] = 0.0
     raw[0, k + 2 * 4] = -1.6  # anchor 4 moved −0.8 along x (radius 0.5): to 3.2
-    out = model._mixture_outputs(raw)
-    assert float(out["out4"][0, 0]) == pytest.approx(expected_x, abs=1e-5)
-    assert float(out["out4"][0, 1]) == pytest.approx(0.0, abs=1e-6)
+    mean, _ = model._mixture_distribution(model._mixture_outputs(raw))
+    assert float(mean[0, 0]) == pytest.approx(10.0 * expected_x, abs=1e-4)  # pos_mean 0, scale 10
+    assert float(mean[0, 1]) == pytest.approx(0.0, abs=1e-5)
 
 
 def test_place_anchors_are_seeded_cluster_centres() -> None:

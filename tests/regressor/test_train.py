@@ -97,6 +97,47 @@ def test_evaluation_report(trained: tuple[str, Path, TrainResult], toy_test: Pos
         assert report["seconds_per_image_efficient"] > 0 and report["seconds_per_image_full"] > 0
 
 
+def test_mixture_calibration_is_fitted_by_likelihood_and_can_be_redone(
+    trained: tuple[str, Path, TrainResult], toy_val: PoseImageSet, tmp_path: Path
+) -> None:
+    head, path, result = trained
+    if head != "mixture":
+        pytest.skip("the likelihood calibration is the mixture head's")
+    from scipy import stats
+
+    from relocalize.regressor.ensemble import build_ensemble
+    from relocalize.regressor.train import recalibrate
+
+    model, config = load_model(path)
+    fitted = model.mixture_calibration.clone()
+    assert config.train.calibration == "auto" and result.calibration == (1.0, 1.0)
+    assert not torch.allclose(fitted, torch.ones(3))
+    # the median statistic instead: the network's own mixture, scaled to the χ² median
+    median_path = tmp_path / "median.pt"
+    recalibrate(path, toy_val, median_path, statistic="median")
+    median_model, median_config = load_model(median_path)
+    assert median_config.train.calibration == "median"
+    torch.testing.assert_close(median_model.mixture_calibration, torch.ones(3))
+    mean, cov = predict_frames(median_model, toy_val.loader, len(toy_val), config.input, device=CPU)
+    nees = nees_parts(pose_errors(mean, toy_val.pose), cov)
+    assert np.median(nees["position"]) == pytest.approx(stats.chi2.ppf(0.5, 2), rel=1e-3)
+    # and back: the same fit as at the end of training
+    again = recalibrate(median_path, toy_val, tmp_path / "again.pt", statistic="likelihood")
+    assert again["position"] == 1.0 and again["heading"] == 1.0
+    torch.testing.assert_close(
+        load_model(tmp_path / "again.pt")[0].mixture_calibration, fitted, rtol=1e-3, atol=0
+    )
+    # an ensemble of the model with itself is the same mixture, so it fits the same temperatures
+    build_ensemble([path, path], toy_val, tmp_path / "twice.pt", device="cpu")
+    data = load_checkpoint(tmp_path / "twice.pt")
+    torch.testing.assert_close(data["mixture_calibration"], fitted, rtol=1e-3, atol=0)
+    # a checkpoint written before the mixture calibration existed reads as the network's own mixture
+    data = load_checkpoint(path)
+    del data["model_state"]["mixture_calibration"]
+    save_checkpoint(tmp_path / "old.pt", data)
+    torch.testing.assert_close(load_model(tmp_path / "old.pt")[0].mixture_calibration, torch.ones(3))
+
+
 def test_resume_continues_the_same_run(
     tmp_path: Path, toy_train: PoseImageSet, toy_val: PoseImageSet
 ) -> None:

@@ -83,8 +83,7 @@ def test_goal_routes_cross_the_campus_and_walks_stay_near_home() -> None:
     for planner in (plan_goal_route, plan_route):
         r = planner(w, np.random.default_rng(1), w.home_node, 700.0)
         assert all(
-            {int(a), int(b)} in [{int(x), int(y)} for x, y in w.edges]
-            for a, b in itertools.pairwise(r)
+            {int(a), int(b)} in [{int(x), int(y)} for x, y in w.edges] for a, b in itertools.pairwise(r)
         )
         far.append(np.max(np.linalg.norm(w.nodes[r] - w.nodes[w.home_node], axis=1)))
     assert far[0] > 200.0 and far[0] > far[1]
