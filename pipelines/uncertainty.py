@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             report["covered"] = evaluate_model(
                 ckpt, test_data.subset(covered), device="cpu" if args.threads else "auto", timing_frames=8
             )
-        report["calibrated_winsorized"] = winsorized_consistency(ckpt, val_data, test_data)
+        report["other_calibrations"] = other_calibrations(ckpt, val_data, test_data)
         report["fused"] = fused_errors(test_session, ckpt)
         reports[head] = report
         (out / f"{head}.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
@@ -117,23 +117,29 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return summary
 
 
-def winsorized_consistency(checkpoint: Path, val_data: Any, test_data: Any) -> dict[str, Any]:
-    """The test session's consistency had the checkpoint been calibrated with the ``winsorized`` statistic
-    instead (scales fitted on the same validation frames)."""
-    from relocalize.regressor.calibrate import apply_calibration, consistency, fit_calibration, pose_errors
+def other_calibrations(checkpoint: Path, val_data: Any, test_data: Any) -> dict[str, Any]:
+    """The test session's consistency had the checkpoint been calibrated another way on the same
+    validation frames: every ``train.calibration`` its head takes but the one it has, keyed by it."""
+    from relocalize.regressor.calibrate import consistency, pose_errors, resolve_statistic
     from relocalize.regressor.checkpoint import load_predictor
-    from relocalize.regressor.predict import predict_resized
+    from relocalize.regressor.predict import fit_predictor_calibration, predict_resized
     from relocalize.regressor.preprocess import load_resized
 
+    cpu = torch.device("cpu")
     model, config = load_predictor(checkpoint)
-    raw = {}
-    for name, data in (("val", val_data), ("test", test_data)):
-        images = load_resized(data.loader, len(data), config.input)
-        mean, cov = predict_resized(model, images, config.input, device=torch.device("cpu"), calibrated=False)
-        raw[name] = (pose_errors(mean, data.pose), cov)
-    scales = fit_calibration(*raw["val"], "winsorized")
-    err, cov = raw["test"]
-    return {"scales": list(scales), **consistency(err, apply_calibration(cov, scales))}
+    head = config.model.head
+    stored = resolve_statistic(config.train.calibration, head)
+    choices = ["median", "winsorized", *(["likelihood"] if head == "mixture" else [])]
+    val_images = load_resized(val_data.loader, len(val_data), config.input)
+    test_images = load_resized(test_data.loader, len(test_data), config.input)
+    out: dict[str, Any] = {}
+    for statistic in (c for c in choices if c != stored):
+        fitted = fit_predictor_calibration(
+            model, val_images, val_data.pose, config.input, statistic, device=cpu
+        )
+        mean, cov = predict_resized(model, test_images, config.input, device=cpu)
+        out[statistic] = {"fitted": fitted, **consistency(pose_errors(mean, test_data.pose), cov)}
+    return out
 
 
 FUSED_STRATEGIES = ("detect", "robust")
@@ -166,13 +172,26 @@ def fused_errors(session: Session, checkpoint: Path) -> dict[str, Any]:
     return out
 
 
-def _winsorized_cell(report: dict[str, Any]) -> str:
-    w = report.get("calibrated_winsorized")
-    if not w:
+def _calibration_cell(report: dict[str, Any]) -> str:
+    """The stored calibration: a mixture's temperatures, or the scales."""
+    m = report.get("mixture_calibration")
+    sc = report["calibration_scales"]
+    if m and sc["position"] == 1.0 and sc["heading"] == 1.0:
+        return (
+            f"likelihood: T {m['place_temperature']:.2f} / {m['heading_temperature']:.2f}, "
+            f"within-place × {m['within_place_factor']:.2f}"
+        )
+    return f"scales {sc['position']:.3g} / {sc['heading']:.3g}"
+
+
+def _other_calibrations_cell(report: dict[str, Any]) -> str:
+    others = report.get("other_calibrations") or {}
+    if not others:
         return "–"
-    return (
-        f"{w['pose_nees_mean']:.2f} / {w['pose_nees_median']:.2f} / {w['pose_coverage_68']:.2f}, "
+    return "; ".join(
+        f"{name}: {w['pose_nees_mean']:.2f} / {w['pose_nees_median']:.2f} / {w['pose_coverage_68']:.2f}, "
         f"{w['pose_coverage_95']:.2f}, {w['pose_coverage_99']:.2f}"
+        for name, w in others.items()
     )
 
 
@@ -188,9 +207,10 @@ def markdown(summary: dict[str, Any], command: str) -> str:
         "frames.",
         "",
         "| head | median pos (m) | mean pos (m) | median θ (°) | mean θ (°) | ANEES raw | ANEES cal. "
-        "| median NEES cal. | coverage 68/95/99 % (cal.) | ANEES / median NEES / coverage, winsorized cal. "
+        "| median NEES cal. | coverage 68/95/99 % (cal.) | calibration "
+        "| other calibrations: ANEES / median NEES / coverage "
         "| Spearman σ–err (pos / θ) | ms / image | train s |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---|---|---|---:|---:|",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|---|---|---|---:|---:|",
     ]
     for head, r in summary["reports"].items():
         cal, raw = r["calibrated"], r["uncalibrated"]
@@ -209,7 +229,7 @@ def markdown(summary: dict[str, Any], command: str) -> str:
             f"{r['heading_error_median_deg']:.2f} | {r['heading_error_mean_deg']:.2f} | "
             f"{raw['pose_nees_mean']:.2f} | {cal['pose_nees_mean']:.2f} | {cal['pose_nees_median']:.2f} | "
             f"{cal['pose_coverage_68']:.2f} / {cal['pose_coverage_95']:.2f} / "
-            f"{cal['pose_coverage_99']:.2f} | {_winsorized_cell(r)} | "
+            f"{cal['pose_coverage_99']:.2f} | {_calibration_cell(r)} | {_other_calibrations_cell(r)} | "
             f"{rho} | {ms_text} | {r['training_seconds']:.0f} |"
         )
     f_cov = summary["frames"].get("covered", 0)
