@@ -84,9 +84,7 @@ def one_run(args: tuple[int, bool, float, tuple[str, ...]]) -> dict[str, Any]:
         series = result.online.as_series()
         out[strategy] = {
             "nees": nees(series, result.groundtruth, dof=3).values,
-            "ate": {
-                k: v["ate"]["translation_m"]["rmse"] for k, v in result.metrics["trajectories"].items()
-            },
+            "ate": {k: v["ate"]["translation_m"]["rmse"] for k, v in result.metrics["trajectories"].items()},
         }
     return out
 

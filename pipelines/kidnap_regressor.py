@@ -62,9 +62,7 @@ KIDNAP_DATES = "2012-01-15,2012-03-25,2012-08-20,2012-11-16,2013-02-23,2013-04-0
 FREE_DATES = "2012-10-28"
 
 
-def ensure_sessions(
-    root: Path, dates: Sequence[str], seed: int, *, kidnaps: int, duration_s: float
-) -> None:
+def ensure_sessions(root: Path, dates: Sequence[str], seed: int, *, kidnaps: int, duration_s: float) -> None:
     """Render the sessions of ``dates`` missing under ``root`` (``kidnaps`` teleports each)."""
     missing = [d for d in dates if not (root / f"groundtruth_{d}.csv").is_file()]
     if not missing:
