@@ -136,11 +136,18 @@ def run(args: argparse.Namespace) -> int:
         train_data, val_data, config, out, resume=args.resume, progress=not (args.no_progress or args.quiet)
     )
     last = result.history[-1] if result.history else {}
+    if result.mixture_calibration is not None:
+        t_place, t_heading, factor = result.mixture_calibration
+        calibration = (
+            f"place temperature {t_place:.3g}, heading temperature {t_heading:.3g}, within-place variance "
+            f"x {factor:.3g}"
+        )
+    else:
+        calibration = f"scales {result.calibration[0]:.3g} (position) {result.calibration[1]:.3g} (heading)"
     print(
         f"wrote {result.checkpoint}: {result.epochs_run} epochs (best {result.best_epoch + 1}), "
         f"validation median {last.get('val_median_position_m', float('nan')):.2f} m / "
-        f"{last.get('val_median_heading_deg', float('nan')):.2f} deg, calibration scales "
-        f"{result.calibration[0]:.3g} (position) {result.calibration[1]:.3g} (heading), "
+        f"{last.get('val_median_heading_deg', float('nan')):.2f} deg, calibration {calibration}, "
         f"{result.seconds:.0f} s"
     )
     return 0

@@ -66,6 +66,8 @@ class TrainResult:
         best_epoch: 0-based epoch whose weights were kept.
         history: per-epoch training loss, validation median errors (m, deg) and seconds.
         calibration: (position, heading) covariance scales fitted on the validation split.
+        mixture_calibration: a ``mixture`` head's likelihood calibration (place temperature, heading
+            temperature, within-place variance factor); None for the scale statistics.
         seconds: wall time of this call.
     """
 
@@ -75,6 +77,7 @@ class TrainResult:
     history: list[dict[str, float]] = field(default_factory=list)
     calibration: tuple[float, float] = (1.0, 1.0)
     seconds: float = 0.0
+    mixture_calibration: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -324,8 +327,9 @@ def _deterministic(
 
 def _finish(
     model: PoseRegressor, val: LoadedSplit, config: RegressorConfig, device: torch.device
-) -> tuple[float, float]:
-    """Fixed covariance (``fixed`` head) and calibration scales from the validation split."""
+) -> dict[str, float]:
+    """Fixed covariance (``fixed`` head) and calibration from the validation split
+    (:func:`~relocalize.regressor.predict.fit_predictor_calibration`'s result)."""
     if config.model.head == "fixed":
         mean, _ = predict_resized(model, val.images, config.input, device=device, calibrated=False)
         err = pose_errors(mean, val.pose)
@@ -340,7 +344,7 @@ def _finish(
             "variance × %.3g", fitted["place_temperature"], fitted["heading_temperature"],
             fitted["within_place_factor"],
         )  # fmt: skip
-    return fitted["position"], fitted["heading"]
+    return fitted
 
 
 def _state(model: nn.Module) -> dict[str, torch.Tensor]:
@@ -451,7 +455,13 @@ def train_model(
     if best_state is None:
         best_state = last_state
     model.load_state_dict(best_state)
-    scales = _finish(model, val, config, device)
+    fitted = _finish(model, val, config, device)
+    scales = (fitted["position"], fitted["heading"])
+    mixture = (
+        (fitted["place_temperature"], fitted["heading_temperature"], fitted["within_place_factor"])
+        if "place_temperature" in fitted
+        else None
+    )
     final = _state(model)
     save_checkpoint(
         out,
@@ -470,7 +480,7 @@ def train_model(
         ),
     )
     logger.info("wrote %s (best epoch %d, calibration %.3g / %.3g)", out, best_epoch + 1, *scales)
-    return TrainResult(out, len(history), best_epoch, history, scales, time.perf_counter() - started)
+    return TrainResult(out, len(history), best_epoch, history, scales, time.perf_counter() - started, mixture)
 
 
 def _config_of(data: dict[str, Any], where: Path) -> RegressorConfig:
@@ -542,7 +552,8 @@ def derive_head(
     model = PoseRegressor(new_config, num_inducing=1)
     model.load_state_dict(source.state_dict())
     model.to(device)
-    scales = _finish(model, load_split(val_data, new_config), new_config, device)
+    fitted = _finish(model, load_split(val_data, new_config), new_config, device)
+    scales = (fitted["position"], fitted["heading"])
     history = json.loads(data.get("history_json", "[]"))
     save_checkpoint(
         out_path,

@@ -59,6 +59,7 @@ def test_head_learns_and_is_calibrated(
     nees = nees_parts(err, cov)
     assert 0.8 < np.median(nees["position"]) < 3.5  # χ²₂ median 1.39 after calibration on the val split
     assert result.calibration[0] > 0 and result.calibration[1] > 0
+    assert (result.mixture_calibration is None) == (head != "mixture")
     if head != "fixed":  # per-image covariances differ between images
         assert np.std(np.trace(cov[:, :2, :2], axis1=1, axis2=2)) > 0
 
@@ -112,6 +113,8 @@ def test_mixture_calibration_is_fitted_by_likelihood_and_can_be_redone(
     fitted = model.mixture_calibration.clone()
     assert config.train.calibration == "auto" and result.calibration == (1.0, 1.0)
     assert not torch.allclose(fitted, torch.ones(3))
+    assert result.mixture_calibration is not None
+    torch.testing.assert_close(torch.tensor(result.mixture_calibration, dtype=torch.float32), fitted)
     # the median statistic instead: the network's own mixture, scaled to the χ² median
     median_path = tmp_path / "median.pt"
     recalibrate(path, toy_val, median_path, statistic="median")
