@@ -369,7 +369,10 @@ def train_model(
         config: the resolved configuration (saved in the checkpoint).
         resume: continue from ``out_path`` if it exists (it must be for the same head and input size).
     """
+    from relocalize.regressor.calibrate import resolve_statistic
+
     started = time.perf_counter()
+    resolve_statistic(config.train.calibration, config.model.head)  # refused now, not after training
     out = Path(out_path)
     t = config.train
     device = select_device(t.device)

@@ -182,6 +182,17 @@ def test_refuses_foreign_and_unfinished_checkpoints(tmp_path: Path) -> None:
         load_model(tmp_path / "partial.pt")
 
 
+def test_a_calibration_the_head_cannot_take_is_refused_before_training(
+    toy_train: PoseImageSet, tmp_path: Path
+) -> None:
+    from relocalize.errors import ConfigError
+
+    path = tmp_path / "never.pt"
+    with pytest.raises(ConfigError, match="likelihood"):
+        train_model(toy_train, None, tiny_config("fixed", calibration="likelihood"), path, progress=False)
+    assert not path.exists()
+
+
 def test_holdout_split_keeps_blocks_whole() -> None:
     tr, va = holdout_split(1000, 0.2, block=25, seed=1)
     assert tr.size + va.size == 1000 and np.intersect1d(tr, va).size == 0
