@@ -4,31 +4,18 @@ with accuracy floors on the numbers."""
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import re
-import sys
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 import pytest
+from _pipelines import load_pipeline
 
 from relocalize.io.csvfiles import read_estimates, read_events
 from relocalize.io.tum import read_tum
 from relocalize.types import interpolate_poses
-
-PIPELINE = Path(__file__).resolve().parents[1] / "pipelines" / "demo.py"
-
-
-def _demo_module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("relocalize_demo_pipeline", PIPELINE)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up while the file executes
-    spec.loader.exec_module(module)
-    return module
 
 
 def _row(text: str, first_cell: str) -> list[str]:
@@ -41,7 +28,7 @@ def _row(text: str, first_cell: str) -> list[str]:
 
 @pytest.mark.slow
 def test_demo_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    demo = _demo_module()
+    demo = load_pipeline("demo")
     out = tmp_path / "demo"
     assert demo.main(["--out", str(out), "--duration-s", "300", "--quiet"]) == 0
     printed = capsys.readouterr().out.strip().splitlines()
@@ -185,7 +172,7 @@ def _check_extras(out: Path, text: str) -> None:
 
 
 def test_the_chain_of_steps() -> None:
-    demo = _demo_module()
+    demo = load_pipeline("demo")
     plain = [name for name, _ in demo.steps_for(demo.DemoConfig())]
     assert plain == [
         "synthesize",
@@ -217,7 +204,7 @@ def test_the_chain_of_steps() -> None:
 
 
 def test_sweep_cells_and_kidnap_table() -> None:
-    demo = _demo_module()
+    demo = load_pipeline("demo")
     c = demo.DemoConfig(
         sweep_strategies=("robust", "detect"),
         sweep_offsets_m=(0.0, 50.0),

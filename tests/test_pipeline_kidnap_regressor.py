@@ -4,24 +4,11 @@ mixture model predicting them, each strategy replayed and judged by the kidnap p
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import pytest
-
-PIPELINE = Path(__file__).resolve().parents[1] / "pipelines" / "kidnap_regressor.py"
-
-
-def _module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("relocalize_kidnap_regressor_pipeline", PIPELINE)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+from _pipelines import load_pipeline
 
 
 @pytest.mark.slow
@@ -30,7 +17,7 @@ def test_kidnap_study_with_a_trained_model(tmp_path: Path) -> None:
     from relocalize.regressor.datasets import open_dataset
     from relocalize.regressor.train import train_model
 
-    pipe = _module()
+    pipe = load_pipeline("kidnap_regressor")
     kroot, froot, out = tmp_path / "kidnap", tmp_path / "free", tmp_path / "out"
     pipe.ensure_sessions(kroot, ["2012-01-15"], 0, kidnaps=1, duration_s=80.0)
     pipe.ensure_sessions(froot, ["2012-10-28"], 0, kidnaps=0, duration_s=60.0)

@@ -3,24 +3,21 @@ under PoseNet++'s dates, and its parts (arguments, area, table formatting) on th
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
 from dataclasses import replace
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 import pytest
+from _pipelines import load_pipeline
 
 from relocalize.errors import ConfigError
 from relocalize.io.csvfiles import read_measurements
 from relocalize.io.nclt import read_session
 from relocalize.types import interpolate_poses
 
-PIPELINE = Path(__file__).resolve().parents[1] / "pipelines" / "nclt.py"
 DATES = ("2012-01-08", "2012-03-17", "2012-10-28", "2012-11-04", "2012-03-31")
 TINY = [
     "image_short_side_px=16",
@@ -34,16 +31,7 @@ TINY = [
 ]
 
 
-def _module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("relocalize_nclt_pipeline", PIPELINE)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up while the file executes
-    spec.loader.exec_module(module)
-    return module
-
-
-nclt = _module()
+nclt = load_pipeline("nclt")
 
 
 def _sets(values: list[str]) -> list[str]:

@@ -4,24 +4,11 @@ trained, evaluated (with the other calibrations beside the stored one) and fused
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import pytest
-
-PIPELINE = Path(__file__).resolve().parents[1] / "pipelines" / "uncertainty.py"
-
-
-def _module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("relocalize_uncertainty_pipeline", PIPELINE)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+from _pipelines import load_pipeline
 
 
 @pytest.mark.slow
@@ -33,7 +20,7 @@ def test_uncertainty_study_on_a_tiny_root(tmp_path: Path) -> None:
     base = SynthConfig()
     config = dataclasses.replace(base, route=dataclasses.replace(base.route, duration_s=60.0))
     write_synthetic_root(root, config, ["2012-01-08", "2012-04-29", "2012-02-04", "2012-10-28"], 0)
-    pipe = _module()
+    pipe = load_pipeline("uncertainty")
     args = [
         "--root", str(root), "--out", str(out), "--train", "2012-01-08,2012-04-29", "--val", "2012-02-04",
         "--test", "2012-10-28", "--heads", "mixture,heteroscedastic", "--frame-stride", "2", "--threads", "1",
