@@ -144,7 +144,13 @@ def load_predictor(
     path: str | Path, *, expect: RegressorConfig | None = None
 ) -> tuple[Predictor, RegressorConfig]:
     """A trained regressor or ensemble from ``path`` (the configuration of its first member)."""
-    data = load_checkpoint(path)
+    return predictor_from_checkpoint(load_checkpoint(path), path, expect=expect)
+
+
+def predictor_from_checkpoint(
+    data: dict[str, Any], path: str | Path, *, expect: RegressorConfig | None = None
+) -> tuple[Predictor, RegressorConfig]:
+    """The regressor or ensemble of a checkpoint already read from ``path`` (:func:`load_predictor`)."""
     if not data.get("members"):
         return single_model(data, path, expect=expect)
     model, config = ensemble_from_checkpoint(data, str(path))

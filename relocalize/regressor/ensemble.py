@@ -195,10 +195,8 @@ def build_ensemble(
     images = load_resized(val_data.loader, len(val_data), configs[0].input)
     fitted = fit_predictor_calibration(
         ensemble, images, val_data.pose, configs[0].input, statistic or configs[0].train.calibration,
-        device=dev,
+        device=dev, where=f"ensemble on {val_data.name}",
     )  # fmt: skip
-    if not all(math.isfinite(v) for v in fitted.values()):
-        raise ModelError(f"ensemble: calibration on {val_data.name} gave {fitted}")
     save_checkpoint(
         out_path,
         {"config_json": config_to_json(configs[0]), "num_inducing": 0, "model_state": {}, "complete": True,

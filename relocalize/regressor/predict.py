@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import re
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -13,7 +14,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from relocalize.errors import MissingInputError
+from relocalize.errors import MissingInputError, ModelError
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import read_measurements, write_measurements
 from relocalize.regressor.calibrate import (
@@ -126,8 +127,10 @@ def fit_predictor_calibration(
     *,
     device: torch.device,
     batch_size: int = 128,
+    where: str = "validation frames",
 ) -> dict[str, float]:
-    """Fit and store ``model``'s calibration on validation frames (already resized) with true ``pose``.
+    """Fit and store ``model``'s calibration on validation frames (already resized) with true ``pose``;
+    a ModelError naming ``where`` if a fitted value is not finite.
 
     ``statistic`` is ``train.calibration`` (``auto`` resolved by
     :func:`~relocalize.regressor.calibrate.resolve_statistic`): ``median`` / ``winsorized`` fit the
@@ -159,6 +162,8 @@ def fit_predictor_calibration(
         scales = fit_calibration(pose_errors(mean, pose), cov, statistic)
         model.calibration.copy_(torch.as_tensor(scales, dtype=torch.float32))
     result.update(position=scales[0], heading=scales[1])
+    if not all(math.isfinite(v) for v in result.values()):
+        raise ModelError(f"calibration of {model.head} model on {where} gave {result}")
     return result
 
 

@@ -596,26 +596,21 @@ def recalibrate(
     import dataclasses
 
     from relocalize.regressor.calibrate import resolve_statistic
-    from relocalize.regressor.checkpoint import single_model
-    from relocalize.regressor.ensemble import ensemble_from_checkpoint
+    from relocalize.regressor.checkpoint import predictor_from_checkpoint
 
     data = load_checkpoint(checkpoint_path)
-    ensemble = bool(data.get("members"))
-    model, config = (
-        ensemble_from_checkpoint(data, str(checkpoint_path))
-        if ensemble
-        else single_model(data, checkpoint_path)
-    )
+    model, config = predictor_from_checkpoint(data, checkpoint_path)
     chosen = resolve_statistic(statistic or config.train.calibration, config.model.head)
     train_cfg = dataclasses.replace(config.train, calibration=chosen)  # type: ignore[arg-type]
     new_config = dataclasses.replace(config, train=train_cfg)
     dev = select_device(device)
     images = load_resized(val_data.loader, len(val_data), config.input)
-    fitted = fit_predictor_calibration(model, images, val_data.pose, config.input, chosen, device=dev)
-    if not all(math.isfinite(v) for v in fitted.values()):
-        raise ModelError(f"{checkpoint_path}: calibration on {val_data.name} gave {fitted}")
+    fitted = fit_predictor_calibration(
+        model, images, val_data.pose, config.input, chosen, device=dev,
+        where=f"{checkpoint_path} on {val_data.name}",
+    )  # fmt: skip
     payload = {**data, "config_json": config_to_json(new_config)}
-    if ensemble:
+    if data.get("members"):
         payload["calibration"] = model.calibration.detach().cpu().clone()
         payload["mixture_calibration"] = model.mixture_calibration.detach().cpu().clone()
     else:
