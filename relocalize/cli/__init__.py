@@ -51,8 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        parser = build_parser()  # imports every subcommand (a second or so): Ctrl-C may land here
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        print("relocalize: interrupted", file=sys.stderr)
+        return 130
     level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
@@ -60,8 +64,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RelocalizeError as e:
         print(f"relocalize {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"relocalize {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as e:
+        # A command re-raises it with what it kept ("… kept in DIR"), said on the same line.
+        kept = f"; {e}" if str(e) else ""
+        print(f"relocalize {args.command}: interrupted{kept}", file=sys.stderr)
         return 130
 
 
