@@ -22,6 +22,7 @@ from matplotlib import colormaps
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PatchCollection
+from matplotlib.colors import to_hex
 from matplotlib.figure import Figure as Figure  # re-exported: the type the figure functions return
 from matplotlib.lines import Line2D
 from matplotlib.patches import Ellipse, Patch
@@ -443,6 +444,8 @@ def plot_error_cdf(
     xlabel: str = "position error [m]",
     title: str = "Cumulative distribution of the position error",
     log_x: bool | None = None,
+    colors: Mapping[str, str] | None = None,
+    linestyles: Mapping[str, str] | None = None,
 ) -> bool:
     """Empirical CDFs of non-negative errors, one curve per series, with the median marked.
 
@@ -451,6 +454,8 @@ def plot_error_cdf(
             (N,) errors; NaNs are dropped.
         log_x: a logarithmic error axis; None chooses it when the series' errors span more than a
             factor 30 (a fused estimate next to raw measurements with gross outliers).
+        colors: colour of each key (default: :data:`COLORS`, else Matplotlib's cycle).
+        linestyles: line style of each key (default: solid).
 
     Returns:
         Whether the error axis is logarithmic.
@@ -473,9 +478,10 @@ def plot_error_cdf(
         log_x = low > 0 and top / max(min(medians), 1e-12) > 30.0
     for (key, v), median in zip(series.items(), medians, strict=True):
         frac = np.arange(1, v.size + 1) / v.size
-        colour = COLORS.get(key)
+        colour = (colors or {}).get(key) or COLORS.get(key)
         label = f"{LABELS.get(key, key)} (median {median:.3g})"
-        ax.step(v, frac, where="post", color=colour, lw=1.6, label=label)
+        style = (linestyles or {}).get(key, "-")
+        ax.step(v, frac, where="post", color=colour, lw=1.6, ls=style, label=label)
         ax.plot([median], [0.5], marker="o", ms=4, color=colour)
     ax.axhline(0.5, color="#aaaaaa", lw=0.6, ls=":")
     ax.set_ylim(0.0, 1.01)
@@ -730,3 +736,80 @@ def plot_heatmap(
     fig = ax.get_figure()
     if fig is not None:
         fig.colorbar(im, ax=ax, label=colorbar_label)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Several runs side by side
+
+
+def run_colors(labels: Sequence[str]) -> dict[str, str]:
+    """A distinct colour per run label, in order (tab10, or tab20 beyond ten runs), for every figure of
+    a comparison."""
+    cmap, count = (colormaps["tab10"], 10) if len(labels) <= 10 else (colormaps["tab20"], 20)
+    return {label: to_hex(cmap(i % count)) for i, label in enumerate(labels)}
+
+
+def plot_trajectory_overlay(
+    ax: Axes,
+    runs: Mapping[str, FloatArray],
+    *,
+    groundtruth: FloatArray | None = None,
+    world_frame: str = "NED",
+    colors: Mapping[str, str] | None = None,
+    title: str = "Trajectories",
+) -> None:
+    """Plan view of several runs' trajectories over one ground truth.
+
+    Args:
+        runs: run label → (N, ≥2) world positions (m); a NaN row breaks the line.
+        groundtruth: (M, ≥2) world positions drawn once, dark, under the runs; or None.
+        world_frame: ``"NED"`` or ``"ENU"``; decides which world axis is drawn horizontally.
+        colors: run label → colour (default: :func:`run_colors`).
+    """
+    colours = dict(colors) if colors is not None else run_colors(list(runs))
+    if groundtruth is not None and len(groundtruth):
+        g = to_plan(groundtruth, world_frame)
+        ax.plot(
+            g[:, 0], g[:, 1], color=COLORS["groundtruth"], lw=2.4, alpha=0.45, label="ground truth", zorder=1
+        )
+        first = g[np.all(np.isfinite(g), axis=1)][0]
+        ax.plot(*first, marker="o", ms=7, color="black", ls="none", label="start", zorder=4)
+    for label, positions in runs.items():
+        p = to_plan(positions, world_frame)
+        if p.shape[0]:
+            ax.plot(p[:, 0], p[:, 1], color=colours.get(label), lw=1.3, alpha=0.95, label=label, zorder=3)
+    _plan_finish(ax, world_frame, title)
+    ax.legend(loc="best", fontsize="small", framealpha=0.85)
+
+
+def plot_errors_over_time(
+    ax: Axes,
+    runs: Mapping[str, tuple[ArrayLike, ArrayLike]],
+    *,
+    colors: Mapping[str, str] | None = None,
+    ylabel: str = "position error [m]",
+    title: str | None = None,
+    xlabel: str | None = "time [s]",
+) -> None:
+    """Several runs' non-negative errors over time, one line each, on one time axis.
+
+    Args:
+        runs: run label → ((N,) seconds, (N,) error in the unit of ``ylabel``).
+        colors: run label → colour (default: :func:`run_colors`).
+        xlabel: the time axis label; None leaves it off (inner panels of a stack sharing the time axis).
+    """
+    colours = dict(colors) if colors is not None else run_colors(list(runs))
+    for label, (t, e) in runs.items():
+        ax.plot(np.asarray(t, dtype=np.float64), np.asarray(e, dtype=np.float64), lw=1.0,
+                color=colours.get(label), label=label)  # fmt: skip
+    if not runs:
+        ax.text(0.5, 0.5, "no errors to show", transform=ax.transAxes, ha="center", va="center")
+    ax.set_ylim(bottom=0.0)
+    if xlabel:
+        ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, color="#dddddd", lw=0.6)
+    if title:
+        ax.set_title(title)
+    if runs:
+        _legend_outside(ax)

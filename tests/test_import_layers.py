@@ -23,6 +23,7 @@ LAYERS: dict[str, int] = {
     "experiments": 4,
     "plots": 5,
     "report": 5,
+    "compare": 5,
     "cli": 6,
 }
 # Pairs in the same layer that must not know each other.

@@ -23,6 +23,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "relocalize.cli.replay",
     "relocalize.cli.import_predictions",
     "relocalize.cli.report",
+    "relocalize.cli.compare",
     "relocalize.cli.sweep",
     "relocalize.cli.kidnap",
     "relocalize.cli.train",
