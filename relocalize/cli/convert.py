@@ -1,4 +1,4 @@
-"""``relocalize convert SOURCE OUT.mcap``: a log (NCLT folder or MCAP) as an MCAP file for Foxglove."""
+"""``relocalize convert SOURCE OUT.mcap``: a log (NCLT folder, MCAP, rosbag2 bag) as MCAP for Foxglove."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser = subparsers.add_parser(
         "convert",
         help="convert a log to MCAP (project JSON + Foxglove schemas)",
-        description="Read a log (NCLT root folder or MCAP file) and write every stream it holds to an MCAP "
-        "file, once in the project's JSON schemas (exact round trip) and once in Foxglove's.",
+        description="Read a log (NCLT root folder, MCAP file or rosbag2 bag) and write every stream it holds "
+        "to an MCAP file, once in the project's JSON schemas (exact round trip) and once in Foxglove's.",
     )
     add_source_arguments(parser)
     parser.add_argument("output", metavar="OUT.mcap", help="the MCAP file to write (atomically)")

@@ -14,12 +14,20 @@ from relocalize.types import Session
 
 
 def add_source_arguments(parser: argparse.ArgumentParser) -> None:
-    """SOURCE, --session and the MCAP topic options shared by ``info`` and ``convert``."""
-    parser.add_argument("source", metavar="SOURCE", help="an NCLT root folder or a .mcap file")
+    """SOURCE, --session and the MCAP / bag topic options shared by ``info``, ``convert`` and ``replay``."""
+    parser.add_argument(
+        "source",
+        metavar="SOURCE",
+        help="an NCLT root folder, a .mcap file or a rosbag2 bag (its folder, metadata.yaml or .db3)",
+    )
     parser.add_argument("--session", metavar="DATE", help="the NCLT session, when the folder holds several")
-    parser.add_argument("--odometry-topic", metavar="TOPIC", help="MCAP: the odometry topic to read")
-    parser.add_argument("--measurement-topic", metavar="TOPIC", help="MCAP: the measurement topic to read")
-    parser.add_argument("--groundtruth-topic", metavar="TOPIC", help="MCAP: the ground-truth topic to read")
+    parser.add_argument("--odometry-topic", metavar="TOPIC", help="MCAP / bag: the odometry topic to read")
+    parser.add_argument(
+        "--measurement-topic", metavar="TOPIC", help="MCAP / bag: the measurement topic to read"
+    )
+    parser.add_argument(
+        "--groundtruth-topic", metavar="TOPIC", help="MCAP / bag: the ground-truth topic to read"
+    )
 
 
 def open_from_args(args: argparse.Namespace, config: NcltReadConfig | None = None) -> Session:

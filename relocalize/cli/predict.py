@@ -13,7 +13,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "measurements CSV (utime, x, y, theta and the calibrated world-axes covariance), ready for "
         "`relocalize replay --measurements`.",
     )
-    parser.add_argument("source", metavar="SOURCE", help="an NCLT-layout root folder or a .mcap file")
+    parser.add_argument(
+        "source", metavar="SOURCE", help="an NCLT-layout root folder, a .mcap file or a rosbag2 bag folder"
+    )
     parser.add_argument("--session", metavar="DATE", help="the session, when SOURCE holds several")
     parser.add_argument("--model", required=True, metavar="CKPT", help="a checkpoint of `relocalize train`")
     parser.add_argument("--out", required=True, metavar="FILE", help="the measurements CSV to write")

@@ -1,4 +1,5 @@
-"""Open a log, whatever it is: an NCLT root folder or an MCAP file (project JSON or ROS 2 CDR)."""
+"""Open a log, whatever it is: an NCLT root folder, an MCAP file (project JSON or ROS 2 CDR) or a rosbag2 bag
+(its folder, its metadata.yaml or a .db3 file; SQLite or MCAP storage)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from typing import TYPE_CHECKING
 
 from relocalize.errors import ConfigError, InputFormatError, MissingInputError
 from relocalize.io.nclt import NcltReadConfig, read_session
+from relocalize.io.rosbag2 import bag_folder
 from relocalize.types import Session
 
 if TYPE_CHECKING:
@@ -14,20 +16,28 @@ if TYPE_CHECKING:
 
 
 def source_kind(path: str | Path) -> str:
-    """``"nclt"`` for a folder, ``"mcap"`` for a ``.mcap`` file.
+    """``"rosbag2"`` for a bag (its folder, metadata.yaml or .db3), ``"nclt"`` for another folder,
+    ``"mcap"`` for a ``.mcap`` file.
 
     Raises:
         MissingInputError: the path does not exist.
         InputFormatError: it is a file of another kind.
     """
     p = Path(path)
+    if not p.exists():
+        raise MissingInputError(
+            f"{p}: no such file or folder (expected an NCLT root folder, a .mcap file or a rosbag2 bag)"
+        )
+    if bag_folder(p) is not None:
+        return "rosbag2"
     if p.is_dir():
         return "nclt"
-    if not p.exists():
-        raise MissingInputError(f"{p}: no such file or folder (expected an NCLT root folder or a .mcap file)")
     if p.suffix.lower() == ".mcap":
         return "mcap"
-    raise InputFormatError(p, "expected an NCLT root folder or a .mcap file")
+    raise InputFormatError(
+        p,
+        "expected an NCLT root folder or a .mcap file, or a rosbag2 bag (its folder, metadata.yaml or .db3)",
+    )
 
 
 def open_source(
@@ -43,11 +53,11 @@ def open_source(
     """Read the session a log holds.
 
     Args:
-        path: an NCLT root folder (any downloader's layout) or a ``.mcap`` file.
-        session: the NCLT session date, when the folder holds several; not used for MCAP.
+        path: an NCLT root folder (any downloader's layout), a ``.mcap`` file or a rosbag2 bag.
+        session: the NCLT session date, when the folder holds several; not used for MCAP or bags.
         config: how an NCLT folder is read.
-        mcap_config: how an MCAP file is read (None: its defaults).
-        odometry_topic, measurement_topic, groundtruth_topic: MCAP topics to use instead of the
+        mcap_config: how an MCAP file or a bag is read (None: its defaults).
+        odometry_topic, measurement_topic, groundtruth_topic: MCAP / bag topics to use instead of the
             ones found automatically; not used for NCLT.
 
     Raises:
@@ -66,13 +76,20 @@ def open_source(
             if v is not None
         ]
         if given:
-            raise ConfigError(f"{path}: {', '.join(given)} apply to MCAP files, not to an NCLT folder")
+            raise ConfigError(
+                f"{path}: {', '.join(given)} apply to MCAP files and rosbag2 bags, not to an NCLT folder"
+            )
         return read_session(path, session, config=config)
     if session is not None:
-        raise ConfigError(f"{path}: a session date applies to NCLT folders; an MCAP file holds one session")
+        raise ConfigError(
+            f"{path}: a session date applies to NCLT folders; an MCAP file or a bag holds one session"
+        )
     from relocalize.io.mcap_io import McapReadConfig, read_mcap
 
-    return read_mcap(
+    reader = read_mcap
+    if kind == "rosbag2":
+        from relocalize.io.rosbag2 import read_bag as reader
+    return reader(
         path,
         odometry_topic=odometry_topic,
         measurement_topic=measurement_topic,
