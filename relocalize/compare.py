@@ -408,7 +408,8 @@ def write_comparison(
         The path of compare.md.
 
     Raises:
-        ConfigError: no run, labels that do not match the runs or repeat.
+        ConfigError: no run, labels that do not match the runs or repeat, an ``out_dir`` that is a file
+            or cannot be created.
         MissingInputError, InputFormatError: a folder that is not a replay's output (naming it), or a
             malformed file in one; runs in different world frames (their plan views cannot overlay).
     """
@@ -428,7 +429,12 @@ def write_comparison(
             "compare runs of logs in one world frame",
         )
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out}: a file, not a folder; the comparison is written into a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"{out}: cannot create the folder ({e.strerror or e})") from None
     figures = _draw_figures(out, names, tracks, tracks[0].folder.world_frame, dpi)
     write_comparison_csv(out / CSV_NAME, runs)
     path = out / MARKDOWN_NAME

@@ -150,3 +150,10 @@ def test_labels_must_match_and_be_distinct(compared: tuple[Path, dict[str, Path]
         compare.write_comparison([runs["A"], runs["B"]], tmp_path, labels=["only"])
     with pytest.raises(ConfigError, match="two runs are labelled 'A'"):
         compare.write_comparison([runs["A"], runs["A"]], tmp_path)
+
+
+def test_out_that_is_a_file_is_refused(compared: tuple[Path, dict[str, Path]], tmp_path: Path) -> None:
+    _, runs = compared
+    (tmp_path / "taken").write_text("x")
+    with pytest.raises(ConfigError, match="a file, not a folder"):
+        compare.write_comparison([runs["A"]], tmp_path / "taken")

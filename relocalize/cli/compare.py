@@ -37,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         type=int,
         default=FIGURE_DPI,
         metavar="N",
-        help=f"resolution of the figures (default: {FIGURE_DPI})",
+        help=f"resolution of the figures in dots per inch (default: {FIGURE_DPI})",
     )
     parser.set_defaults(func=run)
 
