@@ -1,4 +1,4 @@
-"""``relocalize evaluate EST.tum REF.tum``: ATE, heading error and RPE with evo's definitions."""
+"""``relocalize evaluate EST REF``: ATE, heading error and RPE with evo's definitions (TUM or KITTI files)."""
 
 from __future__ import annotations
 
@@ -8,20 +8,41 @@ import json
 from relocalize.errors import ConfigError
 from relocalize.evaluation import EvaluationConfig, MetricResult, TrajectoryEvaluation, evaluate_trajectory
 from relocalize.io.atomic import write_text_atomic
-from relocalize.io.tum import read_tum
+from relocalize.io.kitti import PoseFormat, detect_format, read_pose_file
+from relocalize.types import PoseSeries
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = subparsers.add_parser(
         "evaluate",
-        help="ATE / RPE of a TUM trajectory against a reference (evo's definitions)",
+        help="ATE / RPE of a TUM or KITTI trajectory against a reference (evo's definitions)",
         description="APE (translation part = ATE, and heading angle) and RPE of EST against REF with evo's "
         "definitions and statistics. Poses are associated by nearest time as evo does; --align se2 is a "
         "planar Umeyama (evo's -a on planar data when the fit is a proper rotation; a mirrored estimate is "
-        "reported, not hidden).",
+        "reported, not hidden). Each file is TUM (8 fields a line) or KITTI (12 numbers a line, camera "
+        "axes: the planar pose is (z, -x), the positions of evo's --project_to_plane xz, with the heading "
+        "of the camera's z axis); a KITTI file takes its times from --times or --period.",
     )
-    parser.add_argument("estimate", metavar="EST.tum", help="the estimated trajectory (TUM)")
-    parser.add_argument("reference", metavar="REF.tum", help="the reference trajectory (TUM)")
+    parser.add_argument("estimate", metavar="EST", help="the estimated trajectory (TUM or KITTI)")
+    parser.add_argument("reference", metavar="REF", help="the reference trajectory (TUM or KITTI)")
+    parser.add_argument(
+        "--format",
+        choices=("auto", "tum", "kitti"),
+        default="auto",
+        help="format of both files (default auto: by the field count of each file's first pose line)",
+    )
+    parser.add_argument(
+        "--times",
+        metavar="FILE",
+        help="KITTI: the times file (KITTI's times.txt, one time in seconds per pose) of every KITTI input "
+        "(default: none; a KITTI input needs --times or --period)",
+    )
+    parser.add_argument(
+        "--period",
+        type=float,
+        metavar="S",
+        help="KITTI without --times: pose i is at i × S seconds (default: none)",
+    )
     parser.add_argument("--align", choices=("none", "se2"), default="none", help="alignment before the APE")
     parser.add_argument(
         "--rpe-delta",
@@ -80,10 +101,23 @@ def format_table(result: TrajectoryEvaluation) -> str:
     return "\n".join(lines)
 
 
+def read_inputs(args: argparse.Namespace) -> tuple[PoseSeries, PoseSeries]:
+    """The estimate and reference the arguments name; --times / --period must serve a KITTI input."""
+    formats: list[PoseFormat] = [
+        args.format if args.format != "auto" else detect_format(p) for p in (args.estimate, args.reference)
+    ]
+    if "kitti" not in formats and (args.times is not None or args.period is not None):
+        raise ConfigError("--times and --period apply to KITTI files; both inputs are TUM files")
+    est, ref = (
+        read_pose_file(p, f, times=args.times, period_s=args.period)
+        for p, f in zip((args.estimate, args.reference), formats, strict=True)
+    )
+    return est, ref
+
+
 def run(args: argparse.Namespace) -> int:
     config = _config(args)
-    est = read_tum(args.estimate)
-    ref = read_tum(args.reference)
+    est, ref = read_inputs(args)
     result = evaluate_trajectory(est, ref, config)
     print(
         f"{args.estimate} vs {args.reference}: {result.n_associated} associated poses "

@@ -25,13 +25,15 @@ _MICRO = Decimal(1_000_000)
 _FIXED = re.compile(r"(-?)(\d+)\.(\d{6})")
 
 
-def _seconds_text(utime: int) -> str:
+def seconds_text(utime: int) -> str:
+    """Integer µs as ``<seconds>.<6 digits>`` (exact)."""
     sign = "-" if utime < 0 else ""
     sec, micro = divmod(abs(utime), 1_000_000)
     return f"{sign}{sec}.{micro:06d}"
 
 
-def _utime_from_text(path: Path, field: str, line: int) -> int:
+def utime_from_text(path: Path, field: str, line: int) -> int:
+    """A time field in seconds (fixed or scientific notation) as integer µs, rounded half to even."""
     m = _FIXED.fullmatch(field)
     if m is not None:
         value = int(m.group(2)) * 1_000_000 + int(m.group(3))
@@ -61,7 +63,7 @@ def write_tum(path: str | Path, series: PoseSeries) -> None:
         for k in range(len(series)):
             x, y = float(series.pose[k, 0]), float(series.pose[k, 1])
             f.write(
-                f"{_seconds_text(int(series.utime[k]))} {x!r} {y!r} 0.0 0.0 0.0 "
+                f"{seconds_text(int(series.utime[k]))} {x!r} {y!r} 0.0 0.0 0.0 "
                 f"{float(q[k, 2])!r} {float(q[k, 3])!r}\n"
             )
 
@@ -96,7 +98,7 @@ def read_tum(path: str | Path) -> PoseSeries:
                 f"expected 8 fields 't tx ty tz qx qy qz qw' separated by single spaces, found {len(fields)}",
                 line=i,
             )
-        utimes.append(_utime_from_text(p, fields[0], i))
+        utimes.append(utime_from_text(p, fields[0], i))
         values = [parse_number(p, f, i, name) for f, name in zip(fields[1:], _FIELDS[1:], strict=True)]
         if not all(np.isfinite(values)):
             raise InputFormatError(p, "expected finite numbers", line=i)
