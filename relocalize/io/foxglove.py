@@ -1,10 +1,12 @@
-"""Foxglove well-known JSON schemas and message builders, for viewing a session in Foxglove.
+"""Foxglove well-known schemas and message builders, for viewing a session in Foxglove.
 
 Only the display side lives here: the exact schema names Foxglove recognises (``foxglove.PoseInFrame``,
 ``foxglove.PosesInFrame``, ``foxglove.FrameTransform``, ``foxglove.CompressedImage``,
-``foxglove.SceneUpdate``, ``foxglove.Log``), their JSON Schema text, and functions that turn planar
-poses and covariances into message dictionaries. Every pose handed to these builders is already in the
-display frame (ENU, z up); :func:`ned_to_enu` is the one conversion, applied by the MCAP writer at its edge
+``foxglove.SceneUpdate``, ``foxglove.Log``), functions that turn planar poses and covariances into
+message dictionaries, and the two encodings of those dictionaries (:func:`encode`): ``protobuf`` (the
+classes and file descriptors of the ``foxglove-schemas-protobuf`` package; compact, the writer's default)
+and ``json`` (the JSON Schema text below). Every pose handed to these builders is already in the display
+frame (ENU, z up); :func:`ned_to_enu` is the one conversion, applied by the MCAP writer at its edge
 (docs/formats.md, "MCAP"):
 
     (E, N, U) = (y, x, −z),  yaw_enu = π/2 − yaw_ned,  Σ_enu = J Σ_ned Jᵀ with J = [[0,1,0],[1,0,0],[0,0,−1]].
@@ -13,9 +15,11 @@ display frame (ENU, z up); :func:`ned_to_enu` is the one conversion, applied by 
 from __future__ import annotations
 
 import base64
+import functools
+import importlib
 import json
 import math
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +33,11 @@ NED_TO_ENU_JACOBIAN: FloatArray = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0
 
 #: Quaternion (x, y, z, w) of the fixed map_enu → world_ned rotation (spec §1.6).
 ENU_T_NED_QUATERNION: tuple[float, float, float, float] = (float(np.sqrt(0.5)), float(np.sqrt(0.5)), 0.0, 0.0)
+
+#: Positions drawn by poses, paths and lines are rounded to a multiple of this (2⁻¹⁰ m ≈ 1 mm): invisible
+#: in a viewer, and a double with a short mantissa compresses to about half. Transforms are not rounded
+#: (they compose), nor is anything in the project's own streams (they are exact).
+DISPLAY_RESOLUTION_M = 2.0**-10
 
 #: How many σ the drawn covariance ellipses and heading wedges span.
 ELLIPSE_SIGMAS = 2.0
@@ -202,9 +211,104 @@ for _name, _schema in SCHEMAS.items():
     _schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
 
 
-def schema_bytes(name: str) -> bytes:
-    """The UTF-8 JSON Schema text of a Foxglove schema, for ``Writer.register_schema``."""
-    return json.dumps(SCHEMAS[name], sort_keys=True).encode()
+Encoding = Literal["protobuf", "json"]
+
+#: MCAP (schema encoding, message encoding) of each Foxglove encoding the writer offers.
+ENCODINGS: dict[str, tuple[str, str]] = {"protobuf": ("protobuf", "protobuf"), "json": ("jsonschema", "json")}
+
+_WELL_KNOWN_TIMES = frozenset({"google.protobuf.Timestamp", "google.protobuf.Duration"})
+
+
+def schema_bytes(name: str, encoding: Encoding = "json") -> bytes:
+    """The schema data of a Foxglove schema for ``Writer.register_schema``: the UTF-8 JSON Schema text
+    (``json``) or the serialized ``FileDescriptorSet`` of its .proto file and every file it imports
+    (``protobuf``, dependencies first)."""
+    if encoding == "json":
+        return json.dumps(SCHEMAS[name], sort_keys=True).encode()
+    from google.protobuf.descriptor_pb2 import FileDescriptorSet
+
+    files = FileDescriptorSet()
+    seen: set[str] = set()
+
+    def add(fd: Any) -> None:
+        if fd.name in seen:
+            return
+        seen.add(fd.name)
+        for dep in fd.dependencies:
+            add(dep)
+        fd.CopyToProto(files.file.add())
+
+    add(protobuf_class(name).DESCRIPTOR.file)
+    return bytes(files.SerializeToString())
+
+
+@functools.cache
+def protobuf_class(name: str) -> Any:
+    """The ``foxglove_schemas_protobuf`` message class of a schema name (``foxglove.PoseInFrame`` →
+    ``foxglove_schemas_protobuf.PoseInFrame_pb2.PoseInFrame``)."""
+    short = name.removeprefix("foxglove.")
+    if short == name or name not in SCHEMAS:
+        raise KeyError(f"not a Foxglove schema this writer uses: {name!r}")
+    return getattr(importlib.import_module(f"foxglove_schemas_protobuf.{short}_pb2"), short)
+
+
+def _fill(msg: Any, fields: dict[str, Any]) -> Any:
+    """Set a protobuf message from a message dictionary as the builders below make it ({sec, nsec}
+    times become Timestamp / Duration; lists of dictionaries become repeated messages)."""
+    for key, value in fields.items():
+        if isinstance(value, dict):
+            sub = getattr(msg, key)
+            if sub.DESCRIPTOR.full_name in _WELL_KNOWN_TIMES:
+                sub.seconds, sub.nanos = value["sec"], value["nsec"]
+            else:
+                _fill(sub, value)
+        elif isinstance(value, list):
+            repeated = getattr(msg, key)
+            if value and isinstance(value[0], dict):
+                for item in value:
+                    _fill(repeated.add(), item)
+            else:
+                repeated.extend(value)
+        else:
+            setattr(msg, key, value)
+    return msg
+
+
+def _json_bytes(value: Any) -> str:
+    if isinstance(value, bytes):
+        return base64.b64encode(value).decode("ascii")
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
+
+def encode(name: str, message: dict[str, Any], encoding: Encoding) -> bytes:
+    """The payload of a message dictionary of schema ``name``: protobuf wire bytes, or compact JSON
+    (bytes fields as base64; a NaN or infinite number is a ValueError, as JSON has none)."""
+    if encoding == "json":
+        return json.dumps(message, separators=(",", ":"), allow_nan=False, default=_json_bytes).encode()
+    return bytes(_fill(protobuf_class(name)(), message).SerializeToString())
+
+
+def compressed_image_data(payload: bytes, message_encoding: str) -> bytes:
+    """The image bytes (PNG or JPEG) of a foxglove.CompressedImage payload in either encoding.
+
+    Raises:
+        ValueError: the payload does not decode as such a message.
+    """
+    if message_encoding == "protobuf":
+        from google.protobuf.message import DecodeError
+
+        msg = protobuf_class("foxglove.CompressedImage")()
+        try:
+            msg.ParseFromString(payload)
+        except DecodeError as e:
+            raise ValueError(f"not a protobuf foxglove.CompressedImage ({e})") from None
+        return bytes(msg.data)
+    if message_encoding != "json":
+        raise ValueError(f"message encoding {message_encoding!r} is neither json nor protobuf")
+    try:
+        return base64.b64decode(json.loads(payload)["data"], validate=True)
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"not a JSON foxglove.CompressedImage ({e!r})") from None
 
 
 def timestamp(utime: int) -> dict[str, int]:
@@ -232,14 +336,20 @@ def ned_to_enu(
     return out, c_enu
 
 
+def _display_m(v: float) -> float:
+    """A coordinate (m) rounded to DISPLAY_RESOLUTION_M (exact: the resolution is a power of two)."""
+    return round(float(v) / DISPLAY_RESOLUTION_M) * DISPLAY_RESOLUTION_M
+
+
 def pose_dict(x: float, y: float, theta: float) -> dict[str, Any]:
     """A foxglove.Pose at z = 0 rotated by θ about z (θ NaN → identity orientation).
 
-    Scalar maths on purpose: this runs once per displayed pose, where numpy's per-call cost dominates.
+    The position is rounded to DISPLAY_RESOLUTION_M. Scalar maths on purpose: this runs once per displayed
+    pose, where numpy's per-call cost dominates.
     """
     half = 0.0 if not math.isfinite(theta) else 0.5 * float(theta)
     return {
-        "position": {"x": float(x), "y": float(y), "z": 0.0},
+        "position": {"x": _display_m(x), "y": _display_m(y), "z": 0.0},
         "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(half), "w": math.cos(half)},
     }
 
@@ -272,13 +382,9 @@ def frame_transform(
 
 
 def compressed_image(utime: int, frame_id: str, data: bytes, image_format: str) -> dict[str, Any]:
-    """foxglove.CompressedImage with base64 data; ``image_format`` is ``png`` or ``jpeg``."""
-    return {
-        "timestamp": timestamp(utime),
-        "frame_id": frame_id,
-        "data": base64.b64encode(data).decode("ascii"),
-        "format": image_format,
-    }
+    """foxglove.CompressedImage; ``image_format`` is ``png`` or ``jpeg``. ``data`` stays bytes here
+    (:func:`encode` writes it as base64 in JSON)."""
+    return {"timestamp": timestamp(utime), "frame_id": frame_id, "data": data, "format": image_format}
 
 
 def log_message(utime: int, text: str, name: str, level: int = 2) -> dict[str, Any]:
@@ -303,7 +409,7 @@ def _line(kind: int, points: FloatArray, rgba: tuple[float, float, float, float]
         "pose": pose_dict(0.0, 0.0, 0.0),
         "thickness": 2.0,
         "scale_invariant": True,
-        "points": [{"x": float(p[0]), "y": float(p[1]), "z": 0.0} for p in points],
+        "points": [{"x": _display_m(p[0]), "y": _display_m(p[1]), "z": 0.0} for p in points],
         "color": _color(rgba),
         "colors": [],
         "indices": [],

@@ -21,7 +21,6 @@ topics, schemas, frames and times is in docs/formats.md, "MCAP".
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import heapq
 import io
@@ -50,6 +49,7 @@ from relocalize.types import (
     Odometry,
     PoseSeries,
     Session,
+    interpolate_poses,
 )
 
 logger = logging.getLogger(__name__)
@@ -77,6 +77,15 @@ ODOM_FRAME = "odom"
 BODY_FRAME = "base_link"
 NED_FRAME = "world_ned"
 
+#: Chunk size before compression: mcap's default. Smaller chunks lose less to an interrupted write but
+#: compress worse (zstd sees only one chunk at a time); at 256 KiB the demo's file was 25 % larger.
+CHUNK_BYTES = 1 << 20
+#: JPEG quality (OpenCV's scale, 0–100) of ``image_format="jpeg"``.
+JPEG_QUALITY = 90
+
+#: The Foxglove copies of odometry and ground truth (PoseInFrame, and odom → base_link) keep one row per
+#: this period of log time (the first of each period, and the last row): a viewer needs no more than 20 Hz.
+DISPLAY_PERIOD_US = 50_000
 #: A trajectory-so-far (foxglove.PosesInFrame) is published once per this period of log time ...
 PATH_PERIOD_US = 2_000_000
 #: ... with at most this many poses (evenly decimated, always ending at the newest one).
@@ -602,7 +611,7 @@ def _dumps(obj: Mapping[str, Any]) -> bytes:
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
 
 
-Item = tuple[int, int, str, bytes]  # (utime, stream rank, channel key, payload)
+Item = tuple[int, int, str, Mapping[str, Any]]  # (utime, stream rank, channel key, message)
 
 
 def _rows(
@@ -614,7 +623,7 @@ def _rows(
 ) -> Iterator[Item]:
     for i, u in enumerate(utime.tolist()):
         if skip is None or not skip[i]:
-            yield (u, rank, key, _dumps(make(i)))
+            yield (u, rank, key, make(i))
 
 
 def _display(
@@ -625,15 +634,38 @@ def _display(
     return np.asarray(pose, dtype=np.float64), cov
 
 
+def period_rows(utime: IntArray, period_us: int) -> IntArray:
+    """Indices of the rows of increasing ``utime`` (N,) that open a new ``period_us`` period counted from
+    the first row, plus the last row (sorted, unique; empty for N = 0)."""
+    if utime.size == 0:
+        return np.zeros(0, np.int64)
+    bins = (utime - utime[0]) // period_us
+    first = np.concatenate([[0], np.flatnonzero(np.diff(bins) != 0) + 1])
+    return np.union1d(first, [utime.size - 1]).astype(np.int64)
+
+
 def _path_rows(rank: int, key: str, utime: IntArray, disp: FloatArray, frame: str) -> Iterator[Item]:
-    """Trajectory-so-far messages, one per PATH_PERIOD_US and one at the last row."""
+    """Trajectory-so-far messages, one per PATH_PERIOD_US (at its last row) and one at the last row."""
     if utime.size == 0:
         return
     bins = (utime - utime[0]) // PATH_PERIOD_US
     emit = np.union1d(np.flatnonzero(np.diff(bins) != 0), [utime.size - 1])
     for i in emit.tolist():
-        idx = np.unique(np.linspace(0, i, min(i + 1, PATH_MAX_POSES)).round().astype(np.int64))
-        yield (int(utime[i]), rank, key, _dumps(fg.poses_in_frame(int(utime[i]), frame, disp[idx])))
+        yield (int(utime[i]), rank, key, fg.poses_in_frame(int(utime[i]), frame, disp[path_indices(i)]))
+
+
+def path_indices(newest: int) -> IntArray:
+    """Rows 0..``newest`` drawn in a trajectory-so-far: every ``stride``-th row from row 0 plus the newest,
+    at most PATH_MAX_POSES, with ``stride`` the smallest power of two that fits.
+
+    A power-of-two stride keeps successive paths of a stream identical up to their last few poses (the
+    stride changes only when the path doubles), which the chunk compression then stores almost for free;
+    an evenly spaced selection would shift every pose at every message.
+    """
+    stride = 1
+    while (newest + stride - 1) // stride + 1 > PATH_MAX_POSES:
+        stride *= 2
+    return np.unique(np.append(np.arange(0, newest + 1, stride, dtype=np.int64), newest))
 
 
 def _absolute_for_display(odo: Odometry) -> FloatArray:
@@ -647,6 +679,12 @@ def _absolute_for_display(odo: Odometry) -> FloatArray:
     x = np.cumsum(c * d[:, 0] - s * d[:, 1])
     y = np.cumsum(s * d[:, 0] + c * d[:, 1])
     return np.stack([x, y, np.mod(heading + np.pi, 2 * np.pi) - np.pi], axis=-1)
+
+
+def _mask(n: int, rows: IntArray) -> NDArray[np.bool_]:
+    out = np.zeros(n, dtype=bool)
+    out[rows] = True
+    return out
 
 
 def _sanitize(name: str) -> str:
@@ -668,10 +706,12 @@ def odometry_topics(session: Session) -> dict[str, str]:
 
 
 class _Channels:
-    """Registers schemas and channels on first use."""
+    """Registers schemas and channels on first use, and encodes their messages: the project's schemas in
+    JSON, Foxglove's in ``foxglove_encoding``."""
 
-    def __init__(self, writer: Any) -> None:
+    def __init__(self, writer: Any, foxglove_encoding: fg.Encoding) -> None:
         self.writer = writer
+        self.foxglove_encoding: fg.Encoding = foxglove_encoding
         self.schema_ids: dict[str, int] = {}
         self.channel_ids: dict[str, int] = {}
         self.specs: dict[str, tuple[str, str, dict[str, str]]] = {}
@@ -684,16 +724,30 @@ class _Channels:
         cid = self.channel_ids.get(key)
         if cid is None:
             topic, schema, metadata = self.specs[key]
+            schema_encoding, message_encoding = ("jsonschema", "json")
+            if schema.startswith("foxglove."):
+                schema_encoding, message_encoding = fg.ENCODINGS[self.foxglove_encoding]
             sid = self.schema_ids.get(schema)
             if sid is None:
-                text = fg.schema_bytes(schema) if schema.startswith("foxglove.") else _project_schema(schema)
-                sid = self.writer.register_schema(name=schema, encoding="jsonschema", data=text)
+                text = (
+                    fg.schema_bytes(schema, self.foxglove_encoding)
+                    if schema.startswith("foxglove.")
+                    else _project_schema(schema)
+                )
+                sid = self.writer.register_schema(name=schema, encoding=schema_encoding, data=text)
                 self.schema_ids[schema] = sid
             cid = self.writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=sid, metadata=metadata
+                topic=topic, message_encoding=message_encoding, schema_id=sid, metadata=metadata
             )
             self.channel_ids[key] = cid
         return cid
+
+    def encode(self, key: str, message: Mapping[str, Any]) -> bytes:
+        """The payload of one message of channel ``key``."""
+        schema = self.specs[key][1]
+        if schema.startswith("foxglove."):
+            return fg.encode(schema, dict(message), self.foxglove_encoding)
+        return _dumps(message)
 
 
 def _project_schema(name: str) -> bytes:
@@ -728,7 +782,13 @@ def _one_odometry(
     pkey = ch.declare(f"{FOXGLOVE_PREFIX}/path{topic}", "foxglove.PosesInFrame")
     return [
         _rows(rank, key, odo.utime, make),
-        _rows(rank, fkey, odo.utime, lambda i: fg.pose_in_frame(utime[i], ODOM_FRAME, disp[i])),
+        _rows(
+            rank,
+            fkey,
+            odo.utime,
+            lambda i: fg.pose_in_frame(utime[i], ODOM_FRAME, disp[i]),
+            ~_mask(odo.utime.size, period_rows(odo.utime, DISPLAY_PERIOD_US)),
+        ),
         _path_rows(rank, pkey, odo.utime, disp, ODOM_FRAME),
     ]
 
@@ -744,8 +804,10 @@ def _pose_items(
     rank: int,
     extra: Callable[[int], dict[str, Any]] | None = None,
     ellipses: tuple[float, float, float, float] | None = None,
+    display_period_us: int | None = None,
 ) -> list[Iterator[Item]]:
-    """Own-schema rows plus PoseInFrame, path and (optionally) covariance ellipses of one pose stream."""
+    """Own-schema rows plus PoseInFrame (one per ``display_period_us`` when given, else every row), path
+    and (optionally) covariance ellipses of one pose stream."""
     key = ch.declare(topic, schema)
     p, c, u = pose.tolist(), None if cov is None else cov.tolist(), utime.tolist()
 
@@ -763,7 +825,10 @@ def _pose_items(
     valid = np.all(np.isfinite(pose[:, :2]), axis=1)
     disp, dcov = _display(pose, cov, world_frame)
     fkey = ch.declare(FOXGLOVE_PREFIX + topic, "foxglove.PoseInFrame")
-    out.append(_rows(rank, fkey, utime, lambda i: fg.pose_in_frame(u[i], DISPLAY_FRAME, disp[i]), ~valid))
+    shown = valid.copy()
+    if display_period_us is not None:
+        shown[valid] = _mask(int(valid.sum()), period_rows(utime[valid], display_period_us))
+    out.append(_rows(rank, fkey, utime, lambda i: fg.pose_in_frame(u[i], DISPLAY_FRAME, disp[i]), ~shown))
     if schema != SCHEMA_MEASUREMENT:
         pkey = ch.declare(f"{FOXGLOVE_PREFIX}/path{topic}", "foxglove.PosesInFrame")
         out.append(_path_rows(rank, pkey, utime[valid], disp[valid], DISPLAY_FRAME))
@@ -834,7 +899,11 @@ def encode_image(image: NDArray[np.uint8], image_format: str) -> bytes:
     arr = np.asarray(image)
     if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
         raise DataError(f"image must be an (H, W, 3) uint8 RGB array, got {arr.dtype} {arr.shape}")
-    ok, buf = cv2.imencode(".png" if image_format == "png" else ".jpg", cv2.cvtColor(arr, cv2.COLOR_RGB2BGR))
+    bgr = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)
+    if image_format == "png":
+        ok, buf = cv2.imencode(".png", bgr)
+    else:
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     if not ok:
         raise DataError(f"OpenCV could not encode a {arr.shape} frame as {image_format}")
     return bytes(buf.tobytes())
@@ -861,37 +930,74 @@ def _image_items(ch: _Channels, stream: ImageStream, image_format: str, rank: in
             data = encode_image(stream.load(i), image_format)
         except DataError as e:
             raise DataError(f"camera {stream.camera}, frame {i} (utime {u}): {e}") from None
-        yield (u, rank, key, _dumps(fg.compressed_image(u, f"camera_{stream.camera}", data, image_format)))
+        yield (u, rank, key, fg.compressed_image(u, f"camera_{stream.camera}", data, image_format))
 
 
 def _tf_items(
     ch: _Channels, session: Session, estimates: Estimates | None, t0: int, rank: int
 ) -> list[Iterator[Item]]:
-    """Static transforms at the first time, and map → base_link along the estimate (or ground truth)."""
+    """The REP-105 tree ``map → odom → base_link`` (and ``map → world_ned`` for an NED session).
+
+    ``odom → base_link`` is the primary odometry stream, one row per DISPLAY_PERIOD_US (as its
+    PoseInFrame copy); ``map → odom`` is map_T_body ∘ odom_T_body⁻¹ at every time of the estimate (or,
+    without one, of the ground truth), odom_T_body interpolated there from the published rows as a viewer
+    does (linear position, shortest-arc heading), so that in the viewer map → odom → base_link is the
+    estimate at its times and the odometry, the estimate and the truth overlay. Times outside the
+    odometry's coverage get no ``map → odom``; when no time is left (no track, no odometry),
+    ``map → odom`` is a static identity at the first time. All in the display frame (ENU).
+    """
     key = ch.declare(TOPIC_TF, "foxglove.FrameTransform")
-    static = [fg.frame_transform(t0, DISPLAY_FRAME, ODOM_FRAME, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))]
+    out: list[Iterator[Item]] = []
     if session.world_frame == "NED":
-        static.append(
-            fg.frame_transform(t0, DISPLAY_FRAME, NED_FRAME, (0.0, 0.0, 0.0), fg.ENU_T_NED_QUATERNION)
-        )
-    out: list[Iterator[Item]] = [iter([(t0, rank, key, _dumps(m)) for m in static])]
-    track = estimates.as_series() if estimates is not None else session.groundtruth
-    if track is not None and len(track):
-        disp, _ = _display(track.pose, None, session.world_frame)
-        u = track.utime.tolist()
-
-        def make(i: int) -> dict[str, Any]:
-            q = fg.pose_dict(*disp[i])["orientation"]
-            return fg.frame_transform(
-                u[i],
-                DISPLAY_FRAME,
-                BODY_FRAME,
-                (disp[i, 0], disp[i, 1], 0.0),
-                (q["x"], q["y"], q["z"], q["w"]),
-            )
-
-        out.append(_rows(rank, key, track.utime, make))
+        ned = fg.frame_transform(t0, DISPLAY_FRAME, NED_FRAME, (0.0, 0.0, 0.0), fg.ENU_T_NED_QUATERNION)
+        out.append(iter([(t0, rank, key, ned)]))
+    odo = session.primary_odometry() if session.odometry else None
+    utime, map_T_odom = np.zeros(0, np.int64), np.zeros((0, 3))
+    if odo is not None and len(odo):
+        rows = period_rows(odo.utime, DISPLAY_PERIOD_US)
+        odom_T_body, _ = _display(_absolute_for_display(odo)[rows], None, session.world_frame)
+        out.append(_transform_rows(key, odo.utime[rows], ODOM_FRAME, BODY_FRAME, odom_T_body, rank))
+        track = estimates.as_series() if estimates is not None else session.groundtruth
+        if track is not None and len(track):
+            utime, map_T_odom = _map_T_odom(track, odo.utime[rows], odom_T_body, session.world_frame)
+    if utime.size:
+        out.append(_transform_rows(key, utime, DISPLAY_FRAME, ODOM_FRAME, map_T_odom, rank))
+    else:
+        identity = fg.frame_transform(t0, DISPLAY_FRAME, ODOM_FRAME, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+        out.append(iter([(t0, rank, key, identity)]))
     return out
+
+
+def _map_T_odom(
+    track: PoseSeries, odom_utime: IntArray, odom_T_body: FloatArray, world_frame: str
+) -> tuple[IntArray, FloatArray]:
+    """(utime (M,), map_T_odom (M, 3)) at the track's times inside the odometry's coverage, display
+    frame: map_T_body ∘ odom_T_body(t)⁻¹ with odom_T_body (N, 3) at ``odom_utime`` (N,) interpolated."""
+    from relocalize.geometry import compose, inverse
+
+    inside = (track.utime >= odom_utime[0]) & (track.utime <= odom_utime[-1])
+    utime = track.utime[inside]
+    if utime.size == 0:
+        return utime, np.zeros((0, 3))
+    map_T_body, _ = _display(track.pose[inside], None, world_frame)
+    at = interpolate_poses(PoseSeries(odom_utime, odom_T_body, name="odometry"), utime)
+    return utime, compose(map_T_body, inverse(at))
+
+
+def _transform_rows(
+    key: str, utime: IntArray, parent: str, child: str, parent_T_child: FloatArray, rank: int
+) -> Iterator[Item]:
+    """One foxglove.FrameTransform per row of planar transforms (N, 3) at ``utime`` (N,)."""
+    u, p = utime.tolist(), parent_T_child.tolist()
+
+    def make(i: int) -> dict[str, Any]:
+        x, y, theta = p[i]
+        half = 0.5 * theta
+        return fg.frame_transform(
+            u[i], parent, child, (x, y, 0.0), (0.0, 0.0, math.sin(half), math.cos(half))
+        )
+
+    return _rows(rank, key, utime, make)
 
 
 def _first_utime(session: Session, estimates: Estimates | None, smoothed: PoseSeries | None) -> int:
@@ -953,13 +1059,14 @@ def write_mcap(
     image_format: Literal["png", "jpeg"] = "png",
     include_images: bool = True,
     cameras: Iterable[int] | None = None,
+    foxglove_encoding: fg.Encoding = "protobuf",
     progress: bool = False,
 ) -> None:
     """Write a session (and optionally a replay's results) to an MCAP file, atomically.
 
     Every stream goes once in the project's JSON schema (exact, in the session's world frame) and once in
     Foxglove's schemas under ``/foxglove/...`` (ENU). Messages are merged in time order; log_time =
-    publish_time = utime·1000 ns; chunks of 256 KiB (zstd), so an interrupted write loses little (the
+    publish_time = utime·1000 ns; chunks of 1 MiB (zstd), so an interrupted write loses little (the
     temporary file it leaves is salvageable by :func:`read_mcap`).
 
     Args:
@@ -971,6 +1078,9 @@ def write_mcap(
         image_format: ``png`` (lossless) or ``jpeg`` for ``/camera/<k>``.
         include_images: whether to write camera frames at all.
         cameras: camera indices to write (None = all of ``session.images``).
+        foxglove_encoding: ``protobuf`` (compact; the ``foxglove_schemas_protobuf`` schemas) or ``json``
+            (JSON Schema) for the Foxglove channels (``/foxglove/...``, ``/camera/<k>``); the project's own
+            channels are JSON either way.
         progress: show a tqdm progress bar.
 
     Raises:
@@ -980,19 +1090,29 @@ def write_mcap(
 
     if image_format not in ("png", "jpeg"):
         raise DataError(f"image_format must be 'png' or 'jpeg', got {image_format!r}")
+    if foxglove_encoding not in fg.ENCODINGS:
+        raise DataError(f"foxglove_encoding must be 'protobuf' or 'json', got {foxglove_encoding!r}")
     t0 = _first_utime(session, estimates, smoothed)
     wf = session.world_frame
     with atomic_write(path, "wb") as f:
-        writer = Writer(f, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
+        writer = Writer(f, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
         writer.start(profile="", library=f"relocalize {FORMAT_NAME} {FORMAT_VERSION}")
         writer.add_metadata(SESSION_METADATA, _session_metadata(session))
-        ch = _Channels(writer)
+        ch = _Channels(writer, foxglove_encoding)
         streams = _odometry_items(ch, session, 0)
         total = sum(len(o) * 2 for o in session.odometry.values())
         gt = session.groundtruth
         if gt is not None:
             streams += _pose_items(
-                ch, TOPIC_GROUND_TRUTH, SCHEMA_POSE, gt.utime, gt.pose, gt.covariance, wf, 1
+                ch,
+                TOPIC_GROUND_TRUTH,
+                SCHEMA_POSE,
+                gt.utime,
+                gt.pose,
+                gt.covariance,
+                wf,
+                1,
+                display_period_us=DISPLAY_PERIOD_US,
             )
             total += 2 * len(gt)
         if session.groundtruth_node_utimes is not None:
@@ -1085,10 +1205,11 @@ def _write_merged(
 
         bar = tqdm(total=total, unit="msg", desc="mcap")
     sequence: dict[int, int] = {}
-    for utime, _rank, key, data in heapq.merge(*streams, key=lambda it: (it[0], it[1])):
+    for utime, _rank, key, message in heapq.merge(*streams, key=lambda it: (it[0], it[1])):
         if utime < 0:
             raise DataError(f"{ch.specs[key][0]}: utime {utime} < 0 cannot be an MCAP time")
         cid = ch.id(key)
+        data = ch.encode(key, message)
         seq = sequence.get(cid, 0)
         sequence[cid] = seq + 1
         writer.add_message(cid, log_time=utime * 1000, data=data, publish_time=utime * 1000, sequence=seq)
@@ -1293,12 +1414,9 @@ def _image_loader(scan: McapScan, channel_id: int, keep: IntArray) -> Callable[[
         j = int(keep[i])
         raw = scan.payload(channel_id, j)
         try:
-            msg = json.loads(raw)
-            data = base64.b64decode(msg["data"], validate=True)
-        except (ValueError, KeyError, TypeError) as e:
-            raise InputFormatError(
-                scan.path, f"{topic}: not a foxglove.CompressedImage ({e!r})", record=j
-            ) from None
+            data = fg.compressed_image_data(raw, scan.channels[channel_id].message_encoding)
+        except ValueError as e:
+            raise InputFormatError(scan.path, f"{topic}: {e}", record=j) from None
         return decode_image(data, f"{scan.path}, {topic}, record {j}")
 
     return load

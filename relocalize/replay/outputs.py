@@ -90,7 +90,9 @@ def write_outputs(
         session = dataclasses.replace(
             result.session, measurements=result.measurements, events=with_declared_kidnaps(result)
         )
-        write_mcap(out / REPLAY_MCAP, session, estimates=result.online, smoothed=result.smoothed)
+        write_mcap(
+            out / REPLAY_MCAP, session, estimates=result.online, smoothed=result.smoothed, image_format="jpeg"
+        )
         written.append(out / REPLAY_MCAP)
     logger.info("wrote %s", ", ".join(p.name for p in written))
     return written

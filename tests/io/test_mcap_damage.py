@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from relocalize.errors import InputFormatError, MissingInputError, RelocalizeError
+from relocalize.io import mcap_io
 from relocalize.io.mcap_io import McapReadConfig, read_mcap, write_mcap
 from relocalize.types import Odometry, PoseSeries, Session
 
@@ -37,7 +38,11 @@ def _session() -> Session:
 @pytest.fixture(scope="module")
 def good_file(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     path = tmp_path_factory.mktemp("damage") / "good.mcap"
-    write_mcap(path, _session())
+    with pytest.MonkeyPatch.context() as mp:
+        # Chunks of 256 KiB (the writer's are 1 MiB): several in this small file, so that a cut or a
+        # flipped byte lands among them.
+        mp.setattr(mcap_io, "CHUNK_BYTES", 256 * 1024)
+        write_mcap(path, _session())
     return path.read_bytes()
 
 
@@ -82,8 +87,15 @@ def test_footer_removed_is_salvaged_in_full(tmp_path: Path, good_file: bytes) ->
 
 
 def test_corrupt_byte_skips_that_chunk_only(tmp_path: Path, good_file: bytes) -> None:
+    import io
+
+    from mcap.reader import make_reader
+
+    summary = make_reader(io.BytesIO(good_file)).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) >= 3
+    chunk = summary.chunk_indexes[1]  # a byte in the middle of a middle chunk's compressed data
     data = bytearray(good_file)
-    data[len(data) // 3] ^= 0xFF
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
     s = read_mcap(_write(tmp_path, "flip.mcap", bytes(data)))
     odo = s.primary_odometry()
     assert 0 < len(odo) < N

@@ -1,4 +1,6 @@
-"""write_mcap → read_mcap is exact for the project's streams; the Foxglove copies are well formed and ENU."""
+"""write_mcap → read_mcap is exact for the project's streams in either Foxglove encoding; the Foxglove copies
+are well formed (JSON: against their JSON Schemas; protobuf: decoded with foxglove_schemas_protobuf and with
+the file's own descriptors, equal to the JSON copies) and ENU."""
 
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from numpy.typing import NDArray
 from relocalize.errors import DataError
 from relocalize.io import foxglove as fg
 from relocalize.io.mcap_io import (
+    DISPLAY_PERIOD_US,
     SESSION_METADATA,
     read_mcap,
     read_mcap_results,
@@ -112,19 +115,31 @@ def _same(a: NDArray[Any] | None, b: NDArray[Any] | None) -> None:
         np.testing.assert_array_equal(a, b)  # exact, NaN == NaN
 
 
-@pytest.fixture(scope="module")
-def written(
-    tmp_path_factory: pytest.TempPathFactory,
-) -> tuple[Path, Session, dict[int, list[NDArray[np.uint8]]]]:
+Written = tuple[Path, Session, dict[int, list[NDArray[np.uint8]]]]
+
+
+def _write_replay(path: Path, **options: Any) -> Written:
     session, frames = make_session()
     est, smoothed = make_results(session)
-    path = tmp_path_factory.mktemp("mcap") / "replay.mcap"
-    write_mcap(path, session, estimates=est, smoothed=smoothed)
+    write_mcap(path, session, estimates=est, smoothed=smoothed, **options)
     return path, session, frames
 
 
-def test_round_trip_is_exact(written: tuple[Path, Session, dict[int, list[NDArray[np.uint8]]]]) -> None:
-    path, session, frames = written
+@pytest.fixture(scope="module")
+def written(tmp_path_factory: pytest.TempPathFactory) -> Written:
+    """The writer's defaults: Foxglove channels in protobuf."""
+    return _write_replay(tmp_path_factory.mktemp("mcap") / "replay.mcap")
+
+
+@pytest.fixture(scope="module")
+def written_json(tmp_path_factory: pytest.TempPathFactory) -> Written:
+    """The same streams with the Foxglove channels in JSON."""
+    return _write_replay(tmp_path_factory.mktemp("mcap_json") / "replay.mcap", foxglove_encoding="json")
+
+
+@pytest.mark.parametrize("fixture", ["written", "written_json"])
+def test_round_trip_is_exact(fixture: str, request: pytest.FixtureRequest) -> None:
+    path, session, frames = request.getfixturevalue(fixture)
     back = read_mcap(path)
     assert back.name == session.name and back.world_frame == "NED"
     assert back.notes == session.notes
@@ -160,8 +175,9 @@ def test_round_trip_is_exact(written: tuple[Path, Session, dict[int, list[NDArra
             np.testing.assert_array_equal(back.images[k].load(i), frames[k][i])
 
 
-def test_results_round_trip(written: tuple[Path, Session, dict[int, list[NDArray[np.uint8]]]]) -> None:
-    path, session, _ = written
+@pytest.mark.parametrize("fixture", ["written", "written_json"])
+def test_results_round_trip(fixture: str, request: pytest.FixtureRequest) -> None:
+    path, session, _ = request.getfixturevalue(fixture)
     est, smoothed = make_results(session)
     got_est, got_smoothed = read_mcap_results(path)
     assert got_est is not None and got_smoothed is not None
@@ -220,8 +236,8 @@ def _quaternions(obj: Any) -> list[dict[str, float]]:
     return []
 
 
-def test_foxglove_copies_validate(written: tuple[Path, Session, dict[int, list[NDArray[np.uint8]]]]) -> None:
-    path, _, _ = written
+def test_foxglove_copies_validate(written_json: Written) -> None:
+    path, _, _ = written_json
     by_topic: dict[str, str] = {}
     counts: dict[str, int] = {}
     for schema, channel, message in _messages(path):
@@ -261,15 +277,18 @@ def test_foxglove_copies_validate(written: tuple[Path, Session, dict[int, list[N
     }
     for topic, name in expected.items():
         assert by_topic.get(topic) == name, topic
-    assert counts["/relocalize/odometry"] == counts["/foxglove/relocalize/odometry"] == 300
+    # 300 rows at 100 Hz span 2.99 s: 60 display periods of 50 ms, each shown by its first row, plus the
+    # last row.
+    assert DISPLAY_PERIOD_US == 50_000
+    assert counts["/relocalize/odometry"] == 300 and counts["/foxglove/relocalize/odometry"] == 61
     # The first estimate row has no pose: no Foxglove pose or ellipse for it.
     assert counts["/foxglove/relocalize/estimate"] == counts["/relocalize/estimate"] - 1
 
 
-def test_metadata_and_time_order(written: tuple[Path, Session, dict[int, list[NDArray[np.uint8]]]]) -> None:
+def test_metadata_and_time_order(written_json: Written) -> None:
     from mcap.reader import make_reader
 
-    path, session, _ = written
+    path, session, _ = written_json
     with path.open("rb") as f:
         reader = make_reader(f)
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
@@ -278,7 +297,8 @@ def test_metadata_and_time_order(written: tuple[Path, Session, dict[int, list[ND
     assert (
         json.loads(meta[SESSION_METADATA]["odometry"])["odometry_100hz"]["covariance_source"] == "cumulative"
     )
-    assert summary is not None and summary.statistics.chunk_count > 1
+    assert summary is not None and summary.statistics.chunk_count >= 1
+    assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
     times = [m.log_time for _, _, m in _messages(path)]
     assert times == sorted(times)
     assert times[0] == int(session.primary_odometry().utime[0]) * 1000
@@ -293,7 +313,7 @@ def test_ned_pose_heading_north_is_enu_yaw_half_pi(tmp_path: Path) -> None:
     odo = Odometry(gt.utime, gt.pose, "absolute")
     session = Session("s", "NED", {"odometry_100hz": odo}, groundtruth=gt)
     path = tmp_path / "ned.mcap"
-    write_mcap(path, session)
+    write_mcap(path, session, foxglove_encoding="json")
     poses = [
         json.loads(m.data) for _, c, m in _messages(path) if c.topic == "/foxglove/relocalize/ground_truth"
     ]
@@ -323,12 +343,13 @@ def test_ellipse_axes_are_two_sigma() -> None:
 def test_enu_session_is_written_unconverted(tmp_path: Path) -> None:
     session, _ = make_session("ENU")
     path = tmp_path / "enu.mcap"
-    write_mcap(path, session, include_images=False)
+    write_mcap(path, session, include_images=False, foxglove_encoding="json")
     first = next(
         json.loads(m.data) for _, c, m in _messages(path) if c.topic == "/foxglove/relocalize/ground_truth"
     )
     assert session.groundtruth is not None
-    assert first["pose"]["position"]["x"] == session.groundtruth.pose[0, 0]
+    # Display positions are rounded to 2⁻¹⁰ m.
+    assert first["pose"]["position"]["x"] == pytest.approx(session.groundtruth.pose[0, 0], abs=2.0**-11)
     back = read_mcap(path)
     assert back.world_frame == "ENU" and back.images == {}
     assert not any(c.topic.startswith("/camera/") for _, c, _ in _messages(path))
@@ -370,7 +391,7 @@ def test_empty_streams_and_kidnap_log(tmp_path: Path) -> None:
         events=Events.empty(),
     )
     path = tmp_path / "empty.mcap"
-    write_mcap(path, empty, estimates=est)
+    write_mcap(path, empty, estimates=est, foxglove_encoding="json")
     back = read_mcap(path)
     assert back.events is not None and len(back.events) == 0
     assert back.measurements is not None and len(back.measurements) == 0
@@ -382,9 +403,7 @@ def test_empty_streams_and_kidnap_log(tmp_path: Path) -> None:
     assert all(entry["level"] == 3 and "kidnap" in entry["message"] for entry in logs)
 
 
-def test_requested_topic_with_the_wrong_schema(
-    written: tuple[Path, Session, dict[int, list[NDArray[np.uint8]]]],
-) -> None:
+def test_requested_topic_with_the_wrong_schema(written: Written) -> None:
     from relocalize.errors import InputFormatError, MissingInputError
 
     path, _, _ = written
