@@ -24,6 +24,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         default="png",
         help="encoding of camera frames (default png)",
     )
+    parser.add_argument(
+        "--foxglove-encoding",
+        choices=("protobuf", "json"),
+        default="protobuf",
+        help="encoding of the Foxglove display channels (default protobuf: compact; json: readable "
+        "text); the project's own channels are JSON either way",
+    )
     parser.add_argument("--no-images", action="store_true", help="leave camera frames out")
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
     parser.set_defaults(func=run)
@@ -43,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         session,
         image_format=args.image_format,
         include_images=not args.no_images,
+        foxglove_encoding=args.foxglove_encoding,
         progress=args.progress,
     )
     print(out)

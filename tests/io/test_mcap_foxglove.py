@@ -317,3 +317,20 @@ def test_ground_truth_outside_the_odometry_gives_no_map_odom_there(tmp_path: Pat
     path = tmp_path / "gap.mcap"
     write_mcap(path, Session("gap", "ENU", {"odometry_100hz": odo}, groundtruth=gt))
     assert [r[0] for r in _transforms(path) if r[2] == "odom"] == [2_500_000, 2_990_000]
+
+
+@pytest.mark.parametrize("flags", [[], ["--foxglove-encoding", "json"]])
+def test_convert_chooses_the_foxglove_encoding(
+    tmp_path: Path, flags: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    from relocalize.cli import main
+
+    session, _ = make_session()
+    src = tmp_path / "src.mcap"
+    write_mcap(src, session, include_images=False)
+    out = tmp_path / "out.mcap"
+    assert main(["convert", str(src), str(out), *flags]) == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    encodings = {c.message_encoding for s, c, _ in _messages(out) if s.name.startswith("foxglove.")}
+    assert encodings == ({"json"} if flags else {"protobuf"})
+    np.testing.assert_array_equal(read_mcap(out).primary_odometry().pose, session.primary_odometry().pose)
