@@ -29,6 +29,7 @@ whose true place has little probability costs the log of that probability, not t
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy import optimize, special, stats
 
 from relocalize.errors import ConfigError, DataError
@@ -119,6 +120,105 @@ def resolve_statistic(statistic: str, head: str) -> str:
     return statistic
 
 
+def _mixture_geometry(
+    centres: FloatArray, bins: FloatArray, truth: FloatArray
+) -> tuple[FloatArray, NDArray[np.intp]]:
+    """(N, K) squared distances (m²) of the true positions to the places and (N,) the heading bin nearest
+    each true heading."""
+    d2 = ((np.asarray(centres, dtype=np.float64) - truth[:, None, :2]) ** 2).sum(-1)
+    nearest = np.abs(wrap_angle(np.asarray(bins)[None, :] - truth[:, 2:3])).argmin(axis=1)
+    return d2, nearest
+
+
+def _place_loglik(place_logp: FloatArray, d2: FloatArray, t_place: float, var_m2: float) -> FloatArray:
+    """(N,) log density (per m²) of the true positions under Σₖ softmax(ℓ / T)ₖ N(cₖ, var·I)."""
+    lg = special.log_softmax(place_logp / t_place, axis=1) - d2 / (2 * var_m2) - np.log(2 * np.pi * var_m2)
+    return np.asarray(special.logsumexp(lg, axis=1))
+
+
+def _heading_loglik(heading_logp: FloatArray, nearest: NDArray[np.intp], t_heading: float) -> FloatArray:
+    """(N,) log probability of the true heading's bin under the tempered softmax of the bin scores."""
+    q = special.log_softmax(heading_logp / t_heading, axis=1)
+    return np.asarray(q[np.arange(q.shape[0]), nearest])
+
+
+def mixture_log_likelihood(
+    place_logp: FloatArray,
+    centres: FloatArray,
+    heading_logp: FloatArray,
+    bins: FloatArray,
+    truth: FloatArray,
+    floor_m2: float,
+    calibration: tuple[float, float, float] = (1.0, 1.0, 1.0),
+) -> dict[str, FloatArray]:
+    """Per-frame log-likelihood of the true poses under a place-and-heading mixture tempered by
+    ``calibration`` (place temperature, heading temperature, within-place variance factor; ones: the
+    network's own mixture) — the quantity :func:`fit_mixture_likelihood` maximises.
+
+    Args: as :func:`fit_mixture_likelihood`.
+
+    Returns:
+        ``position`` (N,) log density per m² of the true position, ``heading`` (N,) log probability of
+        the true heading's bin.
+    """
+    logp = np.asarray(place_logp, dtype=np.float64)
+    d2, nearest = _mixture_geometry(centres, bins, truth)
+    t_place, t_heading, factor = calibration
+    hlogp = np.asarray(heading_logp, dtype=np.float64)
+    return {
+        "position": _place_loglik(logp, d2, t_place, floor_m2 * factor),
+        "heading": _heading_loglik(hlogp, nearest, t_heading),
+    }
+
+
+def mixture_region_levels(
+    place_logp: FloatArray,
+    centres: FloatArray,
+    heading_logp: FloatArray,
+    bins: FloatArray,
+    truth: FloatArray,
+    floor_m2: float,
+    calibration: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    *,
+    samples: int = 4000,
+    seed: int = 0,
+) -> dict[str, FloatArray]:
+    """Per frame, the probability mass of the tempered mixture's smallest (highest-density) region that
+    still holds the true pose: for a calibrated mixture these levels are uniform on [0, 1], so the share
+    of frames at or below 0.68 is the hit rate of its 68 % regions.
+
+    The position region's mass is a Monte Carlo estimate over ``samples`` draws per frame (standard
+    error ≤ 0.5 / √samples); the heading's is exact over the bins, the true bin's tie share drawn
+    uniformly (the randomised PIT of a discrete distribution), both seeded by ``seed``.
+
+    Args: as :func:`mixture_log_likelihood`.
+
+    Returns:
+        ``position`` (N,) and ``heading`` (N,) levels in [0, 1].
+    """
+    rng = np.random.default_rng(seed)
+    logp = np.asarray(place_logp, dtype=np.float64)
+    centres = np.asarray(centres, dtype=np.float64)
+    t_place, t_heading, factor = calibration
+    var = floor_m2 * factor
+    weights = special.softmax(logp / t_place, axis=1)
+    d2, nearest = _mixture_geometry(centres, bins, truth)
+    at_truth = _place_loglik(logp, d2, t_place, var)
+    position = np.empty(truth.shape[0])
+    for i in range(truth.shape[0]):
+        k = rng.choice(weights.shape[1], size=samples, p=weights[i] / weights[i].sum())
+        draws = centres[i, k] + np.sqrt(var) * rng.standard_normal((samples, 2))
+        d2_draws = ((draws[:, None, :] - centres[i][None]) ** 2).sum(-1)  # (S, K)
+        at_draws = _place_loglik(np.repeat(logp[i : i + 1], samples, axis=0), d2_draws, t_place, var)
+        position[i] = np.mean(at_draws > at_truth[i])
+    q = special.softmax(np.asarray(heading_logp, dtype=np.float64) / t_heading, axis=1)
+    q_true = q[np.arange(q.shape[0]), nearest]
+    above = np.where(q > q_true[:, None], q, 0.0).sum(axis=1)
+    tied = np.where(q == q_true[:, None], q, 0.0).sum(axis=1)
+    heading = above + rng.uniform(size=q.shape[0]) * tied
+    return {"position": position, "heading": heading}
+
+
 def fit_mixture_likelihood(
     place_logp: FloatArray,
     centres: FloatArray,
@@ -128,7 +228,8 @@ def fit_mixture_likelihood(
     floor_m2: float,
 ) -> tuple[float, float, float]:
     """Place temperature, heading temperature and within-place variance factor that maximise the
-    validation poses' mean log-likelihood under a place-and-heading mixture.
+    validation poses' mean log-likelihood under a place-and-heading mixture
+    (:func:`mixture_log_likelihood`).
 
     The position density is Σₖ softmax(ℓ / T)ₖ N(x; cₖ, f·floor·I); the heading's is the tempered
     softmax of the bin scores at the bin nearest θ (piecewise constant over the bins).
@@ -148,18 +249,14 @@ def fit_mixture_likelihood(
     if not floor_m2 > 0:
         raise DataError(f"the within-place variance must be positive, got {floor_m2}")
     logp = np.asarray(place_logp, dtype=np.float64)
-    d2 = ((np.asarray(centres, dtype=np.float64) - truth[:, None, :2]) ** 2).sum(-1)  # (N, K)
-    nearest = np.abs(wrap_angle(np.asarray(bins)[None, :] - truth[:, 2:3])).argmin(axis=1)
+    d2, nearest = _mixture_geometry(centres, bins, truth)
     hlogp = np.asarray(heading_logp, dtype=np.float64)
 
     def place_nll(v: FloatArray) -> float:
-        t, var = np.exp(v[0]), floor_m2 * np.exp(v[1])
-        lg = special.log_softmax(logp / t, axis=1) - d2 / (2 * var) - np.log(2 * np.pi * var)
-        return float(-special.logsumexp(lg, axis=1).mean())
+        return float(-_place_loglik(logp, d2, np.exp(v[0]), floor_m2 * np.exp(v[1])).mean())
 
     def heading_nll(v: float) -> float:
-        q = special.log_softmax(hlogp / np.exp(v), axis=1)
-        return float(-q[np.arange(n), nearest].mean())
+        return float(-_heading_loglik(hlogp, nearest, np.exp(v)).mean())
 
     lo, hi = np.log(1e-3), np.log(1e3)
     place = optimize.minimize(

@@ -75,6 +75,20 @@ def toy_val() -> PoseImageSet:
     return make_set(96, seed=2, name="toy-val")
 
 
+@pytest.fixture(scope="package", autouse=True)
+def _repeatable_torch() -> Iterator[None]:
+    """Results that must repeat (checkpoint round trips, resumed runs, the trained fixtures) come from
+    deterministic kernels on one intra-op thread: another thread count splits the reductions
+    differently, and training follows the last-bit differences to other weights (another seed, in
+    effect). Set before the package's module fixtures train, restored after its last test."""
+    threads, deterministic = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(1)
+    torch.use_deterministic_algorithms(True)
+    yield
+    torch.use_deterministic_algorithms(deterministic)
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(autouse=True)
 def _one_thread() -> Iterator[None]:
     """Tiny tensors: one intra-op thread is fastest (OpenMP synchronisation dominates on shared cores)."""

@@ -7,13 +7,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from scipy import stats
 
 from relocalize.errors import ModelError
-from relocalize.regressor.calibrate import nees_parts, pose_errors
+from relocalize.regressor.calibrate import (
+    mixture_log_likelihood,
+    mixture_region_levels,
+    nees_parts,
+    pose_errors,
+)
 from relocalize.regressor.checkpoint import load_checkpoint, load_model, save_checkpoint
+from relocalize.regressor.config import RegressorConfig
 from relocalize.regressor.datasets import PoseImageSet
 from relocalize.regressor.evaluate import evaluate_model
-from relocalize.regressor.predict import predict_frames, predict_session
+from relocalize.regressor.heads import PoseRegressor
+from relocalize.regressor.predict import mixture_parts_resized, predict_frames, predict_session
+from relocalize.regressor.preprocess import load_resized
 from relocalize.regressor.train import TrainResult, holdout_split, train_model
 from relocalize.types import ImageStream, Odometry, Session
 
@@ -28,6 +37,19 @@ def toy_test() -> PoseImageSet:
     return make_set(96, seed=3, name="toy-test")
 
 
+#: Two-sided chance that one calibration check below fails for a correctly calibrated model. Each
+#: bound is the sampling distribution of its statistic over the calibration and test frames, not a
+#: value seen on one machine: another CPU's kernels, another thread count or another torch build send
+#: training down another floating-point path to other weights (another seed, in effect), and the
+#: statistics a calibration does not target (a mixture's median NEES) move with it.
+ALPHA = 1e-4
+
+
+def head_config(head: str, **train: object) -> RegressorConfig:
+    # the classifier head needs more steps than the regressions on this tiny world
+    return tiny_config(head, **({"epochs": 40} if head == "mixture" else {}), **train)
+
+
 @pytest.fixture(scope="module", params=HEADS)
 def trained(
     request: pytest.FixtureRequest,
@@ -36,16 +58,94 @@ def trained(
     tmp_path_factory: pytest.TempPathFactory,
 ) -> tuple[str, Path, TrainResult]:
     head = request.param
-    torch.set_num_threads(1)
     path = tmp_path_factory.mktemp(head) / "model.pt"
-    # the classifier head needs more steps than the regressions on this tiny world
-    extra = {"epochs": 40} if head == "mixture" else {}
-    result = train_model(toy_train, toy_val, tiny_config(head, **extra), path, progress=False)
+    result = train_model(toy_train, toy_val, head_config(head), path, progress=False)
     return head, path, result
 
 
+def region_hit_range(level: float, n_cal: int, n_test: int, alpha: float = ALPHA) -> tuple[int, int]:
+    """The counts of held-out frames (of ``n_test``) inside a region calibrated on ``n_cal`` frames to
+    hold ``level``, outside which a calibrated model falls with probability at most ``alpha``.
+
+    The region's true mass is Beta(level·(n_cal + 1), (1 − level)·(n_cal + 1)): exact where the region
+    ends at an order statistic of the calibration frames, as the median calibration's does (the k-th
+    smallest of n holds Beta(k, n + 1 − k) of the distribution). Given that mass the held-out hits are
+    binomial, so their count is beta-binomial.
+    """
+    count = stats.betabinom(n_test, level * (n_cal + 1), (1 - level) * (n_cal + 1))
+    return int(count.ppf(alpha / 2)), int(count.isf(alpha / 2))
+
+
+def check_median_calibrated(error: np.ndarray, covariance: np.ndarray, n_cal: int) -> None:
+    """A Gaussian head's median calibration, on held-out frames: the share of NEES below the χ² median.
+
+    ``lo ≤ below ≤ hi`` is the distribution-free band of the median NEES: the χ² median lies between
+    the held-out NEES of rank lo and hi + 1 (whatever the NEES's distribution, as long as the
+    calibration and held-out frames are drawn alike).
+    """
+    nees = nees_parts(error, covariance)
+    for part, dof in (("position", 2), ("heading", 1)):
+        below = int(np.sum(nees[part] <= stats.chi2.ppf(0.5, dof)))
+        lo, hi = region_hit_range(0.5, n_cal, error.shape[0])
+        assert lo <= below <= hi, (
+            f"{part}: {below} of {error.shape[0]} held-out NEES below the χ²_{dof} median "
+            f"(median NEES {np.median(nees[part]):.3g}); a calibration on {n_cal} frames gives {lo}..{hi}"
+        )
+
+
+def mixture_of(model: PoseRegressor, config: RegressorConfig, data: PoseImageSet) -> dict[str, object]:
+    images = load_resized(data.loader, len(data), config.input)
+    parts = mixture_parts_resized(model, images, config.input, device=CPU)
+    return {
+        "place_logp": parts["place_logp"], "centres": parts["centres"],
+        "heading_logp": parts["heading_logp"], "bins": parts["bins"], "truth": data.pose,
+        "floor_m2": float(parts["floor_m2"]),
+    }  # fmt: skip
+
+
+def check_mixture_calibrated(
+    mixture: dict[str, object], fitted: tuple[float, float, float], n_cal: int
+) -> None:
+    """A mixture head's likelihood calibration, on held-out frames: what it targets, the mean
+    log-likelihood (its gain over the network's own mixture), and the hit rates of its 68/95 % regions.
+
+    Gain bound: fitting k parameters by maximum likelihood on n_cal frames costs k / (2 n_cal) nats per
+    held-out frame on average (Takeuchi/AIC), with a χ²_k / (2 n_cal) spread; the gain's held-out mean
+    has its own standard error. The position part fits two (place temperature, within-place variance),
+    the heading part one (heading temperature).
+    """
+    z = float(stats.norm.isf(ALPHA))
+    calibrated = mixture_log_likelihood(**mixture, calibration=fitted)  # type: ignore[arg-type]
+    raw = mixture_log_likelihood(**mixture)  # type: ignore[arg-type]
+    for part, k in (("position", 2), ("heading", 1)):
+        gain = calibrated[part] - raw[part]
+        bound = (k + z * np.sqrt(2 * k)) / (2 * n_cal) + z * gain.std(ddof=1) / np.sqrt(gain.size)
+        assert gain.mean() >= -bound, f"{part}: held-out log-likelihood gain {gain.mean():.4f} < −{bound:.4f}"
+    # Monte Carlo levels (standard error ≤ 0.008 each) move a count by a frame at most
+    levels = mixture_region_levels(**mixture, calibration=fitted)  # type: ignore[arg-type]
+    for part, values in levels.items():
+        for level in (0.68, 0.95):
+            hits = int(np.sum(values <= level))
+            lo, hi = region_hit_range(level, n_cal, values.size)
+            assert lo <= hits <= hi, (
+                f"{part}: {hits} of {values.size} held-out frames inside the {level:.0%} regions, "
+                f"expected {lo}..{hi}"
+            )
+
+
+def check_calibrated(path: Path, test: PoseImageSet, n_cal: int) -> None:
+    """The statistic each head's calibration targets holds on ``test`` (calibrated on n_cal frames)."""
+    model, config = load_model(path)
+    if config.model.head == "mixture":
+        fitted = tuple(float(v) for v in model.mixture_calibration)
+        check_mixture_calibrated(mixture_of(model, config, test), fitted, n_cal)  # type: ignore[arg-type]
+    else:
+        mean, cov = predict_frames(model, test.loader, len(test), config.input, device=CPU)
+        check_median_calibrated(pose_errors(mean, test.pose), cov, n_cal)
+
+
 def test_head_learns_and_is_calibrated(
-    trained: tuple[str, Path, TrainResult], toy_test: PoseImageSet
+    trained: tuple[str, Path, TrainResult], toy_val: PoseImageSet, toy_test: PoseImageSet
 ) -> None:
     head, path, result = trained
     model, config = load_model(path)
@@ -56,12 +156,46 @@ def test_head_learns_and_is_calibrated(
     assert np.median(np.linalg.norm(err[:, :2], axis=1)) < 2.5
     assert np.degrees(np.median(np.abs(err[:, 2]))) < 25.0
     assert np.all(np.linalg.eigvalsh(cov) > 0)
-    nees = nees_parts(err, cov)
-    assert 0.8 < np.median(nees["position"]) < 3.5  # χ²₂ median 1.39 after calibration on the val split
+    check_calibrated(path, toy_test, len(toy_val))
     assert result.calibration[0] > 0 and result.calibration[1] > 0
     assert (result.mixture_calibration is None) == (head != "mixture")
     if head != "fixed":  # per-image covariances differ between images
         assert np.std(np.trace(cov[:, :2, :2], axis1=1, axis2=2)) > 0
+
+
+def test_the_calibration_checks_catch_a_wrong_calibration(
+    trained: tuple[str, Path, TrainResult], toy_val: PoseImageSet, toy_test: PoseImageSet
+) -> None:
+    head, path, _ = trained
+    if head not in ("heteroscedastic", "mixture"):
+        pytest.skip("one Gaussian head and the mixture suffice")
+    model, config = load_model(path)
+    if head == "mixture":
+        t_place, t_heading, factor = (float(v) for v in model.mixture_calibration)
+        mixture = mixture_of(model, config, toy_test)
+        with pytest.raises(AssertionError, match="position"):  # regions 3× too wide, places too even
+            check_mixture_calibrated(mixture, (3 * t_place, t_heading, 9 * factor), len(toy_val))
+        with pytest.raises(AssertionError, match="heading"):
+            check_mixture_calibrated(mixture, (t_place, 4 * t_heading, factor), len(toy_val))
+        return
+    mean, cov = predict_frames(model, toy_test.loader, len(toy_test), config.input, device=CPU)
+    err = pose_errors(mean, toy_test.pose)
+    with pytest.raises(AssertionError, match="position"):  # every covariance 4× too large
+        check_median_calibrated(err, 4 * cov, len(toy_val))
+    with pytest.raises(AssertionError, match="position"):  # or too small
+        check_median_calibrated(err, cov / 4, len(toy_val))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("head", HEADS)
+def test_calibration_holds_over_seeds(
+    head: str, toy_train: PoseImageSet, toy_val: PoseImageSet, toy_test: PoseImageSet, tmp_path: Path
+) -> None:
+    """The quick suite checks one seed (the ``trained`` fixture's 0); these three more."""
+    for seed in (1, 2, 3):
+        path = tmp_path / f"seed{seed}.pt"
+        train_model(toy_train, toy_val, head_config(head, seed=seed), path, progress=False)
+        check_calibrated(path, toy_test, len(toy_val))
 
 
 def test_checkpoint_round_trip_is_exact(
