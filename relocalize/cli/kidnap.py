@@ -11,10 +11,18 @@ from __future__ import annotations
 
 import argparse
 import logging
-from pathlib import Path
 
 from relocalize.config import resolve
-from relocalize.experiments.kidnap import KidnapStudyConfig, markdown_table, run_study
+from relocalize.experiments.kidnap import (
+    CONFIG_TOML,
+    EVENTS_CSV,
+    RUNS_CSV,
+    SUMMARY_JSON,
+    KidnapStudyConfig,
+    markdown_table,
+    run_study,
+)
+from relocalize.io.atomic import check_output_dir
 
 logger = logging.getLogger(__name__)
 
@@ -26,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="kidnapped-robot experiment: teleports, recovery and false declarations per strategy",
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
-    parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.add_argument("--config", metavar="FILE", action="append", default=[], help="TOML config file(s)")
     parser.add_argument(
         "--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides", help="override a key"
@@ -45,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
         names = [n.strip() for n in args.strategies.split(",") if n.strip()]
         overrides.insert(0, "strategies=[" + ",".join(f'"{n}"' for n in names) + "]")
     config = resolve(KidnapStudyConfig, files=args.config, overrides=overrides)
-    summary = run_study(config, args.out, progress=not (args.no_progress or args.quiet))
+    out = check_output_dir(args.out, files=(CONFIG_TOML, EVENTS_CSV, RUNS_CSV, SUMMARY_JSON))
+    summary = run_study(config, out, progress=not (args.no_progress or args.quiet))
     print(markdown_table(summary), end="")
     print(f"kidnap study written to {args.out}")
     return 0

@@ -11,6 +11,7 @@ negative values with ``=``, e.g. ``--prior-offset=-5,0,0``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 from pathlib import Path
 
@@ -18,9 +19,11 @@ from relocalize.backend.strategies import DEFAULT_STRATEGY, STRATEGIES
 from relocalize.cli.info import add_source_arguments, open_from_args
 from relocalize.config import resolve
 from relocalize.errors import MissingInputError
+from relocalize.io.atomic import check_output_dir, removing_new_files_on_error
 from relocalize.io.csvfiles import read_measurements
 from relocalize.replay import OUTPUTS, ReplayConfig, replay, write_outputs
 from relocalize.replay.config import parse_prior_mode, parse_triple
+from relocalize.replay.outputs import output_file_names
 from relocalize.types import Measurements, Session
 
 logger = logging.getLogger(__name__)
@@ -119,22 +122,46 @@ def load_measurements(args: argparse.Namespace, session: Session, config: Replay
 def run(args: argparse.Namespace) -> int:
     config = resolve(ReplayConfig, files=args.config, overrides=[*flag_overrides(args), *args.overrides])
     config = config.resolved()
+    # Checked before anything is read or written: a bad --out fails in a second, leaving nothing.
+    out = check_output_dir(args.out, files=(*output_file_names(config.outputs), JOURNAL_NAME))
     session = open_from_args(args)
     for note in session.notes:
         logger.info("%s: %s", session.name, note)
     measurements = load_measurements(args, session, config)
-    out = Path(args.out)
-    # The online estimates are journaled frame by frame: an interrupted replay keeps what it computed.
+    # The online estimates are journaled frame by frame: an interrupted replay keeps what it computed;
+    # a failed one leaves the folder as it was.
     journal = out / JOURNAL_NAME
-    result = replay(session, measurements, config, journal=journal)
-    write_outputs(result, out)
-    if "report" in config.outputs:
-        from relocalize.report import write_report
+    existed = out.is_dir()
+    try:
+        with removing_new_files_on_error(out):
+            result = replay(session, measurements, config, journal=journal)
+            write_outputs(result, out)
+            if "report" in config.outputs:
+                from relocalize.report import write_report
 
-        write_report(out)
+                write_report(out)
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(_kept_after_interrupt(journal, remove_folder=not existed)) from None
     journal.unlink(missing_ok=True)  # the complete estimates.csv is written
     _summary(result.metrics, result.counts, out)
     return 0
+
+
+def _kept_after_interrupt(journal: Path, *, remove_folder: bool) -> str:
+    """What an interrupted replay leaves: the journal's rows, or nothing (an empty journal is removed,
+    and its folder too when this replay created it)."""
+    try:
+        with journal.open(encoding="utf-8") as f:
+            rows = sum(1 for _ in f) - 1
+    except OSError:
+        rows = 0
+    if rows > 0:
+        return f"the online estimates of {rows} frames kept in {journal}"
+    journal.unlink(missing_ok=True)
+    if remove_folder:
+        with contextlib.suppress(OSError):
+            journal.parent.rmdir()  # only when empty
+    return "no frame was replayed; nothing kept"
 
 
 def _summary(metrics: dict[str, object], counts: dict[str, int | None], out: Path) -> None:

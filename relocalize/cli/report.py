@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
+from relocalize.io.atomic import check_output_dir
 from relocalize.report import write_report
 
 
@@ -19,13 +19,14 @@ def register(subparsers: Any) -> None:
             "config.toml) and write report.md with its PNG figures beside them."
         ),
     )
-    p.add_argument("dir", type=Path, metavar="DIR", help="the replay's output folder (its --out)")
+    p.add_argument("dir", metavar="DIR", help="the replay's output folder (its --out)")
     p.add_argument("--title", default=None, help="the report's heading (default: the folder's name)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Write the report and print its path."""
+    check_output_dir(args.dir, files=("report.md",), flag="DIR")
     path = write_report(args.dir, title=args.title)
     print(path)
     return 0

@@ -6,6 +6,7 @@ import argparse
 import logging
 
 from relocalize.config import resolve
+from relocalize.io.atomic import check_output_dir
 from relocalize.synth.config import SynthConfig
 
 logger = logging.getLogger(__name__)
@@ -51,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
     if args.duration_s is not None:
         overrides.append(f"route.duration_s={float(args.duration_s)}")
     config = resolve(SynthConfig, files=args.config, overrides=overrides)
+    check_output_dir(args.root, files=("synthetic.toml",), flag="ROOT")
     sessions: int | list[str] | None = args.sessions
     if args.dates:
         sessions = [d.strip() for d in args.dates.split(",") if d.strip()]

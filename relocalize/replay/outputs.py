@@ -48,6 +48,25 @@ REPLAY_MCAP = "replay.mcap"
 KIDNAP_DECLARED = "kidnap-declared"
 
 
+#: Files written for each output kind (``report`` also writes PNG figures beside ``report.md``).
+OUTPUT_FILES: dict[str, tuple[str, ...]] = {
+    "tum": (ONLINE_TUM, SMOOTHED_TUM, ODOMETRY_TUM, GROUNDTRUTH_TUM),
+    "estimates": (ESTIMATES_CSV, MEASUREMENTS_CSV),
+    "metrics": (METRICS_JSON,),
+    "mcap": (REPLAY_MCAP,),
+    "report": ("report.md",),
+}
+
+
+def output_file_names(outputs: Iterable[str]) -> tuple[str, ...]:
+    """The names of the files a replay with these output kinds writes in its folder (``config.toml``
+    first), to check the folder before the replay starts (:func:`relocalize.io.atomic.check_output_dir`)."""
+    names = [CONFIG_FILE]
+    for kind in outputs:
+        names.extend(OUTPUT_FILES.get(kind, ()))
+    return tuple(names)
+
+
 def write_config(out_dir: str | Path, result: ReplayResult) -> Path:
     """``config.toml``: the resolved config of the replay."""
     path = Path(out_dir) / CONFIG_FILE
@@ -90,9 +109,7 @@ def write_outputs(
         session = dataclasses.replace(
             result.session, measurements=result.measurements, events=with_declared_kidnaps(result)
         )
-        write_mcap(
-            out / REPLAY_MCAP, session, estimates=result.online, smoothed=result.smoothed, image_format="jpeg"
-        )
+        write_mcap(out / REPLAY_MCAP, session, estimates=result.online, smoothed=result.smoothed)
         written.append(out / REPLAY_MCAP)
     logger.info("wrote %s", ", ".join(p.name for p in written))
     return written
