@@ -4,11 +4,20 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
-from relocalize.experiments.runner import RESULTS_NAME, make_executor, run_sweep
+from relocalize.experiments.runner import (
+    RESULTS_NAME,
+    SPEC_NAME,
+    STATUS_FAILED,
+    make_executor,
+    read_results,
+    run_sweep,
+)
 from relocalize.experiments.sweep import load_spec
+from relocalize.io.atomic import check_output_dir
 
 
 def register(subparsers: Any) -> None:
@@ -23,7 +32,7 @@ def register(subparsers: Any) -> None:
         ),
     )
     p.add_argument("spec", type=Path, metavar="SPEC", help="the sweep spec (TOML)")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="the sweep's folder")
+    p.add_argument("--out", required=True, metavar="DIR", help="the sweep's folder")
     p.add_argument(
         "--executor",
         choices=("local", "ray", "serial"),
@@ -46,21 +55,55 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the sweep and print the table's path and the counts."""
+    """Run the sweep and print the table's path and the counts.
+
+    Exit status 0 when at least one run of the table succeeded (failed runs are counted on the last
+    line), 1 when every recorded run failed.
+    """
+    out = check_output_dir(args.out, files=(RESULTS_NAME, SPEC_NAME), folders=("runs",))
     spec = load_spec(args.spec)
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     executor = make_executor(args.executor, workers=workers, address=args.address)
-    summary = run_sweep(
-        spec, args.out, executor=executor, resume=args.resume, progress=not (args.no_progress or args.quiet)
-    )
+    try:
+        summary = run_sweep(
+            spec, out, executor=executor, resume=args.resume, progress=not (args.no_progress or args.quiet)
+        )
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(_kept_after_interrupt(out / RESULTS_NAME, spec.total_runs())) from None
     if "report" in spec.output_kinds:
-        write_run_reports(args.out, spec.output_runs)
+        write_run_reports(out, spec.output_runs)
     print(summary.results)
     print(
         f"{summary.ran} runs in {summary.wall_s:.1f} s ({summary.failed} failed), "
         f"{summary.skipped} already done, {summary.total} in the sweep"
     )
+    recorded, failed = count_failed(summary.results)
+    if failed:
+        where = f"their reasons are in the failure column of {summary.results}"
+        if failed == recorded:
+            print(f"relocalize sweep: all {recorded} runs failed; {where}", file=sys.stderr)
+            return 1
+        print(f"{failed} of {recorded} runs failed; {where}")
     return 0
+
+
+def count_failed(results: Path) -> tuple[int, int]:
+    """(rows, failed rows) of a result table."""
+    recorded = failed = 0
+    for row in read_results(results):
+        recorded += 1
+        failed += row.get("status") == STATUS_FAILED
+    return recorded, failed
+
+
+def _kept_after_interrupt(results: Path, total: int) -> str:
+    if not results.is_file():
+        return "no run was recorded"
+    try:
+        recorded = sum(1 for _ in read_results(results))
+    except (OSError, UnicodeDecodeError):
+        return f"the runs recorded so far are in {results}"
+    return f"{recorded} of {total} runs recorded in {results}; continue with --resume"
 
 
 def write_run_reports(out_dir: Path, run_ids: tuple[str, ...]) -> None:

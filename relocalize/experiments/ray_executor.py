@@ -10,6 +10,7 @@ function's per-process caches (the loaded session) are reused across runs.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import sys
@@ -53,6 +54,7 @@ class RayExecutor:
         self.address = address
         self._in_flight = workers * in_flight_per_worker
         self._started_here = False
+        self._pending: dict[Any, RunTask] = {}
 
     def _init(self) -> None:
         ray = self.ray
@@ -88,20 +90,30 @@ class RayExecutor:
         fn_ref = ray.put(run_fn)
         it = iter(tasks)
         pending: dict[Any, RunTask] = {}
+        self._pending = pending
         exhausted = False
-        while True:
-            while not exhausted and len(pending) < self._in_flight:
-                task = next(it, None)
-                if task is None:
-                    exhausted = True
-                    break
-                pending[remote.remote(fn_ref, task)] = task
-            if not pending:
-                return
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            for ref in ready:
-                task = pending.pop(ref)
-                yield self._result(ref, task)
+        try:
+            while True:
+                while not exhausted and len(pending) < self._in_flight:
+                    task = next(it, None)
+                    if task is None:
+                        exhausted = True
+                        break
+                    pending[remote.remote(fn_ref, task)] = task
+                if not pending:
+                    return
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    task = pending.pop(ref)
+                    yield self._result(ref, task)
+        except KeyboardInterrupt:
+            self._cancel(pending)  # Ctrl-C: stop the runs in flight (a resumed sweep runs them again)
+            raise
+
+    def _cancel(self, refs: Iterable[Any]) -> None:
+        for ref in refs:
+            with contextlib.suppress(Exception):  # a task that already finished cannot be cancelled
+                self.ray.cancel(ref, force=True)
 
     def _result(self, ref: Any, task: RunTask) -> dict[str, str]:
         ray = self.ray
@@ -115,6 +127,12 @@ class RayExecutor:
             raise
         except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError):
             return failed_row(task, "the worker process died during this run (crash or out of memory)")
+
+    def terminate(self) -> None:
+        """Stop now (after a Ctrl-C): cancel the runs in flight, then close."""
+        self._cancel(list(self._pending))
+        self._pending.clear()
+        self.close()
 
     def close(self) -> None:
         if self._started_here and self.ray.is_initialized():

@@ -5,7 +5,9 @@ executor and appends one CSV row per finished run to ``OUT/results.csv`` (append
 row; the header once). The resolved spec is saved beside it as ``OUT/sweep.toml``; a later ``resume``
 with a different spec is refused (a result table is reused only for the spec that made it). A run that
 raises is recorded with its reason and the sweep goes on; a crash or Ctrl-C loses at most the runs in
-flight, and a partial last line left by a crash is detected and dropped on resume.
+flight, and a partial last line left by a crash is detected and dropped on resume (a header cut before
+its end, with no row yet, is written again; any other header that is not this sweep's is refused).
+Worker processes ignore SIGINT: on a Ctrl-C the runner stops them (no worker prints a traceback).
 
 The runner is generic over a *run function* (task → metric values of its row,
 :data:`~relocalize.experiments.sweep.RunFunction`); the default one replays a session
@@ -29,7 +31,9 @@ import logging
 import math
 import multiprocessing
 import os
+import signal
 import sys
+import threading
 import time
 import tomllib
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -174,9 +178,12 @@ class ResultStore:
         done: set[str] = set()
         if p.exists() and p.stat().st_size > 0:
             _drop_partial_line(p)
+        if p.exists() and p.stat().st_size > 0:
             done = read_done_ids(p, columns)
             f = p.open("a", encoding="utf-8", newline="")
             return cls(p, columns, f), done
+        # A new table, or one whose header line was cut before its end (no run was recorded yet): the
+        # header is written whole, so that no row is ever appended without one.
         p.parent.mkdir(parents=True, exist_ok=True)
         f = p.open("w", encoding="utf-8", newline="")
         store = cls(p, columns, f)
@@ -240,7 +247,8 @@ def read_done_ids(path: str | Path, columns: Sequence[str]) -> set[str]:
     """Run ids recorded in a result table, checking its header and the width of every row.
 
     Raises:
-        InputFormatError: a header that is not this sweep's, or a row of the wrong width.
+        InputFormatError: a header that is not this sweep's (damaged, or another sweep's columns), or a
+            row of the wrong width.
     """
     p = Path(path)
     done: set[str] = set()
@@ -250,7 +258,14 @@ def read_done_ids(path: str | Path, columns: Sequence[str]) -> set[str]:
         if header is None:
             return done
         if tuple(header) != tuple(columns):
-            raise InputFormatError(p, f"header {header} is not this sweep's {list(columns)}", line=1)
+            found = ",".join(header)
+            found = found if len(found) <= 200 else found[:200] + "…"
+            raise InputFormatError(
+                p,
+                f"damaged header, or another sweep's: expected {','.join(columns)}; found {found}; "
+                "repair line 1 or move the table away",
+                line=1,
+            )
         for row in reader:
             if len(row) != len(columns):
                 raise InputFormatError(
@@ -394,6 +409,15 @@ class Executor(Protocol):
     def close(self) -> None: ...
 
 
+def _stop(ex: Executor) -> None:
+    """After a Ctrl-C: stop the runs in flight now (an executor's ``terminate``), else close it."""
+    terminate = getattr(ex, "terminate", None)
+    if callable(terminate):
+        terminate()
+    else:
+        ex.close()
+
+
 class SerialExecutor:
     """Runs every task in this process, in order."""
 
@@ -406,12 +430,17 @@ class SerialExecutor:
 
 
 def init_worker() -> None:
-    """Worker start-up: one thread for every thread pool the worker may use; quiet logging.
+    """Worker start-up: one thread for every thread pool the worker may use; quiet logging; no Ctrl-C.
 
     The worker process belongs to the runner: its log records are dropped (a handler that does
     nothing keeps Python's last-resort stderr handler from interleaving them with the progress bar).
-    A failed run's reason is in its row; replay that run alone to see its log.
+    A failed run's reason is in its row; replay that run alone to see its log. A Ctrl-C at the terminal
+    goes to every process of the group; workers ignore it (the runner stops them), so none prints a
+    traceback.
     """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by _sigint_deferred
     logging.getLogger().addHandler(logging.NullHandler())
     os.environ.update(SINGLE_THREAD_ENV)
     torch = sys.modules.get("torch")
@@ -432,6 +461,34 @@ def single_thread_environment() -> Iterator[None]:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+@contextlib.contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """Hold a Ctrl-C back while this thread starts a worker process, and deliver it afterwards.
+
+    SIGINT is blocked in this thread while the block runs: a spawned process inherits the mask, so a
+    Ctrl-C that reaches it while it imports its modules (before :func:`init_worker` ignores SIGINT)
+    stays pending instead of printing a traceback. A KeyboardInterrupt is not raised half-way through
+    a start either (the new worker would be left without its start-up data): it is raised when the
+    block ends. Outside the main thread (where signal handlers cannot be set) this does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    received: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, _frame: received.append(signum))
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        signal.signal(signal.SIGINT, previous)
+        if received:
+            if callable(previous):
+                previous(signal.SIGINT, None)  # Python's default handler raises KeyboardInterrupt
+            elif previous != signal.SIG_IGN:
+                raise KeyboardInterrupt
 
 
 class LocalExecutor:
@@ -455,9 +512,20 @@ class LocalExecutor:
     def _new_pool(self, workers: int) -> cf.ProcessPoolExecutor:
         return cf.ProcessPoolExecutor(max_workers=workers, mp_context=self._ctx, initializer=init_worker)
 
+    def _submit(self, pool: cf.ProcessPoolExecutor, run_fn: RunFunction, task: RunTask) -> cf.Future[Any]:
+        with _sigint_deferred():  # a submit may start a worker process
+            return pool.submit(execute_task, run_fn, task)
+
     def map_unordered(self, run_fn: RunFunction, tasks: Iterable[RunTask]) -> Iterator[dict[str, str]]:
         self._env.enter_context(single_thread_environment())
         self._pool = self._new_pool(self.workers)
+        try:
+            yield from self._map(run_fn, tasks)
+        except KeyboardInterrupt:
+            self._terminate()  # the workers ignore SIGINT: stop them here, without waiting for their runs
+            raise
+
+    def _map(self, run_fn: RunFunction, tasks: Iterable[RunTask]) -> Iterator[dict[str, str]]:
         it = iter(tasks)
         pending: dict[cf.Future[dict[str, str]], RunTask] = {}
         exhausted = False
@@ -469,7 +537,8 @@ class LocalExecutor:
                     exhausted = True
                     break
                 try:
-                    pending[self._pool.submit(execute_task, run_fn, task)] = task
+                    assert self._pool is not None
+                    pending[self._submit(self._pool, run_fn, task)] = task
                 except cf.process.BrokenProcessPool:
                     broken.append(task)
                     break
@@ -502,14 +571,32 @@ class LocalExecutor:
         assert self._pool is not None
         self._pool.shutdown(wait=False, cancel_futures=True)
         for task in sorted(tasks, key=lambda t: t.index):
-            pool = self._new_pool(1)
+            pool = self._pool = self._new_pool(1)
             try:
-                yield pool.submit(execute_task, run_fn, task).result()
+                yield self._submit(pool, run_fn, task).result()
             except cf.process.BrokenProcessPool:
                 yield failed_row(task, "the worker process died during this run (crash or out of memory)")
             finally:
                 pool.shutdown(wait=True)
         self._pool = self._new_pool(self.workers)
+
+    def terminate(self) -> None:
+        """Stop now (after a Ctrl-C): cancel the queued runs and terminate the workers; the runs in
+        flight are lost, not recorded (a resumed sweep runs them again)."""
+        self._terminate()
+        self._env.close()
+
+    def _terminate(self) -> None:
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        # The pool has no public way to stop work in progress; its worker processes are in _processes.
+        workers = list(dict(getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in workers:
+            proc.terminate()
+        for proc in workers:
+            proc.join(timeout=10)
 
     def close(self) -> None:
         if self._pool is not None:
@@ -669,6 +756,10 @@ def run_sweep(
                 bar.set_postfix(failed=failed, refresh=False)
             if on_row is not None:
                 on_row(row)
+    except KeyboardInterrupt:
+        # Workers ignore SIGINT: without this the pool would wait for every run in flight to end.
+        _stop(ex)
+        raise
     finally:
         if bar is not None:
             bar.close()

@@ -309,3 +309,62 @@ def test_ray_executor_without_ray_says_how_to_install_it(monkeypatch: Any) -> No
         ray_executor.RayExecutor(2)
     with pytest.raises(ConfigError, match="--address goes with --executor ray"):
         make_executor("local", workers=2, address="auto")
+
+
+def sigint_state_run(task: RunTask) -> dict[str, Any]:
+    """frames = 1 when this worker ignores SIGINT."""
+    return {"frames": int(signal.getsignal(signal.SIGINT) == signal.SIG_IGN)}
+
+
+def sleeping_run(task: RunTask) -> dict[str, Any]:
+    """Quick for seed 0, a minute for the others."""
+    if task.config.get("seed") != 0:
+        time.sleep(60)
+    return fake_run(task)
+
+
+def test_workers_ignore_sigint(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path, {"seed": [0, 1]})
+    run_sweep(
+        spec,
+        tmp_path / "out",
+        executor=LocalExecutor(1),
+        run_fn=sigint_state_run,
+        config_cls=FakeReplayConfig,
+    )
+    assert [r["frames"] for r in rows(tmp_path / "out")] == ["1", "1"]
+
+
+def test_ctrl_c_stops_the_workers_without_waiting_for_their_runs(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path, {"seed": [0, 1, 2, 3]})
+    out = tmp_path / "out"
+
+    def interrupt(row: Mapping[str, str]) -> None:
+        raise KeyboardInterrupt  # Ctrl-C while the runner records the first row
+
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(
+            spec,
+            out,
+            executor=LocalExecutor(2),
+            run_fn=sleeping_run,
+            config_cls=FakeReplayConfig,
+            on_row=interrupt,
+        )
+    assert time.monotonic() - t0 < 45  # the sleeping runs (60 s) were stopped, not awaited
+    assert [r["seed"] for r in rows(out)] == ["0"]
+
+
+def test_a_header_cut_before_its_end_is_written_again(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path, AXES)
+    out = tmp_path / "out"
+    run_sweep(spec, out, executor=SerialExecutor(), run_fn=fake_run, config_cls=FakeReplayConfig)
+    table = out / RESULTS_NAME
+    header = table.read_text().splitlines(keepends=True)[0]
+    table.write_text(header[: len(header) // 2])
+    s = run_sweep(
+        spec, out, resume=True, executor=SerialExecutor(), run_fn=fake_run, config_cls=FakeReplayConfig
+    )
+    assert (s.skipped, s.ran) == (0, 12)
+    assert table.read_text().startswith(header) and len(by_id(rows(out))) == 12
