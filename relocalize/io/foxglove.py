@@ -337,8 +337,10 @@ def ned_to_enu(
 
 
 def _display_m(v: float) -> float:
-    """A coordinate (m) rounded to DISPLAY_RESOLUTION_M (exact: the resolution is a power of two)."""
-    return round(float(v) / DISPLAY_RESOLUTION_M) * DISPLAY_RESOLUTION_M
+    """A coordinate (m) rounded to DISPLAY_RESOLUTION_M (exact: the resolution is a power of two); a
+    non-finite one is left as it is, for the encoder to refuse (JSON) or carry (protobuf)."""
+    v = float(v)
+    return round(v / DISPLAY_RESOLUTION_M) * DISPLAY_RESOLUTION_M if math.isfinite(v) else v
 
 
 def pose_dict(x: float, y: float, theta: float) -> dict[str, Any]:

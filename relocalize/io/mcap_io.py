@@ -7,8 +7,9 @@ replay's online estimates and smoothed trajectory) in the file twice:
   the full 3×3 covariance as 9 numbers, the odometry kind and step covariance, ``null`` for a missing
   heading — in the session's own world frame, so that :func:`read_mcap` gives back exactly what was
   written (floats go through JSON by ``repr``; PNG images are lossless);
-- once in Foxglove's well-known schemas under ``/foxglove/...``, converted to ENU for display (see
-  :mod:`relocalize.io.foxglove`).
+- once in Foxglove's well-known schemas under ``/foxglove/...`` (protobuf by default, JSON as an option),
+  converted to ENU for display (see :mod:`relocalize.io.foxglove`), with the REP-105 transform tree
+  ``map → odom → base_link`` on ``/foxglove/tf``.
 
 Images are the one exception: ``/camera/<k>`` is a ``foxglove.CompressedImage`` stream only, because it
 already carries everything (time, PNG or JPEG bytes) and a second copy would double the file.

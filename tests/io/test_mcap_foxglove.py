@@ -334,3 +334,24 @@ def test_convert_chooses_the_foxglove_encoding(
     encodings = {c.message_encoding for s, c, _ in _messages(out) if s.name.startswith("foxglove.")}
     assert encodings == ({"json"} if flags else {"protobuf"})
     np.testing.assert_array_equal(read_mcap(out).primary_odometry().pose, session.primary_odometry().pose)
+
+
+def test_display_positions_are_rounded_to_a_millimetre_power_of_two() -> None:
+    p = fg.pose_dict(1.00031, -2.00049, 0.1)["position"]
+    for got, value in ((p["x"], 1.00031), (p["y"], -2.00049)):
+        assert got * 1024 == round(got * 1024) and abs(got - value) <= 2.0**-11
+    assert math.isnan(fg.pose_dict(float("nan"), 0.0, 0.0)["position"]["x"])
+
+
+def test_path_decimation_keeps_successive_paths_alike() -> None:
+    from relocalize.io.mcap_io import PATH_MAX_POSES, path_indices, period_rows
+
+    for n in (0, 1, 498, 499, 500, 997, 998, 999, 47_998):
+        idx = path_indices(n)
+        assert idx[0] == 0 and idx[-1] == n and idx.size <= PATH_MAX_POSES and np.all(np.diff(idx) > 0), n
+    # Two paths 200 rows apart with the same stride share every pose but the newest of the first.
+    a, b = path_indices(30_000), path_indices(30_200)
+    assert np.array_equal(a[:-1], b[: a.size - 1])
+    utime = np.array([0, 10, 49_999, 50_000, 50_001, 120_000, 130_000], dtype=np.int64)
+    assert period_rows(utime, 50_000).tolist() == [0, 3, 5, 6]
+    assert period_rows(np.zeros(0, np.int64), 50_000).size == 0
