@@ -263,3 +263,19 @@ def test_ctrl_c_during_a_replay_keeps_its_online_estimates(root: Path, tmp_path:
     assert done.stderr == (
         f"relocalize replay: interrupted; the online estimates of {len(kept)} frames kept in {journal}\n"
     )
+
+
+def test_ctrl_c_while_the_kidnap_workers_start_is_one_line(tmp_path: Path) -> None:
+    from test_kidnap_study import TINY
+    from test_sweep_cli import interrupt_once_workers_start
+
+    out = tmp_path / "out"
+    argv = ["-q", "kidnap", "--out", str(out), "--workers", "2", "--strategies", "robust,detect"]
+    for item in TINY:
+        argv += ["--set", item]
+    returncode, err = interrupt_once_workers_start(argv, 2)
+    assert returncode == 130, err
+    assert err == (
+        f"relocalize kidnap: interrupted; the sessions done so far are in {out / 'events.csv'} and "
+        f"{out / 'runs.csv'} (no summary.json)\n"
+    )

@@ -54,7 +54,13 @@ def run(args: argparse.Namespace) -> int:
         overrides.insert(0, "strategies=[" + ",".join(f'"{n}"' for n in names) + "]")
     config = resolve(KidnapStudyConfig, files=args.config, overrides=overrides)
     out = check_output_dir(args.out, files=(CONFIG_TOML, EVENTS_CSV, RUNS_CSV, SUMMARY_JSON))
-    summary = run_study(config, out, progress=not (args.no_progress or args.quiet))
+    try:
+        summary = run_study(config, out, progress=not (args.no_progress or args.quiet))
+    except KeyboardInterrupt:
+        if not (out / RUNS_CSV).is_file():
+            raise
+        kept = f"the sessions done so far are in {out / EVENTS_CSV} and {out / RUNS_CSV} (no {SUMMARY_JSON})"
+        raise KeyboardInterrupt(kept) from None
     print(markdown_table(summary), end="")
     print(f"kidnap study written to {args.out}")
     return 0

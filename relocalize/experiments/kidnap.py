@@ -16,14 +16,12 @@ runs finish; :func:`summarize` turns them into the per-strategy table (``summary
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import csv
 import dataclasses
 import io
 import json
 import logging
 import math
-import multiprocessing
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -369,14 +367,26 @@ def _map(
         for t in work:
             yield run_task(c, t)
         return
-    from relocalize.experiments.runner import init_worker, single_thread_environment
+    from relocalize.experiments.runner import (
+        single_thread_environment,
+        spawn_pool,
+        submit,
+        terminate_pool,
+    )
 
     # Longest tasks first (sessions with the most strategies), so the pool drains evenly.
     ordered = sorted(work, key=lambda t: -len(t.strategies))
     with single_thread_environment():
-        ctx = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=c.workers, mp_context=ctx, initializer=init_worker) as pool:
-            yield from pool.map(_run_task_star, [(c, t) for t in ordered])
+        pool = spawn_pool(c.workers)
+        try:
+            futures = [submit(pool, _run_task_star, (c, t)) for t in ordered]
+            for fut in futures:
+                yield fut.result()
+        except BaseException:  # Ctrl-C (here, or in the caller, which closes this generator), a failure
+            terminate_pool(pool)  # the workers ignore SIGINT: stop them instead of awaiting their tasks
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def run_study(c: KidnapStudyConfig, out_dir: str | Path, *, progress: bool = False) -> dict[str, Any]:

@@ -491,6 +491,31 @@ def _sigint_deferred() -> Iterator[None]:
                 raise KeyboardInterrupt
 
 
+def spawn_pool(workers: int) -> cf.ProcessPoolExecutor:
+    """A pool of ``workers`` processes (``spawn`` context) set up by :func:`init_worker` (one thread,
+    Ctrl-C ignored). Submit to it with :func:`submit`; after a Ctrl-C stop it with :func:`terminate_pool`
+    (its workers ignore SIGINT, so ``shutdown`` would wait for their runs to end)."""
+    ctx = multiprocessing.get_context("spawn")
+    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker)
+
+
+def submit(pool: cf.ProcessPoolExecutor, fn: Callable[..., Any], *args: Any) -> cf.Future[Any]:
+    """``pool.submit(fn, *args)`` with a Ctrl-C held back while it may start a worker process."""
+    with _sigint_deferred():
+        return pool.submit(fn, *args)
+
+
+def terminate_pool(pool: cf.ProcessPoolExecutor) -> None:
+    """Stop ``pool`` now: cancel its queued work and terminate its worker processes."""
+    # The pool has no public way to stop work in progress; its worker processes are in _processes.
+    workers = list(dict(getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in workers:
+        proc.terminate()
+    for proc in workers:
+        proc.join(timeout=10)
+
+
 class LocalExecutor:
     """A process pool of ``workers`` processes (``spawn`` context), one thread each.
 
@@ -513,8 +538,7 @@ class LocalExecutor:
         return cf.ProcessPoolExecutor(max_workers=workers, mp_context=self._ctx, initializer=init_worker)
 
     def _submit(self, pool: cf.ProcessPoolExecutor, run_fn: RunFunction, task: RunTask) -> cf.Future[Any]:
-        with _sigint_deferred():  # a submit may start a worker process
-            return pool.submit(execute_task, run_fn, task)
+        return submit(pool, execute_task, run_fn, task)
 
     def map_unordered(self, run_fn: RunFunction, tasks: Iterable[RunTask]) -> Iterator[dict[str, str]]:
         self._env.enter_context(single_thread_environment())
@@ -588,15 +612,8 @@ class LocalExecutor:
 
     def _terminate(self) -> None:
         pool, self._pool = self._pool, None
-        if pool is None:
-            return
-        # The pool has no public way to stop work in progress; its worker processes are in _processes.
-        workers = list(dict(getattr(pool, "_processes", None) or {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for proc in workers:
-            proc.terminate()
-        for proc in workers:
-            proc.join(timeout=10)
+        if pool is not None:
+            terminate_pool(pool)
 
     def close(self) -> None:
         if self._pool is not None:

@@ -79,3 +79,18 @@ def test_first_session_shifts_the_dates_and_nothing_else() -> None:
     assert [t.date for t in b] == ["2012-02-02", "2012-02-04", "2012-02-05"]  # the 4th to 6th NCLT dates
     with pytest.raises(ConfigError, match="first_session"):
         check_study(resolve(KidnapStudyConfig, overrides=[*TINY, "first_session=-1"]))
+
+
+def test_a_pool_of_two_writes_the_same_study_as_one(tmp_path: Path) -> None:
+    base = ["-q", "kidnap", "--strategies", "robust,detect", "--no-progress"]
+    for item in TINY:
+        base += ["--set", item]
+    for workers in ("1", "2"):
+        assert main([*base, "--out", str(tmp_path / workers), "--workers", workers]) == 0
+    for name in ("events.csv", "runs.csv"):
+        tables = []
+        for w in ("1", "2"):
+            with (tmp_path / w / name).open() as f:
+                rows = [{k: v for k, v in r.items() if k != "online_s"} for r in csv.DictReader(f)]
+            tables.append(sorted(rows, key=lambda r: sorted(r.items())))
+        assert tables[0] == tables[1], name  # every column but the time taken

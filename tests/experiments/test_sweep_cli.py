@@ -166,14 +166,10 @@ def sigint_handled(pid: str) -> bool:
     return bool(bits & (1 << (signal.SIGINT - 1)))
 
 
-def test_ctrl_c_while_the_workers_start_is_one_line_and_no_worker_traceback(
-    root: Path, tmp_path: Path
-) -> None:
-    """SIGINT to the whole process group (as Ctrl-C at a terminal) once the worker processes have
-    started and set their SIGINT handling up (while they import their modules)."""
-    spec = write_spec(tmp_path / "s.toml", root, f"prior_offset_m = {[float(i) for i in range(40)]}")
-    out = tmp_path / "out"
-    argv = ["sweep", str(spec), "--out", str(out), "--workers", "2", "--no-progress"]
+def interrupt_once_workers_start(argv: list[str], workers: int) -> tuple[int, str]:
+    """Run ``relocalize ARGV`` in a child and send SIGINT to its whole process group (as Ctrl-C at a
+    terminal) once its ``workers`` worker processes have started and set their SIGINT handling up
+    (they are then importing their modules). Returns the exit status and stderr."""
     code = "import sys; from relocalize.cli import main; sys.exit(main(sys.argv[1:]))"
     child = subprocess.Popen(
         [sys.executable, "-c", code, *argv],
@@ -188,17 +184,27 @@ def test_ctrl_c_while_the_workers_start_is_one_line_and_no_worker_traceback(
     while time.monotonic() < deadline and child.poll() is None:
         with contextlib.suppress(OSError):
             started = children.read_text().split()
-        # the resource tracker and the two workers
-        if len(started) >= 3 and all(sigint_handled(pid) for pid in started):
+        # the resource tracker and the workers
+        if len(started) > workers and all(sigint_handled(pid) for pid in started):
             break
         time.sleep(0.005)
-    if len(started) < 3:
+    if len(started) <= workers:
         child.kill()
         child.communicate()
         pytest.skip("cannot see the child processes (/proc/PID/task/PID/children)")
     os.killpg(child.pid, signal.SIGINT)
     _, err = child.communicate(timeout=120)
-    assert child.returncode == 130, err
+    return child.returncode, err
+
+
+def test_ctrl_c_while_the_workers_start_is_one_line_and_no_worker_traceback(
+    root: Path, tmp_path: Path
+) -> None:
+    spec = write_spec(tmp_path / "s.toml", root, f"prior_offset_m = {[float(i) for i in range(40)]}")
+    out = tmp_path / "out"
+    argv = ["sweep", str(spec), "--out", str(out), "--workers", "2", "--no-progress"]
+    returncode, err = interrupt_once_workers_start(argv, 2)
+    assert returncode == 130, err
     assert re.fullmatch(
         rf"relocalize sweep: interrupted; \d+ of 40 runs recorded in {re.escape(str(out / RESULTS_NAME))}; "
         r"continue with --resume\n",
