@@ -1,5 +1,9 @@
 """The factor-graph back end (the only gtsam user): factors, online smoother, final smoothing, strategies.
 
+Modules (imports point one way, down this list): ``smoother`` (:class:`Backend`, driving the rest) →
+``recovery`` → ``measurement``, ``online``, ``session`` → ``strategies`` → ``kidnap`` → ``alignment``;
+``factors`` and ``scalar`` below them all. docs/backend.md describes each.
+
 Typical use, one measurement frame at a time::
 
     backend = Backend(resolve_backend("robust", BackendConfig()), prior)

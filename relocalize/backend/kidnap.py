@@ -18,9 +18,10 @@ Test, at every frame with a measurement:
    position-only); a measurement that agrees ends the current run;
 2. once the run holds ``window`` disagreeing measurements (extended backwards, for position-only ones,
    until the odometry spans ``min_travel_m``: their heading is unobservable without motion), the odometry
-   chain across the run is fitted to them by a weighted SE(2) transform world_T_odo — the same fit the
-   back end's global initialization (``--prior none``) uses — and the run is *consistent* when the fit's
-   χ² stays below the quantile ``consistency_probability`` with Σ dims − 3 degrees of freedom;
+   chain across the run is fitted to them by a weighted SE(2) transform world_T_odo — the fit of
+   :mod:`relocalize.backend.alignment`, which the back end's global initialization (``--prior none``) uses
+   too — and the run is *consistent* when the fit's χ² stays below the quantile
+   ``consistency_probability`` with Σ dims − 3 degrees of freedom;
 3. *look-alike check*: a consistent run whose hypothesis also explains measurements before the run that
    the track rejected (while it was confirmed in between) is a look-alike place the regressor flickers
    to, not a kidnap, and is refused — until the run reaches ``ambiguous_window`` measurements, longer
@@ -45,6 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from relocalize.backend.alignment import PendingFrame, fit_alignment, pose_covariance
 from relocalize.errors import ConfigError
 from relocalize.geometry import between, compose, inverse, wrap_angle
 
@@ -148,22 +150,20 @@ class KidnapDeclaration:
 
 
 @dataclass
-class _Frame:
-    """One remembered frame (the first five fields are named as the back end's pending frames)."""
+class _Frame(PendingFrame):
+    """One remembered frame: its inputs, whether its measurement disagreed with the track, and its pose
+    ``odo`` (3,) in the odometry chain of the remembered frames (any fixed origin)."""
 
-    utime: int
-    delta: FloatArray | None
-    delta_covariance: FloatArray | None
-    measurement: FloatArray | None
-    measurement_covariance: FloatArray | None
     disagreed: bool
-    odo: FloatArray  # (3,) pose in the odometry chain of the remembered frames (any fixed origin)
+    odo: FloatArray
 
 
 @dataclass(frozen=True)
-class _Fit:
-    """A consistent run's fit: ``transform`` is world_T_odo, ``pose`` the newest frame's (world),
-    ``odo`` the remembered frames' poses in the odometry chain (first frame at the origin)."""
+class _Hypothesis:
+    """Where a run (or the abandoned track) puts the robot: ``transform`` is world_T_odo (from a
+    consistent run's :class:`~relocalize.backend.alignment.Alignment`, or the abandoned track's
+    propagation), ``pose`` the newest frame's (world) and ``covariance`` its covariance (world axes),
+    ``odo`` the remembered frames' poses in the odometry chain."""
 
     window: list[int]
     transform: FloatArray
@@ -262,7 +262,7 @@ class KidnapDetector:
             start = measured[len(measured) - self.config.history]
             self._hist = self._hist[start:]
             self._hist[0].delta = self._hist[0].delta_covariance = None
-        if self._shadow is not None and not any(f.utime == self._shadow[0] for f in self._hist):
+        if self._shadow is not None and not any(f.frame == self._shadow[0] for f in self._hist):
             self._shadow = None
 
     def _run_start(self) -> int:
@@ -271,7 +271,7 @@ class KidnapDetector:
         start = 0
         for i in range(len(self._hist) - 1, -1, -1):
             f = self._hist[i]
-            if f.utime <= self._floor or (f.measurement is not None and not f.disagreed):
+            if f.frame <= self._floor or (f.measurement is not None and not f.disagreed):
                 start = i + 1
                 break
         return start
@@ -287,28 +287,28 @@ class KidnapDetector:
                 self._reflag_since(self._shadow[0], back)
                 return self._declare(k, back, revert=True)
         elif self._shadow is not None and len(run) >= c.revert_window:
-            fit = self._fit(run[-c.revert_window :])
+            fit = self._fit(run[-c.revert_window :], c.revert_window)
             if fit is not None and self._matches_shadow(fit):
                 self._reflag_since(self._shadow[0], fit)
                 return self._declare(k, fit, revert=True)
         if len(run) < c.window:
             return None
-        fit = self._fit(run[-c.window :], extend=run)
+        fit = self._fit(run, c.window)
         if fit is None:
             return None
         if c.look_alike_check and len(run) < c.ambiguous_window and self._explains_earlier(fit, run0):
-            if self._refused_run_start != self._hist[run0].utime:
-                self._refused_run_start = self._hist[run0].utime
+            if self._refused_run_start != self._hist[run0].frame:
+                self._refused_run_start = self._hist[run0].frame
                 self.look_alike_refusals += 1
             return None
         return self._declare(k, fit, revert=False)
 
-    def _reflag_since(self, k0: int, fit: _Fit) -> None:
+    def _reflag_since(self, k0: int, fit: _Hypothesis) -> None:
         """After a revert to the track abandoned at frame k0: the measurements since then are flagged
         as that track would have flagged them (disagreeing when the fit's hypothesis rejects them)."""
         poses = compose(fit.transform, fit.odo)
         for i, f in enumerate(self._hist):
-            if f.utime >= k0 and f.measurement is not None:
+            if f.frame >= k0 and f.measurement is not None:
                 f.disagreed = not self._agrees(f, poses[i], fit.covariance)
 
     def _agrees(self, f: _Frame, pose: FloatArray, pose_covariance: FloatArray) -> bool:
@@ -321,14 +321,14 @@ class KidnapDetector:
             nu, s, dim = m[:2] - pose[:2], r[:2, :2] + pose_covariance[:2, :2], 2
         return float(nu @ np.linalg.solve(s, nu)) <= self._disagree[dim]
 
-    def _declare(self, k: int, fit: _Fit, *, revert: bool) -> KidnapDeclaration:
+    def _declare(self, k: int, fit: _Hypothesis, *, revert: bool) -> KidnapDeclaration:
         # Its frames keep their flag (the track rejected them), so that a look-alike that comes back is
         # recognised; the next run starts after this frame.
         self._floor = k
         covariance = fit.covariance * (len(fit.window) if self.config.run_counts_once else 1.0)
         return KidnapDeclaration(
             frame=k,
-            run_frames=tuple(self._hist[i].utime for i in fit.window),
+            run_frames=tuple(self._hist[i].frame for i in fit.window),
             pose=fit.pose,
             covariance=covariance,
             chi2=fit.chi2,
@@ -336,88 +336,54 @@ class KidnapDetector:
             revert=revert,
         )
 
-    def _fit(self, window: list[int], extend: list[int] | None = None) -> _Fit | None:
-        from relocalize.backend import smoother  # the global initialization's fit; it imports this module
-
-        c = self.config
+    def _fit(self, pool: list[int], size: int) -> _Hypothesis | None:
+        """The run's hypothesis from a consistent fit of the newest ``size`` measurements of ``pool``
+        (indices into the history), else None."""
         odo = np.array([f.odo for f in self._hist])
-        full = any(math.isfinite(float(self._hist[i].measurement[2])) for i in window)  # type: ignore[index]
-        if not full:
-            pool = extend if extend is not None else window
-            start = len(pool) - len(window)
-            while start > 0 and smoother._travel(odo, pool[start:]) < c.min_travel_m:
-                start -= 1
-            window = pool[start:]
-            if smoother._travel(odo, window) < c.min_travel_m:
-                return None
-        pending = [
-            smoother._Pending(f.utime, f.delta, f.delta_covariance, f.measurement, f.measurement_covariance)
-            for f in self._hist
-        ]
-        odo_cov = smoother._chain_covariance(pending, window[0])
-        meas = np.array([self._hist[i].measurement for i in window])
-        meas_cov = np.array([self._hist[i].measurement_covariance for i in window])
-        o, oc = odo[window], odo_cov[window]
-        world_T_odo = smoother._refine_alignment(smoother._align(o, meas, meas_cov), o, oc, meas, meas_cov)
-        value, dof = smoother._alignment_chi2(world_T_odo, o, oc, meas, meas_cov)
-        if dof <= 0 or value > float(chi2.ppf(c.consistency_probability, dof)):
-            return None
-        info = np.zeros((3, 3))
-        for _, s, jac in smoother._residuals(world_T_odo, o, oc, meas, meas_cov):
-            info += jac.T @ np.linalg.solve(s, jac)
-        try:
-            fit_cov = np.asarray(np.linalg.inv(info), dtype=np.float64)
-        except np.linalg.LinAlgError:
+        fit = fit_alignment(
+            self._hist,
+            odo,
+            pool,
+            size,
+            min_travel_m=self.config.min_travel_m,
+            probability=self.config.consistency_probability,
+        )
+        if fit is None or fit.covariance is None:
             return None
         newest = odo[-1]
-        pose = np.asarray(compose(world_T_odo, newest), dtype=np.float64)
-        cov = newest_pose_covariance(world_T_odo, newest, fit_cov)
-        return _Fit(window, world_T_odo, pose, cov, float(value), int(dof), odo)
+        pose = np.asarray(compose(fit.world_T_odo, newest), dtype=np.float64)
+        cov = pose_covariance(fit.world_T_odo, newest, fit.covariance)
+        return _Hypothesis(list(fit.window), fit.world_T_odo, pose, cov, fit.chi2, fit.dof, odo)
 
-    def _shadow_agrees(self) -> _Fit | None:
+    def _shadow_agrees(self) -> _Hypothesis | None:
         """The newest measurement agrees with the abandoned track propagated by odometry: that track
         as a fit (its pose, covariance and transform world_T_odo), else None."""
         assert self._shadow is not None
         k0, pose0, cov0, _ = self._shadow
         odo = np.array([f.odo for f in self._hist])
-        i0 = next(i for i, f in enumerate(self._hist) if f.utime == k0)
+        i0 = next(i for i, f in enumerate(self._hist) if f.frame == k0)
         now = np.asarray(compose(pose0, between(odo[i0], odo[-1])), dtype=np.float64)
         cov = cov0 + np.diag([1.0, 1.0, 1e-2])
         if not self._agrees(self._hist[-1], now, cov):
             return None
         transform = np.asarray(compose(now, inverse(odo[-1])), dtype=np.float64)
-        return _Fit([len(self._hist) - 1], transform, now, cov, 0.0, 0, odo)
+        return _Hypothesis([len(self._hist) - 1], transform, now, cov, 0.0, 0, odo)
 
-    def _matches_shadow(self, fit: _Fit) -> bool:
+    def _matches_shadow(self, fit: _Hypothesis) -> bool:
         """The fit's newest pose agrees with the abandoned track propagated by odometry."""
         assert self._shadow is not None
         k0, pose0, cov0, _ = self._shadow
-        i0 = next(i for i, f in enumerate(self._hist) if f.utime == k0)
+        i0 = next(i for i, f in enumerate(self._hist) if f.frame == k0)
         now = compose(pose0, between(fit.odo[i0], fit.odo[-1]))
         d = fit.pose - now
         d[2] = float(wrap_angle(d[2]))
         s = fit.covariance + cov0 + np.diag([1.0, 1.0, 1e-2])
         return bool(d @ np.linalg.solve(s, d) <= self._consistent)
 
-    def _explains_earlier(self, fit: _Fit, run0: int) -> bool:
+    def _explains_earlier(self, fit: _Hypothesis, run0: int) -> bool:
         """Some measurement before the run, rejected by the track, agrees with the fit's hypothesis."""
         poses = compose(fit.transform, fit.odo[:run0])
         return any(
             f.measurement is not None and f.disagreed and self._agrees(f, poses[i], fit.covariance)
             for i, f in enumerate(self._hist[:run0])
         )
-
-
-def newest_pose_covariance(
-    world_T_odo: FloatArray, odo_pose: FloatArray, fit_covariance: FloatArray
-) -> FloatArray:
-    """World-axes covariance (3, 3) of world_T_odo ∘ odo_pose given the fit's (tx, ty, φ) covariance.
-
-    p = R(φ)·o + t, θ = φ + o_θ, so ∂(p, θ)/∂(tx, ty, φ) = [[1, 0, −s·ox − c·oy], [0, 1, c·ox − s·oy],
-    [0, 0, 1]].
-    """
-    c, s = math.cos(float(world_T_odo[2])), math.sin(float(world_T_odo[2]))
-    ox, oy = float(odo_pose[0]), float(odo_pose[1])
-    jac = np.array([[1.0, 0.0, -s * ox - c * oy], [0.0, 1.0, c * ox - s * oy], [0.0, 0.0, 1.0]])
-    out = jac @ fit_covariance @ jac.T
-    return np.asarray(0.5 * (out + out.T), dtype=np.float64)

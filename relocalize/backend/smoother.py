@@ -1,5 +1,14 @@
 """The back end: an online incremental smoother fed one measurement frame at a time, and a final
-whole-session smoothing.
+whole-session smoothing. :class:`Backend` drives the parts, each in its own module:
+
+- :mod:`~relocalize.backend.measurement`: innovation, χ² gate, robust kernel, a frame's factors;
+- :mod:`~relocalize.backend.online`: the incremental smoother (fixed-lag or iSAM2) and its re-anchoring;
+- :mod:`~relocalize.backend.session`: the per-frame results and the whole-session graph with the final
+  smoothing;
+- :mod:`~relocalize.backend.alignment`: the odometry-to-measurements fit of the global initialization
+  (``--prior none``), shared with the kidnap detector (:mod:`~relocalize.backend.kidnap`);
+- :mod:`~relocalize.backend.recovery`: a provisional kidnap declaration's abandoned track and its
+  restoration on a retraction.
 
 One ``gtsam.Pose2`` key ``X(k)`` per measurement frame k. Each frame brings the relative pose from the
 previous frame (a between factor, covariance on the end pose's axes) and optionally an absolute
@@ -30,31 +39,31 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import X
 from numpy.typing import NDArray
-from scipy.stats import chi2
 
 from relocalize.backend import scalar
+from relocalize.backend.alignment import PendingFrame, fit_alignment, odometry_chain
 from relocalize.backend.factors import (
     between_factor,
     checked_covariance,
     checked_pose,
-    gaussian,
-    kernel_weight,
-    make_kernel,
     pose2,
-    pose_array,
     pose_prior_factor,
     position_prior_factor,
 )
 from relocalize.backend.kidnap import KidnapDeclaration, KidnapDetector
+from relocalize.backend.measurement import MeasurementModel
+from relocalize.backend.online import OnlineSmoother, anchor_seed
+from relocalize.backend.recovery import AbandonedTrack
+from relocalize.backend.session import FrameLog, SessionGraph
 from relocalize.backend.strategies import BackendConfig
 from relocalize.errors import ConfigError, DataError, SolverError
-from relocalize.geometry import compose, compose_jacobians, covariance_body_to_world, wrap_angle
+from relocalize.geometry import compose
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
@@ -105,33 +114,6 @@ class BackendCounts:
         return dict(self.__dict__)
 
 
-@dataclass
-class _Pending:
-    """A frame buffered while a global localization (``--prior none``) collects measurements."""
-
-    utime: int
-    delta: FloatArray | None
-    delta_covariance: FloatArray | None
-    measurement: FloatArray | None
-    measurement_covariance: FloatArray | None
-
-
-#: A frame kept during a probation: (k, utime, delta, delta covariance, measurement, its covariance).
-_ProbationFrame = tuple[int, int, FloatArray, FloatArray, FloatArray | None, FloatArray | None]
-
-
-@dataclass
-class _Frames:
-    """Per-frame results, appended as frames arrive."""
-
-    utime: list[int] = field(default_factory=list)
-    pose: list[FloatArray] = field(default_factory=list)
-    covariance: list[FloatArray] = field(default_factory=list)
-    status: list[str] = field(default_factory=list)
-    nis: list[float] = field(default_factory=list)
-    dimension: list[int] = field(default_factory=list)
-
-
 @dataclass(frozen=True)
 class BackendResult:
     """Everything the back end produced, one row per frame.
@@ -158,49 +140,6 @@ class BackendResult:
     counts: dict[str, int | None]
 
 
-class _Online:
-    """The incremental smoother behind one interface: fixed-lag or plain iSAM2."""
-
-    def __init__(self, config: BackendConfig, *, qr: bool = False) -> None:
-        params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(config.relinearize_threshold)
-        params.relinearizeSkip = config.relinearize_skip
-        if qr:
-            # QR is slower than Cholesky but solves the poorly conditioned systems Cholesky declares
-            # indeterminate (e.g. a very tight odometry next to an uninformative heading).
-            params.setFactorization("QR")
-        self.fixed_lag: gtsam.IncrementalFixedLagSmoother | None = None
-        self.isam2: gtsam.ISAM2 | None = None
-        self.lag = float(config.lag_frames)
-        if config.smoother == "fixed-lag":
-            self.fixed_lag = gtsam.IncrementalFixedLagSmoother(self.lag, params)
-            self.smoother: gtsam.IncrementalFixedLagSmoother | gtsam.ISAM2 = self.fixed_lag
-        else:
-            self.isam2 = gtsam.ISAM2(params)
-            self.smoother = self.isam2
-
-    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, frames: list[int]) -> None:
-        if self.fixed_lag is not None:
-            stamps = gtsam.FixedLagSmootherKeyTimestampMap()
-            for k in frames:
-                stamps.insert((X(k), float(k)))  # type: ignore[no-untyped-call]
-            self.fixed_lag.update(graph, values, stamps)
-        else:
-            assert self.isam2 is not None
-            self.isam2.update(graph, values)
-
-    def set_lag(self, frames: float) -> None:
-        """Change the fixed-lag window (frames); no effect on plain iSAM2."""
-        self.lag = frames
-        if self.fixed_lag is not None:
-            self.fixed_lag.setSmootherLag(frames)
-
-    def estimate(self, k: int) -> tuple[FloatArray, FloatArray]:
-        """(3,) pose and (3, 3) marginal covariance on the pose's own (body) axes."""
-        pose = pose_array(self.smoother.calculateEstimatePose2(X(k)))
-        return pose, np.asarray(self.smoother.marginalCovariance(X(k)), dtype=np.float64)
-
-
 class Backend:
     """The online smoother plus the whole-session graph, fed one frame at a time.
 
@@ -215,13 +154,12 @@ class Backend:
             raise ConfigError("Backend needs a resolved BackendConfig (see resolve_backend)")
         self.config = config
         self.prior = prior
-        self.kernel = make_kernel(config.kernel, config.kernel_threshold or 1.0)
-        self._gate = {d: float(chi2.ppf(config.gate_probability, d)) for d in (2, 3)}
-        self._online = _Online(config)
-        self._graph = gtsam.NonlinearFactorGraph()
-        self._initial = gtsam.Values()
-        self._frames = _Frames()
-        self._pending: list[_Pending] = []
+        self._model = MeasurementModel(config)
+        self.kernel = self._model.kernel
+        self._online = OnlineSmoother(config)
+        self._session = SessionGraph()
+        self._frames = FrameLog()
+        self._pending: list[PendingFrame] = []
         self.counts = BackendCounts()
         self._last_pose: FloatArray | None = None
         self._last_covariance_body: FloatArray | None = None
@@ -232,13 +170,8 @@ class Backend:
         self._prior_slots: list[int] = []
         self._rejected_before_agreement: list[gtsam.NonlinearFactor] = []
         self._keep_next_in_final_graph = True
-        # A provisional declaration's abandoned track: the last estimate before it (frame, pose, body-axes
-        # marginal), the whole-session graph's size then, and every frame since (replayed on a retraction).
-        self._probation: tuple[int, FloatArray, FloatArray, int] | None = None
-        self._probation_frames: list[_ProbationFrame] = []
-        # Initial values of the final smoothing that differ from the online estimates (a retraction's
-        # restored track).
-        self._smoothing_start: dict[int, FloatArray] = {}
+        # A provisional declaration's abandoned track (replayed on a retraction); None outside a probation.
+        self._abandoned: AbandonedTrack | None = None
 
     # ------------------------------------------------------------------ public
 
@@ -296,7 +229,7 @@ class Backend:
         self._frames.dimension.append(0)
         if not self.initialized:
             self._pending.append(
-                _Pending(int(utime), delta, delta_covariance, measurement, measurement_covariance)
+                PendingFrame(k, delta, delta_covariance, measurement, measurement_covariance)
             )
             if self.prior is not None:
                 self._initialize_from_prior()
@@ -313,29 +246,13 @@ class Backend:
 
     def smooth(self) -> FloatArray:
         """Whole-session smoothing: LM on every factor kept; (N, 3) poses (NaN if never initialized)."""
-        n = self.counts.frames
         if not self.initialized or self.config.final_smoothing == "none":
-            return np.full((n, 3), np.nan)
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(self.config.final_max_iterations)
-        params.setRelativeErrorTol(self.config.final_relative_error_tol)
-        params.setAbsoluteErrorTol(0.0)
-        initial = gtsam.Values()
-        for k in range(n):
-            pose = self._smoothing_start.get(k, self._frames.pose[k])
-            initial.insert(X(k), pose2(pose) if np.all(np.isfinite(pose)) else self._initial.atPose2(X(k)))
-        try:
-            values = gtsam.LevenbergMarquardtOptimizer(self._graph, initial, params).optimize()
-        except RuntimeError as e:
-            raise SolverError(f"final smoothing of {n} frames failed: {e}") from None
-        out = np.empty((n, 3))
-        for k in range(n):
-            out[k] = pose_array(values.atPose2(X(k)))
-        return out
+            return np.full((self.counts.frames, 3), np.nan)
+        return self._session.smooth(self._frames.pose, self.config)
 
     def graph(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         """The whole-session graph and the initial values of the final smoothing (copies)."""
-        return gtsam.NonlinearFactorGraph(self._graph), gtsam.Values(self._initial)
+        return self._session.copy()
 
     def result(self, smoothed: FloatArray | None = None) -> BackendResult:
         """All per-frame results so far; ``smoothed`` from :meth:`smooth` (NaN when not given)."""
@@ -392,51 +309,6 @@ class Backend:
 
     # ------------------------------------------------------------------ online steps
 
-    def _measurement_factor(
-        self, k: int, m: FloatArray, cov: FloatArray, state_cov_world: FloatArray | None = None
-    ) -> gtsam.NonlinearFactor:
-        """The measurement's factor; without the kernel while ``state_cov_world`` (the predicted pose's
-        covariance) is far less certain than the measurement (``kernel_state_ratio``)."""
-        kernel = self.kernel
-        if state_cov_world is not None and float(np.trace(state_cov_world[:2, :2])) > (
-            self.config.kernel_state_ratio * float(np.trace(cov[:2, :2]))
-        ):
-            kernel = None
-        if math.isfinite(m[2]):
-            return pose_prior_factor(X(k), m, cov, kernel)
-        return position_prior_factor(X(k), m[:2], cov[:2, :2], kernel)
-
-    def _passes_gate(self, nis: float, dim: int) -> bool:
-        """Whether a measurement with this NIS (of dimension ``dim``) passes the χ² gate (always, ungated)."""
-        return not (self.config.gate and nis > self._gate[dim])
-
-    def _innovation(
-        self, pred: FloatArray, pred_cov_body: FloatArray, m: FloatArray, m_cov: FloatArray
-    ) -> tuple[float, int]:
-        """(NIS, dimension) of a measurement against a predicted pose and its body-axes covariance."""
-        p_world = scalar.covariance_body_to_world(pred_cov_body, pred[2])
-        if math.isfinite(m[2]):
-            nu = np.array([m[0] - pred[0], m[1] - pred[1], scalar.wrap(m[2] - pred[2])])
-            s = p_world + m_cov
-            dim = 3
-        else:
-            nu = m[:2] - pred[:2]
-            s = p_world[:2, :2] + m_cov[:2, :2]
-            dim = 2
-        return scalar.mahalanobis2(nu, s), dim
-
-    def _weight_at(self, pose: FloatArray, m: FloatArray, m_cov: FloatArray) -> float:
-        """The kernel's weight of a measurement factor evaluated at ``pose``."""
-        if self.kernel is None:
-            return 1.0
-        if math.isfinite(m[2]):
-            e = scalar.local_coordinates(m, pose)
-            s = scalar.covariance_world_to_body(m_cov, m[2])
-        else:
-            e = pose[:2] - m[:2]
-            s = m_cov[:2, :2]
-        return kernel_weight(self.kernel, math.sqrt(max(scalar.mahalanobis2(e, s), 0.0)))
-
     def _step(
         self,
         k: int,
@@ -447,67 +319,44 @@ class Backend:
         m_cov: FloatArray | None,
     ) -> None:
         assert self._last_pose is not None and self._last_covariance_body is not None
-        if self._probation is not None:
-            self._probation_frames.append((k, utime, delta, delta_cov, m, m_cov))
+        if self._abandoned is not None:
+            self._abandoned.frames.append((k, utime, delta, delta_cov, m, m_cov))
         prev = self._last_pose
         pred, pred_cov = scalar.predict(prev, self._last_covariance_body, delta, delta_cov)
-        graph, gated, use = self._frame_factors(k, pred, pred_cov, delta, delta_cov, m, m_cov)
+        graph, gated, use = self._model.frame_factors(k, pred, pred_cov, delta, delta_cov, m, m_cov)
         if gated is not None:
             self._frames.nis[k], self._frames.dimension[k] = gated
             held = self._detector is not None and self._prior_slots and self._no_measurement_accepted()
             if not use and held:
                 assert m is not None and m_cov is not None
-                self._rejected_before_agreement.append(self._measurement_factor(k, m, m_cov))
+                self._rejected_before_agreement.append(self._model.factor(k, m, m_cov))
         if self._detector is not None:
             nis_k, dim_k = self._frames.nis[k], self._frames.dimension[k]
             pred_world = scalar.covariance_body_to_world(pred_cov, pred[2]) if m is not None else None
             declared = self._detector.observe(k, delta, delta_cov, m, m_cov, nis_k, dim_k, pred, pred_world)
-            if declared is not None and declared.revert and self._probation is not None and self._retract(k):
+            if declared is not None and declared.revert and self._abandoned is not None and self._retract(k):
                 return
             if declared is not None:
-                self._probation, self._probation_frames = None, []
+                self._abandoned = None
                 refuted = False
                 if self._prior_slots and self._no_measurement_accepted() and m is not None:
                     assert m_cov is not None
                     self._refute_prior(k, delta, delta_cov, m, m_cov)
                     refuted = True
                 if self._detector.on_probation and not refuted:
-                    self._probation = (k - 1, prev, self._last_covariance_body, self._graph.size())
-                    self._probation_frames = [(k, utime, delta, delta_cov, m, m_cov)]
+                    self._abandoned = AbandonedTrack(
+                        k - 1, prev, self._last_covariance_body, self._session.size()
+                    )
+                    self._abandoned.frames.append((k, utime, delta, delta_cov, m, m_cov))
                 self._relocalize(k, utime, declared)
                 return
             if not self._detector.on_probation:
-                self._probation, self._probation_frames = None, []
+                self._abandoned = None
         values = gtsam.Values()
         values.insert(X(k), pose2(pred))
         self._update(k, utime, graph, values, [k])
         self._store(k)
         self._classify(k, m, m_cov, use)
-
-    def _frame_factors(
-        self,
-        k: int,
-        pred: FloatArray,
-        pred_cov: FloatArray,
-        delta: FloatArray,
-        delta_cov: FloatArray,
-        m: FloatArray | None,
-        m_cov: FloatArray | None,
-    ) -> tuple[gtsam.NonlinearFactorGraph, tuple[float, int] | None, bool]:
-        """Frame k's new factors given its odometry prediction (pose, body-axes covariance): the odometry
-        link, and the measurement when it passes the gate. Returns the factors, the measurement's (NIS,
-        dimension) (None without one) and whether it is used."""
-        graph = gtsam.NonlinearFactorGraph()
-        graph.add(between_factor(X(k - 1), X(k), delta, delta_cov))
-        if m is None:
-            return graph, None, False
-        assert m_cov is not None
-        nis, dim = self._innovation(pred, pred_cov, m, m_cov)
-        use = self._passes_gate(nis, dim)
-        if use:
-            pred_world = scalar.covariance_body_to_world(pred_cov, pred[2])
-            graph.add(self._measurement_factor(k, m, m_cov, pred_world))
-        return graph, (nis, dim), use
 
     def _retract(self, k: int) -> bool:
         """The track abandoned by the provisional declaration at frame k0 is confirmed again (within the
@@ -523,26 +372,12 @@ class Backend:
         Returns False, with the online state unchanged, when GTSAM cannot solve the restored track (an
         ill-posed system on a poorly conditioned chain): the caller then reverts to the abandoned track by
         a new declaration, as it does after the probation, and the run goes on."""
-        assert self._probation is not None
-        anchor, pose, cov_body, graph_size = self._probation
-        frames, self._probation, self._probation_frames = self._probation_frames, None, []
-        k0 = frames[0][0]
+        assert self._abandoned is not None
+        track, self._abandoned = self._abandoned, None
+        k0 = track.frames[0][0]
         logger.info("frame %d: the track abandoned at frame %d is confirmed; declaration retracted", k, k0)
-        online = _Online(self.config)
-        seed = gtsam.NonlinearFactorGraph()
-        seed.add(
-            gtsam.PriorFactorPose2(
-                X(anchor),
-                pose2(pose),
-                gaussian(checked_covariance(cov_body, "marginal", min_variance=self.config.min_variance)),
-            )
-        )
-        seed_values = gtsam.Values()
-        seed_values.insert(X(anchor), pose2(pose))
-        restored = gtsam.NonlinearFactorGraph()
         try:
-            online.update(seed, seed_values, [anchor])
-            pose, cov_body, used_k = self._replay_restored(online, restored, frames, pose, cov_body, k)
+            restored = track.restore(self.config, self._model, self._frames, self._session, k)
         except RuntimeError as e:
             first_line = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             logger.warning(
@@ -553,46 +388,17 @@ class Backend:
                 first_line,
             )
             return False
-        for slot in range(graph_size, self._graph.size()):
-            self._graph.remove(slot)
-        self._graph.push_back(restored)
-        self._online = online
+        self._session.remove(range(track.graph_size, self._session.size()))
+        self._session.factors.push_back(restored.factors)
+        self._online = restored.online
         self._store(k)
-        m_k, m_cov_k = frames[-1][4], frames[-1][5]
-        self._classify(k, m_k, m_cov_k, used_k)
+        m_k, m_cov_k = track.frames[-1][4], track.frames[-1][5]
+        self._classify(k, m_k, m_cov_k, restored.used_newest)
         self.counts.kidnaps_declared -= 1
         self.counts.kidnaps_retracted += 1
         self.counts.rejected += 1
         self._frames.status[k0] = "rejected"
         return True
-
-    def _replay_restored(
-        self,
-        online: _Online,
-        restored: gtsam.NonlinearFactorGraph,
-        frames: list[_ProbationFrame],
-        pose: FloatArray,
-        cov_body: FloatArray,
-        k: int,
-    ) -> tuple[FloatArray, FloatArray, bool]:
-        """Feed the probation's frames to ``online`` (the restored track), gating each measurement
-        against its prediction; the factors are appended to ``restored``. Returns the newest pose,
-        its body-axes marginal and whether frame k's measurement was used."""
-        used_k = False
-        for j, _utime, delta, delta_cov, m, m_cov in frames:
-            pred, pred_cov = scalar.predict(pose, cov_body, delta, delta_cov)
-            graph, gated, use = self._frame_factors(j, pred, pred_cov, delta, delta_cov, m, m_cov)
-            if j == k and gated is not None:
-                self._frames.nis[k], self._frames.dimension[k] = gated
-            values = gtsam.Values()
-            values.insert(X(j), pose2(pred))
-            online.update(graph, values, [j])
-            pose, cov_body = online.estimate(j)
-            restored.push_back(graph)
-            if j < k:
-                self._smoothing_start[j] = pose
-            used_k = use
-        return pose, cov_body, used_k
 
     def _no_measurement_accepted(self) -> bool:
         return self.counts.used == 0 and self.counts.down_weighted == 0
@@ -607,13 +413,12 @@ class Backend:
         measurements the gate rejected against the wrong prior, so that the smoothed trajectory of the
         frames before the declaration follows the measurements instead of the refuted prior."""
         logger.info("frame %d: the initial prior is refuted by the first consistent measurements", k)
-        for slot in self._prior_slots:
-            self._graph.remove(slot)
+        self._session.remove(self._prior_slots)
         self._prior_slots = []
-        self._graph.add(between_factor(X(k - 1), X(k), delta, delta_cov))
+        self._session.factors.add(between_factor(X(k - 1), X(k), delta, delta_cov))
         for factor in self._rejected_before_agreement:
-            self._graph.add(factor)
-        self._graph.add(self._measurement_factor(k, m, m_cov))
+            self._session.factors.add(factor)
+        self._session.factors.add(self._model.factor(k, m, m_cov))
         self._rejected_before_agreement = []
         self.counts.priors_refuted += 1
         self._keep_next_in_final_graph = False
@@ -651,7 +456,7 @@ class Backend:
             self.counts.rejected += 1
             self._frames.status[k] = "rejected"
             return
-        if self._weight_at(self._frames.pose[k], m, m_cov) < self.config.down_weight_below:
+        if self._model.weight_at(self._frames.pose[k], m, m_cov) < self.config.down_weight_below:
             self.counts.down_weighted += 1
             self._frames.status[k] = "down-weighted"
         else:
@@ -675,8 +480,8 @@ class Backend:
         except RuntimeError as e:
             self._recover(k, utime, graph, values, keys, e)
         if keep_factors:
-            self._graph.push_back(graph)
-        self._initial.insert(values)
+            self._session.factors.push_back(graph)
+        self._session.values.insert(values)
 
     def _recover(
         self,
@@ -700,15 +505,11 @@ class Backend:
         )
         self.counts.recoveries += 1
         anchor = k - 1
-        online = _Online(self.config, qr=True)
-        seed = gtsam.NonlinearFactorGraph()
-        cov = checked_covariance(
-            self._last_covariance_body, "marginal", min_variance=self.config.min_variance
+        online = OnlineSmoother(self.config, qr=True)
+        seed, seed_values = anchor_seed(
+            anchor, self._last_pose, self._last_covariance_body, min_variance=self.config.min_variance
         )
-        seed.add(gtsam.PriorFactorPose2(X(anchor), pose2(self._last_pose), gaussian(cov)))
         seed.push_back(graph)
-        seed_values = gtsam.Values()
-        seed_values.insert(X(anchor), pose2(self._last_pose))
         seed_values.insert(values)
         try:
             online.update(seed, seed_values, [anchor, *keys])
@@ -781,23 +582,23 @@ class Backend:
         first = self._pending.pop()
         prior = self.prior
         graph = self._prior_factors(X(0), prior)
-        self._prior_slots = list(range(self._graph.size(), self._graph.size() + graph.size()))
+        self._prior_slots = list(range(self._session.size(), self._session.size() + graph.size()))
         m, m_cov = first.measurement, first.measurement_covariance
         used = False
         if m is not None and not prior.consumes_first_measurement:
             assert m_cov is not None
             prior_body = scalar.covariance_world_to_body(prior.covariance, prior.pose[2])
-            nis, dim = self._innovation(np.asarray(prior.pose), prior_body, m, m_cov)
+            nis, dim = self._model.innovation(np.asarray(prior.pose), prior_body, m, m_cov)
             self._frames.nis[0], self._frames.dimension[0] = nis, dim
-            used = self._passes_gate(nis, dim)
+            used = self._model.passes_gate(nis, dim)
             if used:
-                graph.add(self._measurement_factor(0, m, m_cov, prior.covariance))
+                graph.add(self._model.factor(0, m, m_cov, prior.covariance))
         values = gtsam.Values()
         start = np.array(prior.pose, dtype=np.float64)
         if not prior.heading_known and m is not None and np.isfinite(m[2]):
             start[2] = m[2]
         values.insert(X(0), pose2(start))
-        self._update(0, first.utime, graph, values, [0])
+        self._update(0, self._frames.utime[0], graph, values, [0])
         self._store(0)
         self.counts.initialized_at_frame = 0
         if m is not None and prior.consumes_first_measurement:
@@ -817,28 +618,19 @@ class Backend:
         measured = [i for i, p in enumerate(self._pending) if p.measurement is not None]
         if len(measured) < self.config.init_window:
             return
-        odo = _chain([p.delta for p in self._pending])
-        window = measured[-self.config.init_window :]
-        full = any(np.isfinite(self._pending[i].measurement[2]) for i in window)  # type: ignore[index]
-        if not full:
-            start = len(measured) - self.config.init_window
-            while start > 0 and _travel(odo, measured[start:]) < self.config.init_min_travel_m:
-                start -= 1
-            window = measured[start:]
-            if _travel(odo, window) < self.config.init_min_travel_m:
-                return
-        odo_cov = _chain_covariance(self._pending, window[0])
-        meas = np.array([self._pending[i].measurement for i in window])
-        meas_cov = np.array([self._pending[i].measurement_covariance for i in window])
-        world_T_odo = _refine_alignment(
-            _align(odo[window], meas, meas_cov), odo[window], odo_cov[window], meas, meas_cov
+        odo = odometry_chain([p.delta for p in self._pending])
+        fit = fit_alignment(
+            self._pending,
+            odo,
+            measured,
+            self.config.init_window,
+            min_travel_m=self.config.init_min_travel_m,
+            probability=self.config.init_probability,
         )
-        chi2_value, dof = _alignment_chi2(world_T_odo, odo[window], odo_cov[window], meas, meas_cov)
-        if dof <= 0 or chi2_value > float(chi2.ppf(self.config.init_probability, dof)):
-            return
-        self._insert_pending(world_T_odo, odo, window)
+        if fit is not None:
+            self._insert_pending(fit.world_T_odo, odo, fit.window)
 
-    def _insert_pending(self, world_T_odo: FloatArray, odo: FloatArray, window: list[int]) -> None:
+    def _insert_pending(self, world_T_odo: FloatArray, odo: FloatArray, window: tuple[int, ...]) -> None:
         """Insert every buffered frame at once: window measurements used, earlier ones rejected."""
         pending, self._pending = self._pending, []
         first_key = self.counts.frames - len(pending)
@@ -861,9 +653,9 @@ class Backend:
             values.insert(X(k), pose2(poses[i]))
             if p.measurement is not None and i in window:
                 assert p.measurement_covariance is not None
-                graph.add(self._measurement_factor(k, p.measurement, p.measurement_covariance))
+                graph.add(self._model.factor(k, p.measurement, p.measurement_covariance))
         last = first_key + len(pending) - 1
-        self._update(last, pending[-1].utime, graph, values, list(range(first_key, last + 1)))
+        self._update(last, self._frames.utime[last], graph, values, list(range(first_key, last + 1)))
         self._store(last)
         self.counts.initialized_at_frame = last
         for i, p in enumerate(pending):
@@ -878,107 +670,3 @@ class Backend:
                 self.counts.rejected += 1
                 self.counts.rejected_before_initialization += 1
                 self._frames.status[k] = "rejected"
-
-
-def _chain(deltas: list[FloatArray | None]) -> FloatArray:
-    """(N, 3) poses of the buffered frames in the frame of the first one (its delta ignored)."""
-    out = np.zeros((len(deltas), 3))
-    for i in range(1, len(deltas)):
-        d = deltas[i]
-        assert d is not None
-        out[i] = compose(out[i - 1], d)
-    return out
-
-
-def _travel(odo: FloatArray, window: list[int]) -> float:
-    """Largest odometry distance (m) of a window's frames from its first frame."""
-    return float(np.max(np.linalg.norm(odo[window, :2] - odo[window[0], :2], axis=1)))
-
-
-def _chain_covariance(pending: list[_Pending], start: int) -> FloatArray:
-    """(N, 3, 3) covariance of each buffered pose relative to frame ``start``, on that pose's axes."""
-    n = len(pending)
-    out = np.zeros((n, 3, 3))
-    for i in range(start + 1, n):
-        d, c = pending[i].delta, pending[i].delta_covariance
-        assert d is not None and c is not None
-        j1, _ = compose_jacobians(np.zeros(3), d)
-        out[i] = j1 @ out[i - 1] @ j1.T + c
-    return out
-
-
-def _align(odo: FloatArray, meas: FloatArray, meas_cov: FloatArray) -> FloatArray:
-    """world_T_odo (3,) that best maps odometry poses onto the measurements (weighted SE(2) fit).
-
-    The rotation comes from the measured headings when any are present (circular mean weighted by
-    1/σθ²), else from a weighted 2-D Procrustes fit of the positions.
-    """
-    w = 1.0 / np.trace(meas_cov[:, :2, :2], axis1=1, axis2=2)
-    full = np.isfinite(meas[:, 2])
-    if np.any(full):
-        dth = wrap_angle(meas[full, 2] - odo[full, 2])
-        wt = 1.0 / meas_cov[full, 2, 2]
-        phi = float(np.arctan2(np.sum(wt * np.sin(dth)), np.sum(wt * np.cos(dth))))
-    else:
-        o_c = odo[:, :2] - np.average(odo[:, :2], axis=0, weights=w)
-        m_c = meas[:, :2] - np.average(meas[:, :2], axis=0, weights=w)
-        cross = np.sum(w * (o_c[:, 0] * m_c[:, 1] - o_c[:, 1] * m_c[:, 0]))
-        dot = np.sum(w * (o_c[:, 0] * m_c[:, 0] + o_c[:, 1] * m_c[:, 1]))
-        phi = float(np.arctan2(cross, dot))
-    c, s = math.cos(phi), math.sin(phi)
-    rotated = odo[:, :2] @ np.array([[c, s], [-s, c]])
-    t = np.average(meas[:, :2] - rotated, axis=0, weights=w)
-    return np.array([t[0], t[1], phi])
-
-
-def _residuals(
-    world_T_odo: FloatArray, odo: FloatArray, odo_cov: FloatArray, meas: FloatArray, meas_cov: FloatArray
-) -> list[tuple[FloatArray, FloatArray, FloatArray]]:
-    """Per measurement: innovation ν, its covariance S and ∂ν/∂(tx, ty, φ), for a world_T_odo guess."""
-    pred = compose(world_T_odo, odo)
-    c, s = math.cos(world_T_odo[2]), math.sin(world_T_odo[2])
-    out = []
-    for i in range(len(meas)):
-        p_world = covariance_body_to_world(odo_cov[i], pred[i, 2])
-        ox, oy = odo[i, 0], odo[i, 1]
-        jac = np.array([[1.0, 0.0, -s * ox - c * oy], [0.0, 1.0, c * ox - s * oy], [0.0, 0.0, 1.0]])
-        if np.isfinite(meas[i, 2]):
-            nu = np.array([*(meas[i, :2] - pred[i, :2]), float(wrap_angle(meas[i, 2] - pred[i, 2]))])
-            out.append((nu, meas_cov[i] + p_world, -jac))
-        else:
-            out.append((meas[i, :2] - pred[i, :2], meas_cov[i, :2, :2] + p_world[:2, :2], -jac[:2]))
-    return out
-
-
-def _refine_alignment(
-    guess: FloatArray, odo: FloatArray, odo_cov: FloatArray, meas: FloatArray, meas_cov: FloatArray
-) -> FloatArray:
-    """Gauss–Newton on world_T_odo with each measurement's full innovation covariance (a few steps)."""
-    x = guess.copy()
-    for _ in range(5):
-        h = np.zeros((3, 3))
-        b = np.zeros(3)
-        for nu, cov, jac in _residuals(x, odo, odo_cov, meas, meas_cov):
-            w = np.linalg.inv(cov)
-            h += jac.T @ w @ jac
-            b += jac.T @ w @ nu
-        try:
-            step = np.linalg.solve(h, -b)
-        except np.linalg.LinAlgError:
-            break
-        x = x + step
-        x[2] = float(wrap_angle(x[2]))
-        if np.max(np.abs(step)) < 1e-9:
-            break
-    return x
-
-
-def _alignment_chi2(
-    world_T_odo: FloatArray, odo: FloatArray, odo_cov: FloatArray, meas: FloatArray, meas_cov: FloatArray
-) -> tuple[float, int]:
-    """χ² of the measurements against the aligned odometry, and its degrees of freedom (Σ dims − 3)."""
-    total, dims = 0.0, 0
-    for nu, cov, _ in _residuals(world_T_odo, odo, odo_cov, meas, meas_cov):
-        total += float(nu @ np.linalg.solve(cov, nu))
-        dims += nu.shape[0]
-    return total, dims - 3

@@ -161,13 +161,14 @@ def test_a_restore_that_gtsam_cannot_solve_reverts_by_a_new_declaration(
 ) -> None:
     """When the restored track's system is ill-posed (GTSAM raises), the replay goes on: the back end
     returns to the abandoned track by a second declaration instead of a retraction, and says so."""
+    from relocalize.backend.recovery import AbandonedTrack
     from relocalize.backend.smoother import Backend, InitialPrior
     from relocalize.backend.strategies import BackendConfig, resolve_backend
 
     def fail(*_args: object, **_kwargs: object) -> None:
         raise RuntimeError("Indeterminate linear system detected while working near variable x1")
 
-    monkeypatch.setattr(Backend, "_replay_restored", fail)
+    monkeypatch.setattr(AbandonedTrack, "restore", fail)
     rng = np.random.default_rng(5)
     n = 60
     truth = truth_chain(n)

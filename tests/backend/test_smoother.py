@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import X
 
+import relocalize.backend.measurement as measurement_module
 import relocalize.backend.smoother as smoother_module
 from relocalize.backend import Backend, BackendConfig, InitialPrior, resolve_backend
+from relocalize.backend.online import OnlineSmoother
 from relocalize.errors import DataError
 from relocalize.geometry import wrap_angle
 from tests.backend.chains import Chain, make_chain, nees, pose_errors
@@ -130,6 +132,7 @@ def test_unrotated_measurement_covariance_fails_the_nees_check(monkeypatch: pyte
         return gtsam.PriorFactorPose2(key, gtsam.Pose2(*pose), noise)
 
     monkeypatch.setattr(smoother_module, "pose_prior_factor", unrotated)
+    monkeypatch.setattr(measurement_module, "pose_prior_factor", unrotated)
     anees = _online_anees(range(10), PLAIN)
     assert not NEES_BOUNDS_3[0] < anees < NEES_BOUNDS_3[1], anees
 
@@ -202,7 +205,7 @@ def test_cauchy_kernel_with_wrong_tight_prior_does_not_crash() -> None:
 
 def test_failed_update_is_recovered_by_reanchoring(monkeypatch: pytest.MonkeyPatch) -> None:
     chain = make_chain(40, seed=8)
-    original = smoother_module._Online.update
+    original = OnlineSmoother.update
     calls = {"n": 0}
 
     def flaky(self: object, graph: object, values: object, frames: list[int]) -> None:
@@ -211,7 +214,7 @@ def test_failed_update_is_recovered_by_reanchoring(monkeypatch: pytest.MonkeyPat
             raise RuntimeError("Indeterminant linear system detected while working near variable x19")
         original(self, graph, values, frames)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(smoother_module._Online, "update", flaky)
+    monkeypatch.setattr(OnlineSmoother, "update", flaky)
     backend = run(chain, PLAIN, truth_prior(chain))
     res = backend.result(backend.smooth())
     assert res.counts["recoveries"] == 1
