@@ -69,7 +69,8 @@ def region_hit_range(level: float, n_cal: int, n_test: int, alpha: float = ALPHA
 
     The region's true mass is Beta(level·(n_cal + 1), (1 − level)·(n_cal + 1)): exact where the region
     ends at an order statistic of the calibration frames, as the median calibration's does (the k-th
-    smallest of n holds Beta(k, n + 1 − k) of the distribution). Given that mass the held-out hits are
+    smallest of n holds Beta(k, n + 1 − k) of the distribution); for a mixture's likelihood fit, the
+    spread of a region fitted to the calibration frames. Given that mass the held-out hits are
     binomial, so their count is beta-binomial.
     """
     count = stats.betabinom(n_test, level * (n_cal + 1), (1 - level) * (n_cal + 1))
