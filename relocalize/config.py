@@ -3,11 +3,20 @@
 Each component owns one frozen dataclass (its schema, with defaults and units in the field names or
 docstrings). This module only merges: unknown keys are errors, values are checked against the field's
 type, and the resolved config can be written back as TOML (saved next to every result).
+
+Checks every schema gets here, whatever its own checks add: a float key takes only finite numbers (no
+key of the project takes NaN or inf), and a float key whose name holds ``sigma`` is a standard deviation,
+``0 <= sigma <= MAX_SIGMA``, so that its square stays a finite variance. A config file may carry a
+top-level ``[resolved]`` table (:data:`RESOLVED_TABLE`): a record of what the run resolved the keys to
+(a replay's ``config.toml``), which :func:`resolve` ignores when it reads the file back.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
+import math
+import re
 import tomllib
 import types
 import typing
@@ -15,9 +24,67 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from relocalize.errors import ConfigError
+from relocalize.errors import ConfigError, quoted
+
+logger = logging.getLogger(__name__)
 
 T = TypeVar("T")
+
+#: The largest standard deviation a config key or flag takes (m or rad): its square and sums of squares
+#: stay far from float overflow, and 1e9 m is beyond any map.
+MAX_SIGMA = 1e9
+#: The top-level table of a saved config that records resolved values; never read back as keys.
+RESOLVED_TABLE = "resolved"
+_SIGMA_KEY = re.compile(r"(?:^|[._])sigmas?(?:[._\[]|$)")
+
+
+def check_float(value: float, key: str) -> float:
+    """``value`` if it is finite, and for a ``sigma`` key within ``[0, MAX_SIGMA]``.
+
+    Raises:
+        ConfigError: naming ``key`` and the value.
+    """
+    if not math.isfinite(value):
+        raise ConfigError(f"{key}: expected a finite number, got {quoted(value)}")
+    if _SIGMA_KEY.search(key.rsplit(".", 1)[-1]) is not None:
+        check_sigma(value, key, positive=False)
+    return value
+
+
+def check_sigma(value: float, key: str, *, positive: bool = True) -> float:
+    """``value`` as a standard deviation: finite, > 0 (or >= 0 when not ``positive``), <= MAX_SIGMA.
+
+    Raises:
+        ConfigError: naming ``key`` (a config key or a flag) and the value.
+    """
+    low = "> 0" if positive else ">= 0"
+    ok = math.isfinite(value) and (value > 0 if positive else value >= 0) and value <= MAX_SIGMA
+    if not ok:
+        raise ConfigError(
+            f"{key}: expected a standard deviation {low} and at most {MAX_SIGMA:g} (its square must be a "
+            f"finite variance), got {quoted(value)}"
+        )
+    return value
+
+
+def check_values(config: Any, prefix: str = "") -> None:
+    """Apply :func:`check_float` to every float of a config dataclass instance, nested tables included
+    (the checks :func:`from_dict` makes on what a file or ``--set`` gives, for a config built in code).
+
+    Raises:
+        ConfigError: naming the first bad key.
+    """
+    for f in dataclasses.fields(config):
+        v = getattr(config, f.name)
+        key = prefix + f.name
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            check_values(v, key + ".")
+        elif isinstance(v, float):
+            check_float(v, key)
+        elif isinstance(v, tuple):
+            for i, x in enumerate(v):
+                if isinstance(x, float):
+                    check_float(x, f"{key}[{i}]")
 
 
 def _is_dataclass_type(tp: Any) -> bool:
@@ -40,15 +107,17 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
             try:
                 return _coerce(value, arg, key)
             except ConfigError as e:
-                errors.append(str(e))
-        raise ConfigError(f"{key}: {value!r} does not match {tp}")
+                errors.append(e)
+        if len(errors) == 1:  # ``X | None``: X's own message says what was expected
+            raise errors[0]
+        raise ConfigError(f"{key}: {quoted(value)} does not match {tp}")
     if origin is typing.Literal:
         if value not in args:
-            raise ConfigError(f"{key}: expected one of {list(args)}, got {value!r}")
+            raise ConfigError(f"{key}: expected one of {list(args)}, got {quoted(value)}")
         return value
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}: expected a list, got {value!r}")
+            raise ConfigError(f"{key}: expected a list, got {quoted(value)}")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
         if len(args) != len(value):
@@ -58,27 +127,31 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
         if isinstance(value, tp):
             return value
         if not isinstance(value, Mapping):
-            raise ConfigError(f"{key}: expected a table, got {value!r}")
+            raise ConfigError(f"{key}: expected a table, got {quoted(value)}")
         return from_dict(tp, value, prefix=f"{key}.")
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+            raise ConfigError(f"{key}: expected true or false, got {quoted(value)}")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key}: expected a number, got {value!r}")
-        return float(value)
+            raise ConfigError(f"{key}: expected a number, got {quoted(value)}")
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond float range
+            raise ConfigError(f"{key}: expected a finite number, got {quoted(value)}") from None
+        return check_float(number, key)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+            raise ConfigError(f"{key}: expected an integer, got {quoted(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{key}: expected a string, got {value!r}")
+            raise ConfigError(f"{key}: expected a string, got {quoted(value)}")
         return value
     if isinstance(tp, type) and isinstance(value, tp):
         return value
-    raise ConfigError(f"{key}: cannot use {value!r} as {tp}")
+    raise ConfigError(f"{key}: cannot use {quoted(value)} as {tp}")
 
 
 def from_dict(cls: type[T], data: Mapping[str, Any], *, prefix: str = "", base: T | None = None) -> T:
@@ -108,11 +181,11 @@ def from_dict(cls: type[T], data: Mapping[str, Any], *, prefix: str = "", base: 
 def parse_override(text: str) -> tuple[list[str], Any]:
     """Parse ``a.b.c=value``; the value is read as a TOML value, or else taken as a bare string."""
     if "=" not in text:
-        raise ConfigError(f"--set expects key=value, got {text!r}")
+        raise ConfigError(f"--set expects key=value, got {quoted(text)}")
     key, raw = text.split("=", 1)
     key = key.strip()
     if not key:
-        raise ConfigError(f"--set expects key=value, got {text!r}")
+        raise ConfigError(f"--set expects key=value, got {quoted(text)}")
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
@@ -140,15 +213,42 @@ def deep_merge(a: Mapping[str, Any], b: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file with the stdlib's safe parser; errors name the file."""
+    """Read a TOML file (UTF-8, a leading byte-order mark allowed) with the stdlib's safe parser.
+
+    Raises:
+        ConfigError: naming the file: absent, a directory, unreadable, not UTF-8 text, or not TOML.
+    """
     p = Path(path)
     try:
-        with p.open("rb") as f:
-            return tomllib.load(f)
+        data = p.read_bytes()
     except FileNotFoundError:
         raise ConfigError(f"{p}: config file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: expected a TOML file, found a directory") from None
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read the TOML file: {e.strerror or e}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data[: e.start].count(b"\n") + 1
+        raise ConfigError(
+            f"{p}, line {line}: not a TOML file: not UTF-8 text (byte 0x{data[e.start]:02x})"
+        ) from None
+    try:
+        return tomllib.loads(text.removeprefix("\ufeff"))
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
+
+
+def load_config_file(path: str | Path, cls: type[Any]) -> dict[str, Any]:
+    """:func:`load_toml` of a config file for ``cls``, without its :data:`RESOLVED_TABLE` (a record of
+    what a run resolved, not keys to set) unless ``cls`` has a key of that name."""
+    data = load_toml(path)
+    names = {f.name for f in dataclasses.fields(cls)}
+    if RESOLVED_TABLE in data and RESOLVED_TABLE not in names:
+        logger.debug("%s: the [%s] table is a record of a run and is not read back", path, RESOLVED_TABLE)
+        del data[RESOLVED_TABLE]
+    return data
 
 
 def resolve(
@@ -158,14 +258,31 @@ def resolve(
     overrides: Sequence[str] = (),
     base: Mapping[str, Any] | None = None,
 ) -> T:
-    """Defaults ← ``base`` ← each file in order ← each ``key=value`` override."""
+    """Defaults ← ``base`` ← each file in order (its ``[resolved]`` table left out) ← each ``key=value``
+    override.
+
+    Raises:
+        ConfigError: an unknown key or a bad value, naming the file (or ``--set``) that gave it.
+    """
     merged: dict[str, Any] = dict(base or {})
     for f in files:
-        merged = deep_merge(merged, load_toml(f))
+        data = load_config_file(f, cls)
+        _check_alone(cls, data, str(f))
+        merged = deep_merge(merged, data)
     for o in overrides:
         path, value = parse_override(o)
-        merged = deep_merge(merged, nest(path, value))
+        data = nest(path, value)
+        _check_alone(cls, data, "--set")
+        merged = deep_merge(merged, data)
     return from_dict(cls, merged)
+
+
+def _check_alone(cls: type[Any], data: Mapping[str, Any], where: str) -> None:
+    """The keys and values of one file or override on their own, so an error names where it came from."""
+    try:
+        from_dict(cls, data)
+    except ConfigError as e:
+        raise ConfigError(f"{where}: {e}") from None
 
 
 def to_dict(config: Any) -> dict[str, Any]:
@@ -191,7 +308,7 @@ def _toml_value(v: Any) -> str:
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise ConfigError(f"cannot write {v!r} to TOML")
+    raise ConfigError(f"cannot write {quoted(v)} to TOML")
 
 
 def dumps_toml(data: Mapping[str, Any]) -> str:

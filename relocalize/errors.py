@@ -8,6 +8,31 @@ from __future__ import annotations
 
 from pathlib import Path
 
+#: The most characters of a value an error message quotes; a longer value is cut there and its length said.
+QUOTE_LIMIT = 80
+
+
+def quoted(value: object, limit: int = QUOTE_LIMIT) -> str:
+    """``value`` as an error message shows it: numbers plain (``nan``, ``1e+200``, never
+    ``np.float64(nan)``), text in quotes, lists and tuples element by element, and anything longer than
+    ``limit`` characters cut to its first ``limit`` with ``… (N characters)`` after them."""
+    ndim = getattr(value, "ndim", None)
+    if ndim == 0 and callable(getattr(value, "item", None)):  # a numpy scalar
+        value = value.item()  # type: ignore[attr-defined]
+    elif ndim and callable(getattr(value, "tolist", None)):  # a numpy array
+        value = value.tolist()  # type: ignore[attr-defined]
+    if isinstance(value, str):
+        if len(value) <= limit:
+            return repr(value)
+        return f"{value[:limit]!r}… ({len(value)} characters)"
+    if isinstance(value, (list, tuple)):
+        # Each element takes at least two characters: more than limit / 2 of them cannot fit anyway.
+        inner = ", ".join(quoted(v, limit) for v in value[: limit // 2 + 1])
+        text = f"[{inner}]" if isinstance(value, list) else f"({inner}{',' if len(value) == 1 else ''})"
+        return text if len(text) <= limit else f"{text[:limit]}… ({len(value)} values)"
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}… ({len(text)} characters)"
+
 
 class RelocalizeError(Exception):
     """Base of every error the project raises on purpose."""

@@ -996,6 +996,9 @@ def _section_noise(folder: ReplayFolder) -> list[str]:
     if "strategy" in cfg:
         found["strategy"] = cfg["strategy"]
     backend = cfg.get("backend")
+    resolved = cfg.get("resolved", {}).get("backend") if isinstance(cfg.get("resolved"), Mapping) else None
+    if isinstance(resolved, Mapping):  # what the strategy resolved to (config.toml's [resolved] table)
+        backend = {**(backend if isinstance(backend, Mapping) else {}), **resolved}
     if isinstance(backend, Mapping):
         for key in ("kernel", "kernel_threshold", "gate", "gate_probability", "smoother", "lag_frames"):
             if key in backend:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -55,10 +56,18 @@ def test_replay_outputs_and_schemas(tmp_path: Path) -> None:
     assert m["trajectories"]["online"]["ate"]["translation_m"]["mean"] < 1.0
     assert m["consistency"]["nees"]["dof"] == 3 and m["consistency"]["nis"]["full_pose"]["dof"] == 3
     assert "NaN" not in (tmp_path / "metrics.json").read_text()
-    # The saved config is the resolved one and reproduces itself.
+    # The saved config reproduces itself; what the strategy resolved to is recorded, not read back.
     again = resolve(ReplayConfig, files=[tmp_path / "config.toml"])
     assert again == result.config
-    assert again.backend.kernel is not None and again.backend.gate is not None
+    assert again.backend.kernel is None and again.backend_config() == result.config.backend_config()
+    saved = tomllib.loads((tmp_path / "config.toml").read_text())
+    assert saved["resolved"]["backend"] == {
+        "kernel": "dcs",
+        "kernel_threshold": 1.0,
+        "gate": True,
+        "gate_probability": 0.9999,
+        "detect_kidnaps": True,
+    }
 
 
 def test_same_inputs_give_identical_outputs(tmp_path: Path) -> None:

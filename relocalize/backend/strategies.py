@@ -2,8 +2,9 @@
 
 A strategy is a preset of the outlier-handling keys (robust kernel, its threshold, χ² gating); any of
 those keys given explicitly in :class:`BackendConfig` overrides the preset (``None`` means "take it from
-the strategy"). :func:`resolve_backend` turns the pair into a fully explicit config, the one saved
-beside every result.
+the strategy"). :func:`resolve_backend` turns the pair into a fully explicit config, the one the back end
+runs, at run time: a saved config keeps the pair (and records the resolved keys apart, in
+``config.toml``'s ``[resolved]`` table), so another strategy on top of it means that strategy.
 
 Presets:
 
@@ -35,7 +36,8 @@ from typing import Any, Literal
 
 from relocalize.backend.factors import DEFAULT_KERNEL_THRESHOLDS, KERNELS
 from relocalize.backend.kidnap import KidnapConfig, check_kidnap_config
-from relocalize.errors import ConfigError
+from relocalize.config import check_values
+from relocalize.errors import ConfigError, quoted
 
 SmootherKind = Literal["fixed-lag", "isam2"]
 FinalSmoothing = Literal["batch", "none"]
@@ -53,7 +55,8 @@ class BackendConfig:
         gate: χ²-gate each measurement's innovation against its innovation covariance (None: strategy's).
         gate_probability: χ² probability of the gate, with the measurement's own dimension (3 or 2).
         down_weight_below: a measurement whose kernel weight at the updated estimate is below this is
-            reported as ``down-weighted`` rather than ``used``.
+            reported as ``down-weighted`` rather than ``used``. A kernel weight lies in [0, 1] (1: the
+            full Gaussian weight), so this is in [0, 1]: 0 reports none as down-weighted.
         smoother: ``fixed-lag`` (gtsam.IncrementalFixedLagSmoother, bounded work per update) or ``isam2``
             (plain iSAM2 over the whole session; work grows with the session).
         lag_frames: the fixed-lag smoother's window, in measurement frames.
@@ -122,6 +125,8 @@ STRATEGIES: dict[str, dict[str, Any]] = {
     "detect": {"kernel": "dcs", "gate": True, "gate_probability": 0.9999, "detect_kidnaps": True},
 }
 DEFAULT_STRATEGY = "detect"
+#: Every key a preset sets (or, for ``kernel_threshold``, the kernel's default fills in).
+STRATEGY_KEYS: tuple[str, ...] = ("kernel", "kernel_threshold", "gate", "gate_probability", "detect_kidnaps")
 
 
 def resolve_backend(strategy: str, config: BackendConfig) -> BackendConfig:
@@ -131,7 +136,7 @@ def resolve_backend(strategy: str, config: BackendConfig) -> BackendConfig:
         ConfigError: unknown strategy or kernel, or a value out of range.
     """
     if strategy not in STRATEGIES:
-        raise ConfigError(f"unknown strategy {strategy!r}; expected one of {sorted(STRATEGIES)}")
+        raise ConfigError(f"unknown strategy {quoted(strategy)}; expected one of {sorted(STRATEGIES)}")
     preset = STRATEGIES[strategy]
     changes: dict[str, Any] = {}
     for key, value in preset.items():
@@ -141,7 +146,9 @@ def resolve_backend(strategy: str, config: BackendConfig) -> BackendConfig:
     if out.detect_kidnaps is None:
         out = dataclasses.replace(out, detect_kidnaps=False)
     if out.kernel not in KERNELS:
-        raise ConfigError(f"backend.kernel: unknown kernel {out.kernel!r}; expected one of {list(KERNELS)}")
+        raise ConfigError(
+            f"backend.kernel: unknown kernel {quoted(out.kernel)}; expected one of {list(KERNELS)}"
+        )
     if out.kernel_threshold is None and out.kernel != "none":
         out = dataclasses.replace(out, kernel_threshold=DEFAULT_KERNEL_THRESHOLDS[str(out.kernel)])
     _check(out)
@@ -149,24 +156,33 @@ def resolve_backend(strategy: str, config: BackendConfig) -> BackendConfig:
 
 
 def _check(c: BackendConfig) -> None:
+    """Every value in range; a NaN fails each comparison below, so it is refused too."""
+    check_values(c, "backend.")
     if c.kernel_threshold is not None and not c.kernel_threshold > 0:
-        raise ConfigError(f"backend.kernel_threshold must be > 0, got {c.kernel_threshold}")
+        raise ConfigError(f"backend.kernel_threshold must be > 0, got {quoted(c.kernel_threshold)}")
     if c.gate_probability is None or not 0.0 < c.gate_probability < 1.0:
-        raise ConfigError(f"backend.gate_probability must be in (0, 1), got {c.gate_probability}")
+        raise ConfigError(f"backend.gate_probability must be in (0, 1), got {quoted(c.gate_probability)}")
+    if not 0.0 <= c.down_weight_below <= 1.0:
+        weight = quoted(c.down_weight_below)
+        raise ConfigError(f"backend.down_weight_below must be in [0, 1] (a kernel weight), got {weight}")
     if not 0.0 < c.init_probability < 1.0:
-        raise ConfigError(f"backend.init_probability must be in (0, 1), got {c.init_probability}")
-    if c.lag_frames < 2:
-        raise ConfigError(f"backend.lag_frames must be >= 2, got {c.lag_frames}")
-    if c.relinearize_skip < 1:
-        raise ConfigError(f"backend.relinearize_skip must be >= 1, got {c.relinearize_skip}")
-    if c.init_window < 2:
-        raise ConfigError(f"backend.init_window must be >= 2, got {c.init_window}")
+        raise ConfigError(f"backend.init_probability must be in (0, 1), got {quoted(c.init_probability)}")
+    _check_at_least(c, {"lag_frames": 2, "relinearize_skip": 1, "init_window": 2, "final_max_iterations": 1})
+    _check_at_least(c, {"hold_max_frames": 0, "hold_heading_sigma_rad": 0.0, "init_min_travel_m": 0.0})
+    _check_at_least(c, {"relinearize_threshold": 0.0, "final_relative_error_tol": 0.0})
     if c.smoother not in ("fixed-lag", "isam2"):
-        raise ConfigError(f"backend.smoother must be fixed-lag or isam2, got {c.smoother!r}")
+        raise ConfigError(f"backend.smoother must be fixed-lag or isam2, got {quoted(c.smoother)}")
     if c.final_smoothing not in ("batch", "none"):
-        raise ConfigError(f"backend.final_smoothing must be batch or none, got {c.final_smoothing!r}")
+        raise ConfigError(f"backend.final_smoothing must be batch or none, got {quoted(c.final_smoothing)}")
     if not c.kernel_state_ratio > 0:
-        raise ConfigError(f"backend.kernel_state_ratio must be > 0, got {c.kernel_state_ratio}")
+        raise ConfigError(f"backend.kernel_state_ratio must be > 0, got {quoted(c.kernel_state_ratio)}")
     if not c.min_variance > 0:
-        raise ConfigError(f"backend.min_variance must be > 0, got {c.min_variance}")
+        raise ConfigError(f"backend.min_variance must be > 0, got {quoted(c.min_variance)}")
     check_kidnap_config(c.kidnap)
+
+
+def _check_at_least(c: BackendConfig, lows: dict[str, float]) -> None:
+    for key, low in lows.items():
+        value = getattr(c, key)
+        if not value >= low:
+            raise ConfigError(f"backend.{key} must be >= {low:g}, got {quoted(value)}")

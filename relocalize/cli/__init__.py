@@ -63,13 +63,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except RelocalizeError as e:
-        print(f"relocalize {args.command}: error: {e}", file=sys.stderr)
+        print(f"relocalize {args.command}: error: {one_line(str(e))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
         # A command re-raises it with what it kept ("… kept in DIR"), said on the same line.
         kept = f"; {e}" if str(e) else ""
         print(f"relocalize {args.command}: interrupted{kept}", file=sys.stderr)
         return 130
+
+
+def one_line(message: str) -> str:
+    """``message`` on one line: a message that spans lines (a solver's text) has them joined by spaces."""
+    return " ".join(part.strip() for part in message.splitlines() if part.strip())
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from relocalize.config import check_sigma
 from relocalize.errors import ConfigError
 from relocalize.io import hloc
 from relocalize.io.csvfiles import read_predictions_csv, write_measurements
@@ -45,6 +46,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
+    check_sigma_flags(args)
     if _is_pose_file(args):
         return _write(args, pose_file_measurements(args), "an hloc pose file")
     _refuse_pose_file_flags(args)
@@ -55,6 +57,18 @@ def run(args: argparse.Namespace) -> int:
     kind = "position-only" if not measurements.has_heading.any() else "full-pose"
     print(f"wrote {len(measurements)} {kind} measurements to {args.out}")
     return 0
+
+
+def check_sigma_flags(args: argparse.Namespace) -> None:
+    """``--position-sigma`` and ``--heading-sigma`` as standard deviations (positive, finite, their
+    squares finite variances), before any file is read.
+
+    Raises:
+        ConfigError: naming the flag and the value.
+    """
+    check_sigma(args.position_sigma, "--position-sigma")
+    if args.heading_sigma is not None:
+        check_sigma(args.heading_sigma, "--heading-sigma")
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -4,7 +4,7 @@ A sweep spec is a TOML file (read with :func:`relocalize.config.load_toml`)::
 
     [sweep]
     root = "data/synth"              # NCLT-layout root, relative to the spec file
-    sessions = ["2012-01-08"]        # optional; default: the one session found under root
+    sessions = ["2012-01-08"]        # optional (not empty); default: the one session found under root
     measurements = "session"         # "session" (ROOT/measurements_<date>.csv) or a measurements file;
                                      # "meas_{seed}.csv" with a measurement_seed axis
     mode = "grid"                    # "grid" (cartesian product) or "random" (seeded samples)
@@ -31,6 +31,10 @@ An axis is any ReplayConfig key (dotted for nested tables, or written as a neste
 ``[axes]``), or one of the **derived axes** of :data:`DERIVED_AXES`, which are turned into ReplayConfig
 keys per run (e.g. a prior offset distance and bearing become ``prior.offset``). Degrees appear only in
 derived axis names that say so; everything handed to the replay is in metres and radians.
+
+An axis lists each value once (a repeated value, or a range whose grid repeats one, would give two runs
+the same id), and ``sessions`` names each session once. A spec file is UTF-8 TOML; a leading
+byte-order mark is allowed.
 
 A ``range`` has ``start`` and ``stop`` (both included) and either ``num`` (evenly spaced, or
 geometrically with ``log = true``) or ``step``; with integer start, stop and step its values are
@@ -60,7 +64,7 @@ from typing import Any, Literal
 import numpy as np
 
 from relocalize.config import deep_merge, from_dict, load_toml, nest
-from relocalize.errors import ConfigError
+from relocalize.errors import ConfigError, quoted
 
 logger = logging.getLogger(__name__)
 
@@ -306,13 +310,13 @@ def parse_spec(
     if "root" not in sweep:
         raise ConfigError(f"{where}: sweep.root is required (the NCLT-layout root of the sessions)")
     root = (Path(base_dir) / _typed(sweep["root"], str, "sweep.root", where)).resolve()
-    sessions = tuple(_strings(sweep.get("sessions", []), "sweep.sessions", where))
+    sessions = _sessions(sweep, where)
     meas = _typed(sweep.get("measurements", "session"), str, "sweep.measurements", where)
     if meas != "session":
         meas = str((Path(base_dir) / meas).resolve())
     mode = sweep.get("mode", "grid")
     if mode not in ("grid", "random"):
-        raise ConfigError(f"{where}: sweep.mode must be 'grid' or 'random', got {mode!r}")
+        raise ConfigError(f"{where}: sweep.mode must be 'grid' or 'random', got {quoted(mode)}")
     samples = _typed(sweep.get("samples", 0), int, "sweep.samples", where)
     if mode == "random" and samples < 1:
         raise ConfigError(f"{where}: random mode needs sweep.samples >= 1, got {samples}")
@@ -340,6 +344,42 @@ def parse_spec(
     return dataclasses.replace(spec, document=spec_document(spec))
 
 
+def _sessions(sweep: Mapping[str, Any], where: str) -> tuple[str, ...]:
+    """``sweep.sessions``: absent means the one session under the root; a list names each session once."""
+    if "sessions" not in sweep:
+        return ()
+    sessions = _strings(sweep["sessions"], "sweep.sessions", where)
+    if not sessions:
+        raise ConfigError(
+            f"{where}: sweep.sessions is an empty list; name at least one session, or leave the key out "
+            "to use the one session under sweep.root"
+        )
+    twice = _first_repeat(sessions)
+    if twice is not None:
+        raise ConfigError(f"{where}: sweep.sessions names session {quoted(twice)} twice")
+    return tuple(sessions)
+
+
+def _first_repeat(values: Sequence[Any]) -> Any | None:
+    """The first value equal to an earlier one (numbers by value, 1 == 1.0; a boolean only equals a
+    boolean), or None."""
+    seen: list[Any] = []
+    for v in values:
+        key = _identity(v)
+        if key in seen:
+            return v
+        seen.append(key)
+    return None
+
+
+def _identity(v: Any) -> Any:
+    if isinstance(v, bool):
+        return ("bool", v)
+    if isinstance(v, (list, tuple)):
+        return ("list", tuple(_identity(x) for x in v))
+    return ("value", v)
+
+
 def _check_keys(table: Mapping[str, Any], known: Sequence[str], prefix: str) -> None:
     unknown = sorted(set(table) - set(known))
     if unknown:
@@ -349,19 +389,19 @@ def _check_keys(table: Mapping[str, Any], known: Sequence[str], prefix: str) -> 
 def _table(data: Mapping[str, Any], key: str, where: str) -> Mapping[str, Any]:
     value = data.get(key, {})
     if not isinstance(value, Mapping):
-        raise ConfigError(f"{where}: [{key}] must be a table, got {value!r}")
+        raise ConfigError(f"{where}: [{key}] must be a table, got {quoted(value)}")
     return value
 
 
 def _strings(value: Any, key: str, where: str) -> list[str]:
     if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-        raise ConfigError(f"{where}: {key} must be a list of strings, got {value!r}")
+        raise ConfigError(f"{where}: {key} must be a list of strings, got {quoted(value)}")
     return value
 
 
 def _typed(value: Any, tp: type[Any] | tuple[type[Any], ...], key: str, where: str) -> Any:
     if (isinstance(value, bool) and tp is not bool) or not isinstance(value, tp):
-        raise ConfigError(f"{where}: {key} has the wrong type: {value!r}")
+        raise ConfigError(f"{where}: {key} has the wrong type: {quoted(value)}")
     return value
 
 
@@ -372,14 +412,20 @@ def _parse_axes(table: Mapping[str, Any], where: str, mode: str, prefix: str = "
         if isinstance(value, list):
             if not value:
                 raise ConfigError(f"{where}: axis {name} has no values")
+            twice = _first_repeat(value)
+            if twice is not None:
+                raise ConfigError(
+                    f"{where}: axis {name} lists the value {quoted(twice)} twice (each value is one run)"
+                )
             yield Axis(name, values=tuple(_freeze(v) for v in value))
         elif isinstance(value, Mapping) and ("start" in value or "stop" in value):
             yield Axis(name, range=_parse_range(value, f"{where}: axis {name}", mode))
         elif isinstance(value, Mapping):
             yield from _parse_axes(value, where, mode, prefix=name + ".")
         else:
+            shown = quoted(value)
             raise ConfigError(
-                f"{where}: axis {name} must be a list or a range {{start, stop, num|step}}, got {value!r}"
+                f"{where}: axis {name} must be a list or a range {{start, stop, num|step}}, got {shown}"
             )
 
 
@@ -388,7 +434,14 @@ def _freeze(v: Any) -> Value:
         return tuple(v)
     if isinstance(v, (bool, int, float, str)):
         return v
-    raise ConfigError(f"axis value {v!r} is not a number, string, boolean or list")
+    raise ConfigError(f"axis value {quoted(v)} is not a number, string, boolean or list")
+
+
+def _finite(v: float) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:  # an integer beyond float range
+        return False
 
 
 def _parse_range(t: Mapping[str, Any], where: str, mode: str) -> Range:
@@ -397,17 +450,21 @@ def _parse_range(t: Mapping[str, Any], where: str, mode: str) -> Range:
         raise ConfigError(f"{where}: unknown range key {unknown[0]}; expected start, stop, num, step, log")
     for k in ("start", "stop"):
         if k not in t or isinstance(t[k], bool) or not isinstance(t[k], (int, float)):
-            raise ConfigError(f"{where}: range needs a number {k}, got {t.get(k)!r}")
+            raise ConfigError(f"{where}: range needs a number {k}, got {quoted(t.get(k))}")
+        if not _finite(t[k]):
+            raise ConfigError(f"{where}: range {k} must be finite, got {quoted(t[k])}")
     num, step = t.get("num"), t.get("step")
     if num is not None and step is not None:
         raise ConfigError(f"{where}: give num or step, not both")
     if num is not None and (isinstance(num, bool) or not isinstance(num, int) or num < 1):
-        raise ConfigError(f"{where}: num must be an integer >= 1, got {num!r}")
-    if step is not None and (isinstance(step, bool) or not isinstance(step, (int, float)) or step <= 0):
-        raise ConfigError(f"{where}: step must be a number > 0, got {step!r}")
+        raise ConfigError(f"{where}: num must be an integer >= 1, got {quoted(num)}")
+    if step is not None and (
+        isinstance(step, bool) or not isinstance(step, (int, float)) or not _finite(step) or step <= 0
+    ):
+        raise ConfigError(f"{where}: step must be a finite number > 0, got {quoted(step)}")
     log = t.get("log", False)
     if not isinstance(log, bool):
-        raise ConfigError(f"{where}: log must be true or false, got {log!r}")
+        raise ConfigError(f"{where}: log must be true or false, got {quoted(log)}")
     integer = step is not None and all(isinstance(t[k], int) for k in ("start", "stop", "step"))
     r = Range(float(t["start"]), float(t["stop"]), num, None if step is None else float(step), log, integer)
     if r.stop < r.start:
@@ -418,6 +475,13 @@ def _parse_range(t: Mapping[str, Any], where: str, mode: str) -> Range:
         raise ConfigError(f"{where}: log spacing goes with num, not step")
     if mode == "grid" and not r.discrete:
         raise ConfigError(f"{where}: a grid axis range needs num or step")
+    if r.discrete:
+        twice = _first_repeat(r.values())
+        if twice is not None:
+            raise ConfigError(
+                f"{where}: the range gives the value {quoted(twice)} twice (start = stop with num > 1?); "
+                "each value is one run"
+            )
     return r
 
 
@@ -470,7 +534,7 @@ def validate_spec(spec: SweepSpec, cls: ConfigClass, *, where: str = "sweep spec
             try:
                 _check_config(from_dict(cls, deep_merge(spec.base, resolve_overrides(point, base_cfg))))
             except ConfigError as e:
-                raise ConfigError(f"{where}: axis {axis.name} value {value!r}: {e}") from None
+                raise ConfigError(f"{where}: axis {axis.name} value {quoted(value)}: {e}") from None
     if SEED_AXIS in names:
         if SEED_PLACEHOLDER not in spec.measurements:
             raise ConfigError(
@@ -545,7 +609,7 @@ def _number(values: Mapping[str, Value], key: str) -> float | None:
         return None
     v = values[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(f"derived axis {key} needs a number, got {v!r}")
+        raise ConfigError(f"derived axis {key} needs a number, got {quoted(v)}")
     return float(v)
 
 
@@ -664,13 +728,12 @@ def expand(
 
 def spec_document(spec: SweepSpec) -> dict[str, Any]:
     """The spec as plain TOML-ready tables with resolved paths (saved beside the results)."""
-    sweep: dict[str, Any] = {
-        "root": str(spec.root),
-        "sessions": list(spec.sessions),
-        "measurements": spec.measurements,
-        "mode": spec.mode,
-        "convergence_threshold_m": spec.convergence_threshold_m,
-    }
+    sweep: dict[str, Any] = {"root": str(spec.root)}
+    if spec.sessions:  # absent, not empty: the document reads back as a spec (an empty list is refused)
+        sweep["sessions"] = list(spec.sessions)
+    sweep.update(
+        measurements=spec.measurements, mode=spec.mode, convergence_threshold_m=spec.convergence_threshold_m
+    )
     if spec.mode == "random":
         sweep["samples"] = spec.samples
         sweep["seed"] = spec.seed

@@ -22,13 +22,17 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from relocalize.errors import InputFormatError, MissingInputError
+from relocalize.errors import InputFormatError, MissingInputError, quoted
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 # A decimal number as a CSV field may hold it (Python's float() also accepts '1_0', which we do not).
-_NUMBER = re.compile(r"\s*[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf|infinity)\s*", re.IGNORECASE)
+# Possessive quantifiers (``\d++``): a long run of digits that is not a number fails at once instead of
+# backtracking (``\d+\.?\d*`` took hours on a 20 MB field).
+_NUMBER = re.compile(
+    r"\s*+[+-]?(?:(?:\d++(?:\.\d*+)?|\.\d++)(?:[eE][+-]?\d++)?|nan|inf|infinity)\s*+", re.IGNORECASE
+)
 _MAX_EXACT_INT = 2**53
 
 
@@ -82,8 +86,7 @@ def split_lines(text: str) -> list[str]:
 def parse_number(path: str | Path, field: str, line: int, column: str) -> float:
     """One CSV field as a float, or an error naming the line and column."""
     if _NUMBER.fullmatch(field) is None:
-        shown = field if len(field) <= 40 else field[:37] + "..."
-        raise InputFormatError(path, f"column {column}: expected a number, found {shown!r}", line=line)
+        raise InputFormatError(path, f"column {column}: expected a number, found {quoted(field)}", line=line)
     return float(field)
 
 
@@ -224,10 +227,9 @@ def utime_fields(
     out = np.empty(len(fields), dtype=np.int64)
     for i, field in enumerate(fields):
         if _INTEGER.fullmatch(field) is None:
-            shown = field if len(field) <= 40 else field[:37] + "..."
             raise InputFormatError(
                 path,
-                f"column utime: expected an integer count of microseconds, found {shown!r}",
+                f"column utime: expected an integer count of microseconds, found {quoted(field)}",
                 line=first_line + i,
             )
         out[i] = int(field)
@@ -245,7 +247,9 @@ def require_finite(
     rows, cols = np.nonzero(~finite)
     i, j = int(rows[0]), int(cols[0])
     raise InputFormatError(
-        path, f"column {columns[j]}: expected a finite number, found {table[i, j]!r}", line=first_line + i
+        path,
+        f"column {columns[j]}: expected a finite number, found {quoted(float(table[i, j]))}",
+        line=first_line + i,
     )
 
 
@@ -265,8 +269,7 @@ def read_header_table(path: str | Path, header: Sequence[str], what: str) -> tup
     if not lines:
         raise InputFormatError(path, f"empty file; expected the header {expected!r}", line=1)
     if lines[0].strip() != expected:
-        shown = lines[0] if len(lines[0]) <= 80 else lines[0][:77] + "..."
-        raise InputFormatError(path, f"expected the header {expected!r}, found {shown!r}", line=1)
+        raise InputFormatError(path, f"expected the header {expected!r}, found {quoted(lines[0])}", line=1)
     rows = [ln.split(",") for ln in lines[1:]]
     for i, fields in enumerate(rows):
         if len(fields) != len(header):
@@ -300,7 +303,9 @@ def float_column(
         value = parse_number(path, field, first_line + i, name)
         if not np.isfinite(value):
             raise InputFormatError(
-                path, f"column {name}: expected a finite number, found {field.strip()!r}", line=first_line + i
+                path,
+                f"column {name}: expected a finite number, found {quoted(field.strip())}",
+                line=first_line + i,
             )
         out[i] = value
     return out

@@ -1,17 +1,22 @@
 """The replay's configuration schema: one frozen dataclass per part, merged by relocalize.config.resolve.
 
-Every key is settable from a TOML file (``--config FILE``) and ``--set key=value``; the resolved config
-(strategy presets filled in) is saved as ``config.toml`` next to every result.
+Every key is settable from a TOML file (``--config FILE``) and ``--set key=value``. The config keeps
+what the user gave: a strategy preset is resolved at run time (:meth:`ReplayConfig.backend_config`), never
+frozen into the ``backend`` keys it expands to, so a saved config with ``--set strategy=…`` on top means
+the named strategy. ``config.toml`` beside every result (:func:`config_document`) holds these keys and,
+in a ``[resolved]`` table that ``--config`` does not read back, what the strategy resolved to.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 from relocalize.backend import DEFAULT_STRATEGY, BackendConfig, resolve_backend
-from relocalize.errors import ConfigError
+from relocalize.backend.strategies import STRATEGY_KEYS
+from relocalize.config import RESOLVED_TABLE, check_sigma, check_values, to_dict
+from relocalize.errors import ConfigError, quoted
 from relocalize.odometry import AccumulatorConfig
 
 #: Every output ``--outputs`` may name.
@@ -71,8 +76,9 @@ class ReplayConfig:
         prior: the initial prior.
         strategy: outlier-handling preset (``none``, ``robust``, ``gate``, ``kernel``, ``detect`` — the
             default: ``robust`` plus kidnap detection, docs/kidnap.md); explicit ``backend.*`` keys
-            override it.
-        backend: back-end settings (:class:`~relocalize.backend.BackendConfig`).
+            override it. Resolved at run time by :meth:`backend_config`.
+        backend: back-end settings (:class:`~relocalize.backend.BackendConfig`) as given: the keys left
+            None are the strategy's.
         accumulator: the odometry accumulator (mode, covariance source, noise model).
         measurements: measurement covariance scale and floors.
         odometry_stream: which odometry stream of the session (None: the 100 Hz one, else the relative).
@@ -93,27 +99,58 @@ class ReplayConfig:
     progress: bool = False
 
     def resolved(self) -> ReplayConfig:
-        """This config with the strategy's keys filled into ``backend`` and every value checked.
+        """This config, unchanged, once every value is checked: ready to run. The strategy's preset
+        is checked too but not filled into ``backend`` (:meth:`backend_config` does that at run time).
 
         Raises:
-            ConfigError: an unknown strategy, output or prior mode, or a value out of range.
+            ConfigError: an unknown strategy, output or prior mode, or a value out of range (NaN and
+                inf anywhere, a sigma beyond :data:`~relocalize.config.MAX_SIGMA`).
         """
+        check_values(self)
         unknown = sorted(set(self.outputs) - set(OUTPUTS))
         if unknown:
-            raise ConfigError(f"outputs: unknown output {unknown[0]!r}; expected a subset of {list(OUTPUTS)}")
+            raise ConfigError(
+                f"outputs: unknown output {quoted(unknown[0])}; expected a subset of {list(OUTPUTS)}"
+            )
         parse_prior_mode(self.prior.mode)
-        if self.prior.first_inflation < 1.0:
-            raise ConfigError(f"prior.first_inflation must be >= 1, got {self.prior.first_inflation}")
-        if self.prior.sigmas is not None and not all(s > 0 and math.isfinite(s) for s in self.prior.sigmas):
-            raise ConfigError(f"prior.sigmas must be positive, got {self.prior.sigmas}")
-        if not all(math.isfinite(v) for v in self.prior.offset):
-            raise ConfigError(f"prior.offset must be finite, got {self.prior.offset}")
+        p = self.prior
+        if p.first_inflation < 1.0:
+            raise ConfigError(f"prior.first_inflation must be >= 1, got {quoted(p.first_inflation)}")
+        for i, s in enumerate(p.sigmas or ()):
+            check_sigma(s, f"prior.sigmas[{i}]")
+        for i, s in enumerate(p.default_sigmas):
+            check_sigma(s, f"prior.default_sigmas[{i}]")
+        check_sigma(p.uninformative_heading_sigma_rad, "prior.uninformative_heading_sigma_rad")
         m = self.measurements
-        if not m.covariance_scale > 0 or m.floor_position_sigma_m < 0 or m.floor_heading_sigma_rad < 0:
-            raise ConfigError("measurements: covariance_scale must be > 0 and the floors >= 0")
+        if not m.covariance_scale > 0:
+            raise ConfigError(f"measurements.covariance_scale must be > 0, got {quoted(m.covariance_scale)}")
+        check_sigma(m.floor_position_sigma_m, "measurements.floor_position_sigma_m", positive=False)
+        check_sigma(m.floor_heading_sigma_rad, "measurements.floor_heading_sigma_rad", positive=False)
+        for i, s in enumerate(m.fallback_sigmas or ()):
+            check_sigma(s, f"measurements.fallback_sigmas[{i}]")
         if not self.max_odometry_gap_s > 0:
-            raise ConfigError(f"max_odometry_gap_s must be > 0, got {self.max_odometry_gap_s}")
-        return dataclasses.replace(self, backend=resolve_backend(self.strategy, self.backend))
+            raise ConfigError(f"max_odometry_gap_s must be > 0, got {quoted(self.max_odometry_gap_s)}")
+        self.backend_config()
+        return self
+
+    def backend_config(self) -> BackendConfig:
+        """The back end's config: ``backend`` with the keys it leaves None taken from ``strategy``.
+
+        Raises:
+            ConfigError: an unknown strategy or kernel, or a back-end value out of range.
+        """
+        return resolve_backend(self.strategy, self.backend)
+
+
+def config_document(config: ReplayConfig) -> dict[str, Any]:
+    """``config.toml``'s content: the config's keys as given, and a ``[resolved]`` table recording what
+    the strategy resolved to (``[resolved.backend]``: every key a preset sets, whether the user or the
+    preset gave it). :func:`relocalize.config.resolve` leaves that table out when it reads the file back,
+    so the preset is resolved again on the next run.
+    """
+    backend = config.backend_config()
+    resolved = {k: getattr(backend, k) for k in STRATEGY_KEYS if getattr(backend, k) is not None}
+    return {**to_dict(config), RESOLVED_TABLE: {"backend": resolved}}
 
 
 def parse_prior_mode(mode: str) -> tuple[float, float, float] | None:
@@ -130,7 +167,9 @@ def parse_prior_mode(mode: str) -> tuple[float, float, float] | None:
     except ValueError:
         values = ()
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise ConfigError(f"prior.mode: expected first, truth, none or X,Y,THETA (m, m, rad), got {mode!r}")
+        raise ConfigError(
+            f"prior.mode: expected first, truth, none or X,Y,THETA (m, m, rad), got {quoted(mode)}"
+        )
     return (values[0], values[1], values[2])
 
 
@@ -141,6 +180,6 @@ def parse_triple(text: str, what: str) -> tuple[float, float, float]:
         values = [float(p) for p in parts]
     except ValueError:
         values = []
-    if len(values) != 3:
-        raise ConfigError(f"{what}: expected three comma-separated numbers, got {text!r}")
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise ConfigError(f"{what}: expected three comma-separated finite numbers, got {quoted(text)}")
     return (values[0], values[1], values[2])

@@ -160,7 +160,7 @@ def run_backend(
 ) -> tuple[BackendResult, dict[str, float]]:
     """Feed every frame to the back end, then smooth the whole session; each frame's online estimate
     also goes to ``journal`` when one is given (what survives an interruption)."""
-    backend = Backend(config.backend, prior)
+    backend = Backend(config.backend_config(), prior)  # the strategy's preset, resolved now
     n = len(frames)
     t0 = time.perf_counter()
     try:

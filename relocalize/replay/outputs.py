@@ -2,7 +2,7 @@
 
 Files (DESIGN.md "Contracts"; schemas in docs/formats.md):
 
-- ``config.toml`` — always: the resolved config (strategy presets filled in);
+- ``config.toml`` — always: the config (the strategy's resolved keys in its ``[resolved]`` table);
 - ``tum``: ``trajectory_online.tum`` (from the first estimate on), ``trajectory_smoothed.tum``,
   ``trajectory_odometry.tum`` (odometry alone, anchored at the first ground-truth pose), and
   ``groundtruth.tum`` (ground truth at the frames, when it exists);
@@ -24,12 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from relocalize.config import dumps_toml, to_dict
+from relocalize.config import dumps_toml
 from relocalize.errors import ConfigError
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import write_estimates, write_measurements
 from relocalize.io.tum import write_tum
-from relocalize.replay.config import OUTPUTS
+from relocalize.replay.config import OUTPUTS, config_document
 from relocalize.replay.loop import ReplayResult
 from relocalize.types import Events
 
@@ -68,9 +68,9 @@ def output_file_names(outputs: Iterable[str]) -> tuple[str, ...]:
 
 
 def write_config(out_dir: str | Path, result: ReplayResult) -> Path:
-    """``config.toml``: the resolved config of the replay."""
+    """``config.toml``: the replay's config, with what its strategy resolved to in ``[resolved]``."""
     path = Path(out_dir) / CONFIG_FILE
-    write_text_atomic(path, dumps_toml(to_dict(result.config)))
+    write_text_atomic(path, dumps_toml(config_document(result.config)))
     return path
 
 

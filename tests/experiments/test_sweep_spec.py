@@ -242,3 +242,89 @@ def test_expansion_is_lazy_so_memory_does_not_grow_with_the_sweep() -> None:
     first = list(itertools.islice(expand(s, config_cls=FakeReplayConfig), 3))
     assert [t.index for t in first] == [0, 1, 2]
     assert first[1].config["odometry_covariance_scale"] > first[0].config["odometry_covariance_scale"]
+
+
+@pytest.mark.parametrize(
+    ("axes", "message"),
+    [
+        ({"strategy": ["none", "robust", "none"]}, r"axis strategy lists the value 'none' twice"),
+        ({"seed": [1, 2, 1]}, r"axis seed lists the value 1 twice"),
+        (
+            {"measurement_covariance_scale": [1, 1.0]},
+            r"axis measurement_covariance_scale lists the value 1\.0 twice",
+        ),
+        (
+            {"prior": {"offset": [[1.0, 0.0, 0.0], [1.0, 0, 0]]}},
+            r"axis prior\.offset lists the value \[1\.0, 0, 0\]",
+        ),
+        (
+            {"prior_offset_m": {"start": 5.0, "stop": 5.0, "num": 3}},
+            r"axis prior_offset_m: the range gives the value 5\.0 twice",
+        ),
+    ],
+)
+def test_an_axis_value_given_twice_is_refused_naming_axis_and_value(
+    axes: dict[str, Any], message: str
+) -> None:
+    with pytest.raises(ConfigError, match=message):
+        parse(spec(axes))
+    with pytest.raises(ConfigError, match=message):
+        parse(spec(axes, mode="random", samples=5))
+
+
+def test_distinct_values_that_look_alike_are_kept() -> None:
+    ts = tasks(spec({"seed": [1, 2]}, sessions=["a"]))
+    assert len({t.run_id for t in ts}) == 2
+    s = parse(spec({"prior": {"offset": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]}}))
+    assert s.total_runs() == 2
+
+
+def test_sessions_must_name_each_session_once() -> None:
+    with pytest.raises(ConfigError, match=r"sweep\.sessions is an empty list; name at least one session"):
+        parse(spec({"seed": [1]}, sessions=[]))
+    with pytest.raises(ConfigError, match=r"sweep\.sessions names session 'a' twice"):
+        parse(spec({"seed": [1]}, sessions=["a", "b", "a"]))
+    assert parse(spec({"seed": [1]})).sessions == ()  # absent: the one session under root
+
+
+def test_the_saved_document_of_a_spec_without_sessions_reads_back_as_a_spec() -> None:
+    s = parse(spec({"seed": [1, 2]}))
+    assert "sessions" not in s.document["sweep"]
+    again = parse_spec(s.document, config_cls=FakeReplayConfig)
+    assert again.document == s.document and again.total_runs() == 2
+
+
+def test_a_spec_file_that_is_binary_or_a_directory_is_one_clear_error(tmp_path: Path) -> None:
+    (tmp_path / "bin.toml").write_bytes(b"\x89PNG\r\n\x1a\n\x00")
+    (tmp_path / "dir.toml").mkdir()
+    with pytest.raises(
+        ConfigError, match=r"bin\.toml, line 1: not a TOML file: not UTF-8 text \(byte 0x89\)"
+    ):
+        load_spec(tmp_path / "bin.toml", config_cls=FakeReplayConfig)
+    with pytest.raises(ConfigError, match=r"dir\.toml: expected a TOML file, found a directory"):
+        load_spec(tmp_path / "dir.toml", config_cls=FakeReplayConfig)
+
+
+def test_a_spec_file_with_a_byte_order_mark_is_read(tmp_path: Path) -> None:
+    p = tmp_path / "s.toml"
+    p.write_bytes(b'\xef\xbb\xbf[sweep]\nroot = "data"\n[axes]\nseed = [1, 2]\n')
+    assert load_spec(p, config_cls=FakeReplayConfig).total_runs() == 2
+
+
+@pytest.mark.parametrize(
+    "range_",
+    [
+        {"start": 0.0, "stop": math.inf, "num": 3},
+        {"start": 0, "stop": 10**400, "num": 2},
+        {"start": 0.0, "stop": 1.0, "step": math.nan},
+    ],
+)
+def test_a_range_takes_finite_numbers(range_: dict[str, Any]) -> None:
+    with pytest.raises(ConfigError, match=r"axis prior_offset_m: .*(must be finite|finite number > 0)"):
+        parse(spec({"prior_offset_m": range_}))
+
+
+def test_a_huge_value_is_quoted_cut_in_the_error() -> None:
+    with pytest.raises(ConfigError) as e:
+        parse(spec({"seed": [1]}, mode="x" * 1_000_000))
+    assert len(str(e.value)) < 200 and str(e.value).endswith("… (1000000 characters)")
