@@ -3,11 +3,18 @@ per update) or plain iSAM2, fed only new factors and new values (each pose's bet
 update as the pose); estimates and marginals read through ``calculateEstimatePose2`` and
 ``marginalCovariance`` (on the pose's own axes).
 
+While an uninformative initial heading is still unobservable the fixed-lag window is held open (bounded by
+``hold_max_frames``), so that no frame is marginalized at an undetermined linearization point
+(:meth:`OnlineSmoother.hold_window`).
+
 A fresh smoother can be seeded at a known pose and marginal (:func:`anchor_seed`): the back end does so to
 retry a failed update (QR factorization) and to restore a kidnap declaration's abandoned track.
 """
 
 from __future__ import annotations
+
+import logging
+import math
 
 import gtsam
 import numpy as np
@@ -18,6 +25,7 @@ from relocalize.backend.factors import checked_covariance, gaussian, pose2, pose
 from relocalize.backend.strategies import BackendConfig
 
 FloatArray = NDArray[np.float64]
+logger = logging.getLogger(__name__)
 
 
 class OnlineSmoother:
@@ -64,6 +72,46 @@ class OnlineSmoother:
         self.lag = frames
         if self.fixed_lag is not None:
             self.fixed_lag.setSmootherLag(frames)
+
+    def hold_window(self, k: int, started: int, cov_body: FloatArray, config: BackendConfig) -> int | None:
+        """Keep every frame in the fixed-lag window while the newest heading is still unobservable.
+
+        Marginalizing a frame freezes its linearization point; a frame linearized at a heading that the
+        motion has not yet determined (an uninformative initial heading) would lock that error in. So the
+        window is held open until the newest heading's σ falls below ``hold_heading_sigma_rad`` (or for
+        at most ``hold_max_frames`` frames), then shrinks back to ``lag_frames``: the old frames are then
+        marginalized at a well-determined linearization point. Bounded work: the hold ends by itself.
+
+        Args:
+            k: the newest frame; ``cov_body`` (3, 3) its marginal, on its own axes.
+            started: the frame the track started at (the hold can only begin there).
+            config: ``lag_frames``, ``hold_heading_sigma_rad``, ``hold_max_frames``.
+
+        Returns:
+            The frames held so far when the hold begins (0) or ends (its length), else None.
+        """
+        if self.fixed_lag is None:
+            return None
+        sigma = math.sqrt(max(float(cov_body[2, 2]), 0.0))
+        held = self.lag > config.lag_frames
+        uncertain = sigma > config.hold_heading_sigma_rad
+        if uncertain and not held and k - started < config.hold_max_frames:
+            if k == started:
+                logger.info(
+                    "frame %d: heading σ %.2f rad; holding the window open until it is observable", k, sigma
+                )
+                self.set_lag(float(config.hold_max_frames))
+                return 0
+        elif held and (not uncertain or k - started >= config.hold_max_frames):
+            logger.info(
+                "frame %d: heading σ %.3f rad; fixed-lag window back to %d frames",
+                k,
+                sigma,
+                config.lag_frames,
+            )
+            self.set_lag(float(config.lag_frames))
+            return k - started
+        return None
 
     def estimate(self, k: int) -> tuple[FloatArray, FloatArray]:
         """(3,) pose and (3, 3) marginal covariance on the pose's own (body) axes."""

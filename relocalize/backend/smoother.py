@@ -532,36 +532,12 @@ class Backend:
         self._hold_window(k, cov_body)
 
     def _hold_window(self, k: int, cov_body: FloatArray) -> None:
-        """Keep every frame in the fixed-lag window while the newest heading is still unobservable.
-
-        Marginalizing a frame freezes its linearization point; a frame linearized at a heading that the
-        motion has not yet determined (an uninformative initial heading) would lock that error in. So the
-        window is held open until the newest heading's σ falls below ``hold_heading_sigma_rad`` (or for
-        at most ``hold_max_frames`` frames), then shrinks back to ``lag_frames``: the old frames are then
-        marginalized at a well-determined linearization point. Bounded work: the hold ends by itself.
-        """
-        if self._online.fixed_lag is None:
-            return
-        sigma = math.sqrt(max(float(cov_body[2, 2]), 0.0))
-        held = self._online.lag > self.config.lag_frames
-        uncertain = sigma > self.config.hold_heading_sigma_rad
+        """Hold the fixed-lag window open while the newest heading is unobservable (see
+        :meth:`~relocalize.backend.online.OnlineSmoother.hold_window`)."""
         started = self.counts.initialized_at_frame if self.counts.initialized_at_frame is not None else k
-        if uncertain and not held and k - started < self.config.hold_max_frames:
-            if k == started:
-                logger.info(
-                    "frame %d: heading σ %.2f rad; holding the window open until it is observable", k, sigma
-                )
-                self.counts.window_held_frames = 0
-                self._online.set_lag(float(self.config.hold_max_frames))
-        elif held and (not uncertain or k - started >= self.config.hold_max_frames):
-            logger.info(
-                "frame %d: heading σ %.3f rad; fixed-lag window back to %d frames",
-                k,
-                sigma,
-                self.config.lag_frames,
-            )
-            self.counts.window_held_frames = k - started
-            self._online.set_lag(float(self.config.lag_frames))
+        held = self._online.hold_window(k, started, cov_body, self.config)
+        if held is not None:
+            self.counts.window_held_frames = held
 
     # ------------------------------------------------------------------ initialization
 
