@@ -62,7 +62,8 @@ class AbandonedTrack:
         abandoned estimate, gating each measurement against that track's prediction.
 
         As it goes, frame k's (NIS, dimension) in ``log`` become the restored track's, and the restored
-        estimates of the frames before k become the final smoothing's starting values in ``session``.
+        estimates of the frames before k become the final smoothing's starting values in ``session`` —
+        those written before a GTSAM failure part-way stay written.
 
         Raises:
             RuntimeError: GTSAM cannot solve the restored track (an ill-posed system on a poorly
