@@ -1,20 +1,35 @@
 # The two set-up commands of the README: `make demo` and `make test`.
-# Each creates or refreshes the local virtual environment from pyproject.toml first.
+# Each creates or refreshes the local virtual environment from the lock files in requirements/ first
+# (exact versions with hashes, installed with --no-deps so nothing outside the lock comes in); the
+# version ranges for library users stay in pyproject.toml. `make lock` refreshes the locks.
 PYTHON ?= python3
 VENV ?= .venv
-# The CPU build of torch, installed before everything else so that no multi-GB CUDA build is pulled in.
-TORCH ?= torch==2.13.0
+# torch is pinned by version, not by hash: its CPU build comes from a different index on each kind of
+# machine. It is installed first, without its dependencies (those are in the lock), so that no
+# multi-GB CUDA build is pulled in. On a machine whose default index serves the CUDA build, name the
+# CPU index: `make TORCH_INDEX=https://download.pytorch.org/whl/cpu test`.
+TORCH ?= $(shell cat requirements/torch.txt)
+TORCH_INDEX ?=
 VISION_VENV ?= .venv-vision
-VISION_TORCH ?= torch==2.14.1 torchvision==0.29.1
+VISION_TORCH ?= $(shell cat requirements/torch-vision.txt)
+DEV_LOCK := requirements/dev.lock
+VISION_LOCK := requirements/vision.lock
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+PIP_TOOLS ?= pip-tools==7.7.0
+LOCK_VENV ?= .venv-lock
+TORCH_INDEX_FLAG := $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX),)
+COMPILE = CUSTOM_COMPILE_COMMAND="make lock" $(LOCK_VENV)/bin/pip-compile -q --generate-hashes --strip-extras --no-emit-index-url \
+	--no-emit-find-links
 
-.PHONY: venv test test-e2e test-vision demo lint bench clean
+.PHONY: venv test test-e2e test-vision demo lint bench lock fresh-check clean
 
-$(STAMP): pyproject.toml
+$(STAMP): $(DEV_LOCK) requirements/torch.txt pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q $(TORCH)
-	$(BIN)/pip install -q -e ".[dev]"
+	$(BIN)/pip install -q --no-deps $(TORCH_INDEX_FLAG) $(TORCH)
+	$(BIN)/pip install -q --no-deps --require-hashes -r $(DEV_LOCK)
+	$(BIN)/pip install -q --no-deps --no-build-isolation -e .
+	$(BIN)/pip check
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -29,10 +44,12 @@ test: venv lint
 test-e2e: venv
 	$(BIN)/python -m pytest -q -m "slow or ray"; rc=$$?; [ $$rc -eq 0 ] || [ $$rc -eq 5 ]
 
-$(VISION_VENV)/.installed: pyproject.toml
+$(VISION_VENV)/.installed: $(VISION_LOCK) requirements/torch-vision.txt pyproject.toml
 	test -x $(VISION_VENV)/bin/python || $(PYTHON) -m venv $(VISION_VENV)
-	$(VISION_VENV)/bin/pip install -q --no-cache-dir $(VISION_TORCH)
-	$(VISION_VENV)/bin/pip install -q -e ".[dev,vision]"
+	$(VISION_VENV)/bin/pip install -q --no-cache-dir --no-deps $(VISION_TORCH)
+	$(VISION_VENV)/bin/pip install -q --no-cache-dir --no-deps --require-hashes -r $(VISION_LOCK)
+	$(VISION_VENV)/bin/pip install -q --no-deps --no-build-isolation -e .
+	$(VISION_VENV)/bin/pip check
 	touch $@
 
 test-vision: $(VISION_VENV)/.installed
@@ -41,8 +58,27 @@ test-vision: $(VISION_VENV)/.installed
 demo: venv
 	$(BIN)/python pipelines/demo.py --out out/demo
 
+# The benchmark scripts of docs/results.md, each with its documented defaults (minutes on 2 cores).
 bench: venv
-	$(BIN)/python pipelines/benchmarks.py
+	OMP_NUM_THREADS=1 $(BIN)/python pipelines/bench_io.py
+	OMP_NUM_THREADS=1 $(BIN)/python pipelines/bench_odometry.py
+	OMP_NUM_THREADS=1 $(BIN)/python pipelines/bench_backend.py
+	$(BIN)/python pipelines/bench_render.py
+	$(BIN)/python pipelines/bench_regressor.py --threads 2
+	$(BIN)/python pipelines/bench_sweep.py --out out/bench_sweep
+
+# Re-resolve both locks from pyproject.toml (the registry's newest versions within its ranges).
+lock:
+	test -x $(LOCK_VENV)/bin/pip-compile || ($(PYTHON) -m venv $(LOCK_VENV) && \
+		$(LOCK_VENV)/bin/pip install -q $(PIP_TOOLS))
+	$(COMPILE) --extra dev --unsafe-package torch -c requirements/torch.txt \
+		-o $(DEV_LOCK) pyproject.toml requirements/build.in
+	$(COMPILE) --extra dev --extra vision --unsafe-package torch --unsafe-package torchvision \
+		-c requirements/torch-vision.txt -o $(VISION_LOCK) pyproject.toml requirements/build.in
+
+# A fresh clone of HEAD with fresh virtual environments from the lock: `make demo` and `make test`.
+fresh-check:
+	bash .ci/fresh-check
 
 clean:
 	rm -rf out .mypy_cache .ruff_cache .pytest_cache
