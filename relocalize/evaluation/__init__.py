@@ -15,6 +15,12 @@ from relocalize.evaluation.consistency import (
     nis,
     pose_error_world,
 )
+from relocalize.evaluation.coverage import (
+    DEFAULT_MAX_GROUNDTRUTH_GAP_US,
+    ReferenceCoverage,
+    reference_at,
+    reference_coverage,
+)
 from relocalize.evaluation.metrics import (
     EvaluationConfig,
     MetricResult,
@@ -37,6 +43,7 @@ from relocalize.evaluation.recovery import (
 from relocalize.evaluation.statistics import Statistics, compute_statistics
 
 __all__ = [
+    "DEFAULT_MAX_GROUNDTRUTH_GAP_US",
     "DEFAULT_MAX_TIME_DIFF_US",
     "Alignment",
     "Association",
@@ -46,6 +53,7 @@ __all__ = [
     "EventRecovery",
     "MetricResult",
     "RecoveryResult",
+    "ReferenceCoverage",
     "RpeDelta",
     "Statistics",
     "TrajectoryEvaluation",
@@ -65,6 +73,8 @@ __all__ = [
     "pair_indices",
     "pose_error_world",
     "recovery_after_events",
+    "reference_at",
+    "reference_coverage",
     "rpe",
     "rpe_errors",
     "umeyama",
