@@ -28,6 +28,14 @@ WorldFrame = Literal["NED", "ENU"]
 OdometryKind = Literal["absolute", "relative"]
 MeasurementStatus = Literal["used", "down-weighted", "rejected", "kidnap", "missing"]
 MEASUREMENT_STATUSES: tuple[str, ...] = ("used", "down-weighted", "rejected", "kidnap", "missing")
+#: Largest |x| or |y| (m) a measurement may hold: 1e8 m is 2.5 times the Earth's circumference, beyond
+#: any map (UTM northings reach 1e7 m). A larger value is a corrupt field, not a position, and its square
+#: would overflow the error statistics (a silently dropped frame) long before it reached 1e300.
+MAX_MEASUREMENT_COORDINATE_M = 1e8
+#: Smallest eigenvalue (m², rad²; σ 1 µm or 1 µrad) of a measurement covariance the measurements reader
+#: and the replay accept: the back end's default ``min_variance``, which would otherwise stand in,
+#: unannounced, for a zero, −0.0 or 1e-300 variance — a missing uncertainty, not a confident one.
+MIN_MEASUREMENT_VARIANCE = 1e-12
 
 
 def _check_utime(name: str, utime: IntArray) -> None:
@@ -177,6 +185,13 @@ class Measurements:
         bad = _first_nonfinite(self.pose[:, :2])
         if bad is not None:
             raise DataError(f"{self.name}: position of row {bad} is not finite")
+        far = np.flatnonzero(np.any(np.abs(self.pose[:, :2]) > MAX_MEASUREMENT_COORDINATE_M, axis=1))
+        if far.size:
+            i = int(far[0])
+            raise DataError(
+                f"{self.name}: position of row {i} ({self.pose[i, 0]:g}, {self.pose[i, 1]:g}) is beyond "
+                f"±{MAX_MEASUREMENT_COORDINATE_M:g} m, the largest plausible coordinate"
+            )
         bad = _first_nonfinite(self.covariance[:, :2, :2])
         if bad is not None:
             raise DataError(f"{self.name}: position covariance of row {bad} is not finite")
@@ -190,6 +205,18 @@ class Measurements:
     def has_heading(self) -> NDArray[np.bool_]:
         """(N,) True where the measurement is a full pose, False where it is position-only."""
         return np.asarray(np.isfinite(self.pose[:, 2]))
+
+    def smallest_variance(self) -> FloatArray:
+        """(N,) smallest eigenvalue of each row's covariance as the back end uses it: the 3×3 of a full
+        pose (m², rad² mixed, as ``backend.min_variance`` floors it), the 2×2 position block of a
+        position-only row (m²)."""
+        out = np.empty(len(self))
+        full = self.has_heading
+        if np.any(full):
+            out[full] = np.linalg.eigvalsh(self.covariance[full])[:, 0]
+        if np.any(~full):
+            out[~full] = np.linalg.eigvalsh(self.covariance[~full][:, :2, :2])[:, 0]
+        return out
 
     def __len__(self) -> int:
         return int(self.utime.shape[0])

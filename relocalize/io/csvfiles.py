@@ -37,7 +37,14 @@ from relocalize.io.textio import (
     split_lines,
     utime_fields,
 )
-from relocalize.types import MEASUREMENT_STATUSES, Estimates, Events, Measurements
+from relocalize.types import (
+    MAX_MEASUREMENT_COORDINATE_M,
+    MEASUREMENT_STATUSES,
+    MIN_MEASUREMENT_VARIANCE,
+    Estimates,
+    Events,
+    Measurements,
+)
 
 log = logging.getLogger(__name__)
 
@@ -118,6 +125,43 @@ def _check_all_or_none(
     return np.asarray(given.all(axis=1))
 
 
+def _check_coordinates(path: Path, pose: FloatArray, lines: NDArray[np.int64]) -> None:
+    """Refuse an x or y beyond ±MAX_MEASUREMENT_COORDINATE_M (a corrupt field, not a position)."""
+    far = np.abs(pose[:, :2]) > MAX_MEASUREMENT_COORDINATE_M
+    rows = np.flatnonzero(far.any(axis=1))
+    if rows.size:
+        i = int(rows[0])
+        col = 0 if far[i, 0] else 1
+        raise InputFormatError(
+            path,
+            f"column {'xy'[col]}: {pose[i, col]:g} m is beyond ±{MAX_MEASUREMENT_COORDINATE_M:g} m, the "
+            "largest plausible coordinate (a corrupt field?)",
+            line=int(lines[i]),
+        )
+
+
+def _check_positive_definite(
+    path: Path, measurements: Measurements, rows: NDArray[np.bool_], lines: NDArray[np.int64]
+) -> None:
+    """Refuse a covariance (of the ``rows`` that gave one) with an eigenvalue below
+    MIN_MEASUREMENT_VARIANCE: zero, −0.0 or 1e-300 is a missing uncertainty, not a confident one."""
+    w = measurements.smallest_variance()
+    bad = np.flatnonzero(rows & ~(w >= MIN_MEASUREMENT_VARIANCE))
+    if bad.size == 0:
+        return
+    i = int(bad[0])
+    c = measurements.covariance[i]
+    fields = "cxx,cyy,ctt" if measurements.has_heading[i] else "cxx,cyy"
+    diagonal = ",".join(f"{v:g}" for v in np.diagonal(c)[: len(fields.split(","))])
+    raise InputFormatError(
+        path,
+        f"covariance is not positive definite: smallest eigenvalue {w[i]:g} is below "
+        f"{MIN_MEASUREMENT_VARIANCE:g} (σ 1 µm or 1 µrad; {fields} = {diagonal}); give the row its real "
+        "covariance, or leave its covariance fields empty to take the configured fallback covariance",
+        line=int(lines[i]),
+    )
+
+
 def read_measurements(path: str | Path, *, fallback_covariance: ArrayLike | None = None) -> MeasurementsFile:
     """Read a measurements CSV (``utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt``).
 
@@ -132,9 +176,11 @@ def read_measurements(path: str | Path, *, fallback_covariance: ArrayLike | None
     Raises:
         MissingInputError: the file is absent.
         InputFormatError: naming the line: wrong header or field count, non-numeric or non-finite
-            values, times not strictly increasing, a partly filled covariance or pose, heading
-            covariance on a position-only row, a covariance that is not PSD, or empty covariance
-            fields without a fallback.
+            values, x or y beyond ±MAX_MEASUREMENT_COORDINATE_M (1e8 m), times not strictly increasing,
+            a partly filled covariance or pose, heading covariance on a position-only row, a covariance
+            that is not PSD or has an eigenvalue below MIN_MEASUREMENT_VARIANCE (1e-12: zero, −0.0,
+            1e-300), or empty covariance fields without a fallback.
+        ConfigError: a fallback covariance that is not positive definite in the same sense.
     """
     p = Path(path)
     columns, first = read_header_table(p, MEASUREMENTS_HEADER, "measurements file")
@@ -146,6 +192,7 @@ def read_measurements(path: str | Path, *, fallback_covariance: ArrayLike | None
     missing_xy = np.flatnonzero(~np.isfinite(pose[:, :2]).all(axis=1))
     if missing_xy.size:
         raise InputFormatError(p, "x and y must be given on every row", line=int(lines[missing_xy[0]]))
+    _check_coordinates(p, pose, lines)
     has_heading = np.isfinite(pose[:, 2])
     pos_given = _check_all_or_none(p, triu[:, _POSITION_ENTRIES], ("cxx", "cxy", "cyy"), lines, "covariance")
     head_given = np.isfinite(triu[:, _HEADING_ENTRIES]).any(axis=1)
@@ -174,6 +221,7 @@ def read_measurements(path: str | Path, *, fallback_covariance: ArrayLike | None
     po = given & ~has_heading
     require_psd(p, cov[po][:, :2, :2], lines=lines[po], what="position covariance")
     meas = Measurements(utime, pose, cov, name=p.name)
+    _check_positive_definite(p, meas, given, lines)
     notes = [f"{p.name}: {n} measurements, {int((~has_heading).sum())} position-only"]
     if fallback_rows:
         notes.append(
@@ -190,6 +238,13 @@ def _fallback(covariance: ArrayLike) -> FloatArray:
 
     if not bool(is_psd(fb)):
         raise ConfigError("fallback covariance must be symmetric positive semi-definite")
+    for block, what in ((fb[:2, :2], "position block"), (fb, "3×3")):
+        w = float(np.linalg.eigvalsh(0.5 * (block + block.T))[0])
+        if not w >= MIN_MEASUREMENT_VARIANCE:
+            raise ConfigError(
+                f"fallback covariance: its {what} is not positive definite (smallest eigenvalue {w:g} "
+                f"< {MIN_MEASUREMENT_VARIANCE:g}); give sigmas of at least 1e-6 m and rad"
+            )
     return fb
 
 
@@ -334,6 +389,17 @@ def write_events(path: str | Path, events: Events) -> None:
             f.write(",".join(fields) + "\n")
 
 
+def _check_prediction_sigma(sigma: float, name: str, unit: str) -> None:
+    """A fixed σ of every prediction: at least √MIN_MEASUREMENT_VARIANCE (1e-6) — a smaller one squares
+    to a covariance the back end would floor unannounced — and at most MAX_MEASUREMENT_COORDINATE_M."""
+    low = float(np.sqrt(MIN_MEASUREMENT_VARIANCE))
+    if not (np.isfinite(sigma) and low <= sigma <= MAX_MEASUREMENT_COORDINATE_M):
+        raise ConfigError(
+            f"{name} must be positive, a standard deviation between {low:g} and "
+            f"{MAX_MEASUREMENT_COORDINATE_M:g} {unit}, got {float(sigma)!r}"
+        )
+
+
 def read_predictions_csv(
     path: str | Path, *, position_sigma_m: float, heading_sigma_rad: float | None = None
 ) -> Measurements:
@@ -348,12 +414,12 @@ def read_predictions_csv(
         Measurements in the file's world frame; position-only (θ NaN) when the file has no theta.
 
     Raises:
-        ConfigError: a non-positive sigma, or a theta column without ``heading_sigma_rad``.
+        ConfigError: a sigma outside [1e-6, 1e8] (m or rad), or a theta column without
+            ``heading_sigma_rad``.
         InputFormatError: naming the line, as the other readers.
     """
     p = Path(path)
-    if not (np.isfinite(position_sigma_m) and position_sigma_m > 0):
-        raise ConfigError(f"position_sigma_m must be positive, got {position_sigma_m!r}")
+    _check_prediction_sigma(position_sigma_m, "position_sigma_m", "m")
     lines = split_lines(read_text(p, "predictions file"))
     if not lines:
         raise InputFormatError(p, "empty file; expected rows utime,x,y[,theta]", line=1)
@@ -370,8 +436,8 @@ def read_predictions_csv(
             raise InputFormatError(p, f"expected 3 or 4 fields (utime,x,y[,theta]), found {ncols}", line=1)
     if ncols == 4 and heading_sigma_rad is None:
         raise ConfigError(f"{p}: the predictions have a theta column; give heading_sigma_rad")
-    if heading_sigma_rad is not None and not (np.isfinite(heading_sigma_rad) and heading_sigma_rad > 0):
-        raise ConfigError(f"heading_sigma_rad must be positive, got {heading_sigma_rad!r}")
+    if heading_sigma_rad is not None:
+        _check_prediction_sigma(heading_sigma_rad, "heading_sigma_rad", "rad")
     names = ("utime", "x", "y", "theta")[:ncols]
     rows = [ln.split(",") for ln in lines]
     for i, r in enumerate(rows):
@@ -386,6 +452,7 @@ def read_predictions_csv(
     pose = np.full((n, 3), np.nan)
     for j, v in enumerate(values):
         pose[:, j] = v
+    _check_coordinates(p, pose, np.arange(first, first + n, dtype=np.int64))
     cov = np.zeros((n, 3, 3))
     cov[:, 0, 0] = cov[:, 1, 1] = position_sigma_m**2
     if ncols == 4 and heading_sigma_rad is not None:

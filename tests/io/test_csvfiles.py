@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from relocalize.errors import ConfigError, InputFormatError, MissingInputError
+from relocalize.errors import ConfigError, DataError, InputFormatError, MissingInputError
 from relocalize.io.csvfiles import (
     ESTIMATES_HEADER,
     MEASUREMENTS_HEADER,
@@ -183,3 +183,79 @@ def test_predictions_csv(tmp_path: Path) -> None:
         read_predictions_csv(tmp_path / "p.csv", position_sigma_m=2.0)
     with pytest.raises(ConfigError, match="position_sigma_m must be positive"):
         read_predictions_csv(tmp_path / "p.csv", position_sigma_m=0.0)
+
+
+@pytest.mark.parametrize(
+    ("row", "message"),
+    [
+        (f"{T0},1e300,2,0.5,1,0,0,1,0,1\n", r"line 2: column x: 1e\+300 m is beyond ±1e\+08 m"),
+        (f"{T0},1,-2e8,,1,0,,1,,\n", r"line 2: column y: -2e\+08 m is beyond ±1e\+08 m"),
+    ],
+)
+def test_a_coordinate_beyond_the_plausible_bound_is_refused(tmp_path: Path, row: str, message: str) -> None:
+    # 1e300 once survived reading and dropped its frame from the error statistics (its square overflows).
+    ok = f"{T0 - 10},1,2,0.5,1,0,0,1,0,1\n"
+    (tmp_path / "m.csv").write_text(HEADER + ok + row)
+    with pytest.raises(InputFormatError, match=r"m\.csv, " + message.replace("line 2", "line 3")):
+        read_measurements(tmp_path / "m.csv")
+    # 9.9e7 m (beyond any UTM northing) is still a position.
+    (tmp_path / "m.csv").write_text(HEADER + f"{T0},9.9e7,-9.9e7,0.5,1,0,0,1,0,1\n")
+    assert read_measurements(tmp_path / "m.csv").measurements.pose[0, 0] == 9.9e7
+
+
+def test_measurements_type_refuses_a_coordinate_beyond_the_bound() -> None:
+    cov = np.eye(3)[None]
+    with pytest.raises(DataError, match=r"position of row 0 \(1e\+300, 2\) is beyond ±1e\+08 m"):
+        Measurements(np.array([T0]), np.array([[1e300, 2.0, 0.0]]), cov)
+
+
+@pytest.mark.parametrize("variance", ["0", "-0.0", "1e-300"])
+@pytest.mark.parametrize("position_only", [False, True])
+def test_a_zero_or_vanishing_covariance_is_refused_naming_line_and_value(
+    tmp_path: Path, variance: str, position_only: bool
+) -> None:
+    # Such a row was read as it is; the back end then floored it to σ = 1 µm without a word.
+    v = variance
+    bad = f"{T0},1,2,,{v},0,,{v},,\n" if position_only else f"{T0},1,2,0.5,{v},0,0,{v},0,{v}\n"
+    (tmp_path / "m.csv").write_text(HEADER + f"{T0 - 10},1,2,0.5,1,0,0,1,0,1\n" + bad)
+    shown = {"0": "0", "-0.0": "-0", "1e-300": "1e-300"}[v]
+    diagonal = ",".join([shown] * (2 if position_only else 3))
+    with pytest.raises(
+        InputFormatError,
+        match=rf"m\.csv, line 3: covariance is not positive definite: smallest eigenvalue {shown} is "
+        rf"below 1e-12 .*= {diagonal}\); give the row its real covariance, or leave its covariance "
+        "fields empty",
+    ):
+        read_measurements(tmp_path / "m.csv")
+
+
+def test_a_zero_heading_variance_alone_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "m.csv").write_text(HEADER + f"{T0},1,2,0.5,4,0,0,4,0,0\n")
+    with pytest.raises(InputFormatError, match=r"line 2: covariance is not positive definite.*4,4,0"):
+        read_measurements(tmp_path / "m.csv")
+    (tmp_path / "m.csv").write_text(HEADER + f"{T0},1,2,0.5,4,0,0,4,0,1e-12\n")  # σθ = 1 µrad: accepted
+    assert read_measurements(tmp_path / "m.csv").measurements.covariance[0, 2, 2] == 1e-12
+
+
+def test_a_zero_fallback_covariance_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "m.csv").write_text(HEADER + f"{T0},1,2,,,,,,,\n")
+    with pytest.raises(ConfigError, match="fallback covariance: its 3×3 is not positive definite"):
+        read_measurements(tmp_path / "m.csv", fallback_covariance=np.diag([1.0, 1.0, 0.0]))
+    with pytest.raises(ConfigError, match="fallback covariance: its position block is not positive"):
+        read_measurements(tmp_path / "m.csv", fallback_covariance=np.diag([0.0, 0.0, 0.0]))
+
+
+@pytest.mark.parametrize(("sigma", "shown"), [(1e-300, "1e-300"), (1e200, r"1e\+200"), (0.0, r"0\.0")])
+def test_prediction_sigmas_out_of_range_are_refused(tmp_path: Path, sigma: float, shown: str) -> None:
+    # 1e-300 squared to a zero covariance; 1e200 raised OverflowError.
+    (tmp_path / "p.csv").write_text(f"utime,x,y,theta\n{T0},1,2,0.5\n")
+    with pytest.raises(ConfigError, match=rf"position_sigma_m must be positive.*got {shown}"):
+        read_predictions_csv(tmp_path / "p.csv", position_sigma_m=sigma, heading_sigma_rad=0.1)
+    with pytest.raises(ConfigError, match=rf"heading_sigma_rad must be positive.*rad, got {shown}"):
+        read_predictions_csv(tmp_path / "p.csv", position_sigma_m=1.0, heading_sigma_rad=sigma)
+
+
+def test_prediction_coordinate_beyond_the_bound_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "p.csv").write_text(f"{T0},1,2\n{T0 + 5},3,1e300\n")
+    with pytest.raises(InputFormatError, match=r"p\.csv, line 2: column y: 1e\+300 m is beyond"):
+        read_predictions_csv(tmp_path / "p.csv", position_sigma_m=1.0)
