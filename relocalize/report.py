@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from relocalize import plots
 from relocalize.errors import InputFormatError, MissingInputError, RelocalizeError
+from relocalize.evaluation import DEFAULT_MAX_GROUNDTRUTH_GAP_US, reference_at
 from relocalize.geometry import wrap_angle
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import read_estimates, read_events, read_measurements
@@ -48,8 +49,9 @@ _SERIES_ALIASES: Mapping[str, str] = {
     "odometry_only": "odometry",
     "dead_reckoning": "odometry",
 }
-#: Largest gap (µs) of ground truth across which an error is still computed by interpolation.
-GROUNDTRUTH_MAX_GAP_US = 1_000_000
+#: Largest gap (µs) of ground truth across which an error is still computed by interpolation, unless
+#: metrics.json records the replay's own (``groundtruth_coverage.max_gap_s``): the replay's rule.
+GROUNDTRUTH_MAX_GAP_US = DEFAULT_MAX_GROUNDTRUTH_GAP_US
 #: Position error (m) below which the robot counts as re-localized after a teleport, unless metrics.json
 #: names its own ``recovery_threshold_m``.
 RECOVERY_THRESHOLD_M = 5.0
@@ -250,6 +252,8 @@ class ErrorSeries:
     utime: NDArray[np.int64]
     error: FloatArray
     covariance: FloatArray | None = None
+    in_groundtruth_gap: int = 0
+    """How many frames with an estimate were left out because they lie in a ground-truth gap."""
 
     @property
     def position_error(self) -> FloatArray:
@@ -284,24 +288,33 @@ class ErrorSeries:
 
 
 def errors_against(
-    groundtruth: PoseSeries, utime: NDArray[np.int64], pose: FloatArray, covariance: FloatArray | None = None
+    groundtruth: PoseSeries,
+    utime: NDArray[np.int64],
+    pose: FloatArray,
+    covariance: FloatArray | None = None,
+    *,
+    max_gap_us: int = GROUNDTRUTH_MAX_GAP_US,
 ) -> ErrorSeries:
-    """Errors of poses at ``utime`` against ``groundtruth`` interpolated there; frames outside its
-    coverage, in gaps longer than :data:`GROUNDTRUTH_MAX_GAP_US`, or without an estimate are dropped."""
-    t = groundtruth.utime
-    ok = np.all(np.isfinite(pose[:, :2]), axis=1) & (utime >= t[0]) & (utime <= t[-1])
-    if len(t) > 1:
-        hi = np.clip(np.searchsorted(t, utime, side="left"), 1, len(t) - 1)
-        exact = t[np.minimum(np.searchsorted(t, utime), len(t) - 1)] == utime
-        ok &= ((t[hi] - t[hi - 1]) <= GROUNDTRUTH_MAX_GAP_US) | exact
-    from relocalize.types import interpolate_poses
-
-    q = utime[ok]
-    truth = interpolate_poses(groundtruth, q) if q.size else np.zeros((0, 3))
-    err = pose[ok] - truth
+    """Errors of poses at ``utime`` against ``groundtruth`` interpolated there, with the replay's gap
+    rule (:mod:`relocalize.evaluation.coverage`); frames without an estimate, outside the ground truth's
+    span or in gaps longer than ``max_gap_us`` are left out (those in gaps counted)."""
+    has = np.all(np.isfinite(pose[:, :2]), axis=1)
+    truth, coverage = reference_at(groundtruth, utime[has], max_gap_us=max_gap_us)
+    ok = np.flatnonzero(has)[coverage.covered]
+    err = pose[ok] - truth.pose
     err[:, 2] = wrap_angle(err[:, 2])
     cov = None if covariance is None else covariance[ok]
-    return ErrorSeries(q, err, cov)
+    return ErrorSeries(truth.utime, err, cov, int(np.count_nonzero(coverage.in_gap)))
+
+
+def groundtruth_max_gap_us(metrics: Mapping[str, Any]) -> int:
+    """The gap rule the replay recorded in metrics.json (``groundtruth_coverage.max_gap_s``), else
+    :data:`GROUNDTRUTH_MAX_GAP_US`."""
+    block = metrics.get("groundtruth_coverage")
+    gap_s = block.get("max_gap_s") if isinstance(block, Mapping) else None
+    if isinstance(gap_s, (int, float)) and not isinstance(gap_s, bool) and 0 < gap_s < 1e9:
+        return round(gap_s * 1e6)
+    return GROUNDTRUTH_MAX_GAP_US
 
 
 def _statistics(values: FloatArray) -> dict[str, float]:
@@ -383,18 +396,19 @@ def _all_errors(folder: ReplayFolder) -> dict[str, ErrorSeries]:
     if gt is None or len(gt) == 0:
         return {}
     out: dict[str, ErrorSeries] = {}
+    gap = groundtruth_max_gap_us(folder.metrics)
     if folder.estimates is not None:
         est = folder.estimates
-        out["online"] = errors_against(gt, est.utime, est.pose, est.covariance)
+        out["online"] = errors_against(gt, est.utime, est.pose, est.covariance, max_gap_us=gap)
     elif folder.online is not None:
-        out["online"] = errors_against(gt, folder.online.utime, folder.online.pose)
+        out["online"] = errors_against(gt, folder.online.utime, folder.online.pose, max_gap_us=gap)
     if folder.smoothed is not None:
-        out["smoothed"] = errors_against(gt, folder.smoothed.utime, folder.smoothed.pose)
+        out["smoothed"] = errors_against(gt, folder.smoothed.utime, folder.smoothed.pose, max_gap_us=gap)
     if folder.measurements is not None:
         m = folder.measurements
-        out["measurements"] = errors_against(gt, m.utime, m.pose, m.covariance)
+        out["measurements"] = errors_against(gt, m.utime, m.pose, m.covariance, max_gap_us=gap)
     if folder.odometry is not None:
-        out["odometry"] = errors_against(gt, folder.odometry.utime, folder.odometry.pose)
+        out["odometry"] = errors_against(gt, folder.odometry.utime, folder.odometry.pose, max_gap_us=gap)
     return {k: v for k, v in out.items() if v.utime.size}
 
 
@@ -737,6 +751,7 @@ def _section_replay_metrics(folder: ReplayFolder) -> list[str]:
             "Every series at the measurement frames; ATE without alignment (the map frame is the "
             "reference) and after an SE(2) alignment; RPE between consecutive frames.",
             "",
+            *_not_scored(m.get("groundtruth_coverage")),
             *_series_table(trajectories),
             "",
         ]
@@ -751,6 +766,24 @@ def _section_replay_metrics(folder: ReplayFolder) -> list[str]:
             ]
     lines += _consistency_table(m.get("consistency") or {})
     return lines
+
+
+def _not_scored(coverage: Any) -> list[str]:
+    """The sentence saying which frames the replay did not score against ground truth, and why."""
+    if not isinstance(coverage, Mapping) or not isinstance(coverage.get("frames_not_scored"), Mapping):
+        return []
+    gap, outside = (
+        coverage["frames_not_scored"].get(k) or 0 for k in ("groundtruth_gap", "outside_groundtruth")
+    )
+    if not gap and not outside:
+        return []
+    total = gap + outside + (coverage.get("frames_scored") or 0)
+    return [
+        f"**{gap + outside} of {total} frames are not scored** (left out of every error and NEES below): "
+        f"{gap} inside ground-truth gaps longer than {_fmt(coverage.get('max_gap_s'))} s, {outside} outside "
+        "the ground truth's time span.",
+        "",
+    ]
 
 
 def _headline(trajectories: Mapping[str, Any], consistency: Mapping[str, Any]) -> list[str]:
@@ -902,6 +935,15 @@ def _section_errors(folder: ReplayFolder, errors: Mapping[str, ErrorSeries]) -> 
             ]
         )
     lines += _table(["series", "frames", "RMSE", "mean", "median", "95 %", "max"], rows)
+    in_gap = {k: e.in_groundtruth_gap for k, e in errors.items() if e.in_groundtruth_gap}
+    if in_gap:
+        lines += [
+            "",
+            "Not scored, inside ground-truth gaps longer than "
+            f"{groundtruth_max_gap_us(folder.metrics) / 1e6:g} s: "
+            + ", ".join(f"{plots.LABELS.get(k, k)} {n} frames" for k, n in in_gap.items())
+            + ".",
+        ]
     nees_rows = []
     for key in ("online", "measurements"):
         if key in errors and (n := errors[key].nees()) is not None:

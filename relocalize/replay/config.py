@@ -17,10 +17,13 @@ from relocalize.backend import DEFAULT_STRATEGY, BackendConfig, resolve_backend
 from relocalize.backend.strategies import STRATEGY_KEYS
 from relocalize.config import RESOLVED_TABLE, check_sigma, check_values, to_dict
 from relocalize.errors import ConfigError, quoted
+from relocalize.evaluation import DEFAULT_MAX_GROUNDTRUTH_GAP_US
 from relocalize.odometry import AccumulatorConfig
 
 #: Every output ``--outputs`` may name.
 OUTPUTS: tuple[str, ...] = ("tum", "estimates", "metrics", "report", "mcap")
+#: Largest gap setting (s) accepted: about 30 years, far beyond any log, small enough for int64 µs.
+MAX_GAP_S = 1e9
 
 
 @dataclass(frozen=True)
@@ -84,6 +87,9 @@ class ReplayConfig:
         odometry_stream: which odometry stream of the session (None: the 100 Hz one, else the relative).
         max_odometry_gap_s: measurements whose bracketing odometry rows are further apart than this are
             dropped (counted) rather than interpolated across the gap.
+        max_groundtruth_gap_s: frames whose bracketing ground-truth rows are further apart than this are
+            not scored (left out of every error and NEES statistic, counted in metrics.json's
+            ``groundtruth_coverage``) rather than compared with a line drawn across the gap.
         outputs: the files to write, a subset of :data:`OUTPUTS`.
         progress: show a progress bar on long replays.
     """
@@ -95,6 +101,7 @@ class ReplayConfig:
     measurements: MeasurementConfig = field(default_factory=MeasurementConfig)
     odometry_stream: str | None = None
     max_odometry_gap_s: float = 1.0
+    max_groundtruth_gap_s: float = DEFAULT_MAX_GROUNDTRUTH_GAP_US / 1e6
     outputs: tuple[str, ...] = OUTPUTS
     progress: bool = False
 
@@ -130,6 +137,11 @@ class ReplayConfig:
             check_sigma(s, f"measurements.fallback_sigmas[{i}]")
         if not self.max_odometry_gap_s > 0:
             raise ConfigError(f"max_odometry_gap_s must be > 0, got {quoted(self.max_odometry_gap_s)}")
+        if not 0 < self.max_groundtruth_gap_s <= MAX_GAP_S:
+            raise ConfigError(
+                f"max_groundtruth_gap_s must be > 0 and at most {MAX_GAP_S:g} s, "
+                f"got {self.max_groundtruth_gap_s!r}"
+            )
         self.backend_config()
         return self
 

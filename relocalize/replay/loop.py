@@ -17,12 +17,21 @@ from numpy.typing import NDArray
 
 from relocalize.backend import Backend, BackendResult, InitialPrior
 from relocalize.errors import DataError, MissingInputError
+from relocalize.evaluation import ReferenceCoverage, reference_at, reference_coverage
 from relocalize.geometry import nearest_psd, wrap_angle
 from relocalize.io.csvfiles import EstimatesJournal
 from relocalize.odometry import RelativePoses, accumulate, coverage_mask, integrate
 from relocalize.replay.config import ReplayConfig, parse_prior_mode
 from relocalize.replay.metrics import compute_metrics
-from relocalize.types import Estimates, Measurements, Odometry, PoseSeries, Session, interpolate_poses
+from relocalize.types import (
+    MIN_MEASUREMENT_VARIANCE,
+    Estimates,
+    Measurements,
+    Odometry,
+    PoseSeries,
+    Session,
+    interpolate_poses,
+)
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
@@ -43,7 +52,10 @@ class ReplayResult:
         smoothed: whole-session smoothing, one row per frame (no covariance).
         odometry_only: dead-reckoned trajectory at the frames, anchored at the first ground-truth pose
             (or, without ground truth, at the first online estimate).
-        groundtruth: ground truth at the frames it covers, or None.
+        groundtruth: ground truth at the frames it covers (inside its span and in no gap longer than
+            ``config.max_groundtruth_gap_s``), or None when it covers none.
+        groundtruth_coverage: which frames the ground truth covers and why the others are not scored;
+            None without ground truth.
         nis: (N,) NIS of each frame's measurement (NaN without one); ``nis_dimension`` (N,) its dimension.
         counts: dropped, used, down-weighted, rejected, missing, recoveries, ...
         odometry_noise: where the odometry covariance came from (announced in logs and metrics).
@@ -58,6 +70,7 @@ class ReplayResult:
     smoothed: PoseSeries
     odometry_only: PoseSeries
     groundtruth: PoseSeries | None
+    groundtruth_coverage: ReferenceCoverage | None
     nis: FloatArray
     nis_dimension: NDArray[np.int64]
     counts: dict[str, int | None]
@@ -68,14 +81,51 @@ class ReplayResult:
 
 def condition_measurements(measurements: Measurements, config: ReplayConfig) -> Measurements:
     """Scale and floor measurement covariances (world axes); the caller's arrays are not modified."""
+    return _condition(measurements, config)[0]
+
+
+def _condition(measurements: Measurements, config: ReplayConfig) -> tuple[Measurements, dict[str, int]]:
+    """:func:`condition_measurements` and how many rows each floor raised (``floored_position_sigma``:
+    rows whose scaled position block had an eigenvalue below the floor's σ²; ``floored_heading_sigma``:
+    full-pose rows whose scaled heading variance was below it)."""
     m = config.measurements
     cov = measurements.covariance * m.covariance_scale
-    if m.floor_position_sigma_m > 0:
-        cov[:, :2, :2] = nearest_psd(cov[:, :2, :2], floor=m.floor_position_sigma_m**2)
+    counts = {"floored_position_sigma": 0, "floored_heading_sigma": 0}
+    if m.floor_position_sigma_m > 0 and len(measurements):
+        floor = m.floor_position_sigma_m**2
+        smallest = np.linalg.eigvalsh(cov[:, :2, :2])[:, 0]
+        counts["floored_position_sigma"] = int(np.count_nonzero(smallest < floor))
+        cov[:, :2, :2] = nearest_psd(cov[:, :2, :2], floor=floor)
     if m.floor_heading_sigma_rad > 0:
         full = measurements.has_heading
-        cov[full, 2, 2] = np.maximum(cov[full, 2, 2], m.floor_heading_sigma_rad**2)
-    return Measurements(measurements.utime, measurements.pose, cov, name=measurements.name)
+        floor = m.floor_heading_sigma_rad**2
+        counts["floored_heading_sigma"] = int(np.count_nonzero(cov[full, 2, 2] < floor))
+        cov[full, 2, 2] = np.maximum(cov[full, 2, 2], floor)
+    for key, n in counts.items():
+        if n:
+            logger.info("%s: %d of %d measurements %s", measurements.name, n, len(measurements), key)
+    return Measurements(measurements.utime, measurements.pose, cov, name=measurements.name), counts
+
+
+def require_positive_definite(frames: Measurements) -> None:
+    """Refuse a frame whose measurement covariance (after scale and floors) has an eigenvalue below
+    :data:`~relocalize.types.MIN_MEASUREMENT_VARIANCE`: the back end would otherwise floor it there
+    without a word and trust the measurement to a micrometre.
+
+    Raises:
+        DataError: naming the measurements, the frame, its utime and the smallest eigenvalue.
+    """
+    w = frames.smallest_variance()
+    bad = np.flatnonzero(~(w >= MIN_MEASUREMENT_VARIANCE))
+    if bad.size == 0:
+        return
+    k = int(bad[0])
+    raise DataError(
+        f"{frames.name}: the covariance of the measurement at frame {k} (utime {int(frames.utime[k])}) is "
+        f"not positive definite: smallest eigenvalue {w[k]:g} < {MIN_MEASUREMENT_VARIANCE:g} ({bad.size} "
+        "frame(s) so); give the measurements their real covariance, or floor them with "
+        "measurements.floor_position_sigma_m / floor_heading_sigma_rad (counted in metrics.json)"
+    )
 
 
 def initial_prior(
@@ -108,11 +158,17 @@ def initial_prior(
             cov[2, :] = cov[:, 2] = 0.0
             cov[2, 2] = p.uninformative_heading_sigma_rad**2
     elif p.mode == "truth":
-        if groundtruth is None or not (groundtruth.utime[0] <= first.utime[0] <= groundtruth.utime[-1]):
+        max_gap_us = groundtruth_max_gap_us(config)
+        if (
+            groundtruth is None
+            or not reference_coverage(groundtruth, first.utime[:1], max_gap_us=max_gap_us).covered[0]
+        ):
             raise MissingInputError(
-                f"--prior truth: no ground truth at the first frame (utime {int(first.utime[0])})"
+                f"--prior truth: no ground truth at the first frame (utime {int(first.utime[0])}: outside "
+                "the ground truth or in a gap longer than max_groundtruth_gap_s = "
+                f"{config.max_groundtruth_gap_s:g} s)"
             )
-        pose = interpolate_poses(groundtruth, first.utime[:1])[0]
+        pose = interpolate_poses(groundtruth, first.utime[:1], max_gap_us=max_gap_us)[0]
         cov = np.diag(np.square(p.default_sigmas))
     else:
         assert explicit is not None
@@ -183,15 +239,32 @@ def run_backend(
     return backend.result(smoothed), {"online": t1 - t0, "smoothing": t2 - t1}
 
 
-def _groundtruth_at(session: Session, utime: NDArray[np.int64]) -> PoseSeries | None:
+def groundtruth_max_gap_us(config: ReplayConfig) -> int:
+    """``config.max_groundtruth_gap_s`` in µs: the gap rule of every error against ground truth."""
+    return round(config.max_groundtruth_gap_s * 1e6)
+
+
+def _groundtruth_at(
+    session: Session, utime: NDArray[np.int64], max_gap_us: int
+) -> tuple[PoseSeries | None, ReferenceCoverage | None]:
+    """Ground truth at the frames it covers (None when it covers none) and the coverage of every frame
+    (None without ground truth)."""
     gt = session.groundtruth
-    if gt is None or len(gt) < 2:
-        return None
-    inside = (utime >= gt.utime[0]) & (utime <= gt.utime[-1])
-    if not np.any(inside):
-        return None
-    q = utime[inside]
-    return PoseSeries(q, interpolate_poses(gt, q), name="groundtruth")
+    if gt is None:
+        return None, None
+    series, coverage = reference_at(gt, utime, max_gap_us=max_gap_us, name="groundtruth")
+    c = coverage.counts()
+    if c["scored"] < len(utime):
+        logger.info(
+            "%d of %d frames are not scored against ground truth: %d inside gaps longer than %g s, "
+            "%d outside its time span",
+            len(utime) - c["scored"],
+            len(utime),
+            c["groundtruth_gap"],
+            max_gap_us / 1e6,
+            c["outside_groundtruth"],
+        )
+    return (series if len(series) else None), coverage
 
 
 def replay(
@@ -219,13 +292,15 @@ def replay(
         DataError, MissingInputError, SolverError: naming the frame where relevant.
     """
     cfg = (config if config is not None else ReplayConfig()).resolved()
-    frames, dropped = _frames(session, condition_measurements(measurements, cfg), cfg)
+    raw_frames, dropped = _frames(session, measurements, cfg)
+    frames, floored = _condition(raw_frames, cfg)
+    require_positive_definite(frames)
     odometry = session.primary_odometry(cfg.odometry_stream)
     t0 = time.perf_counter()
     relative = accumulate(odometry, frames.utime, cfg.accumulator)
     t_acc = time.perf_counter() - t0
     logger.info("odometry noise: %s", relative.covariance_detail)
-    gt = _groundtruth_at(session, frames.utime)
+    gt, gt_coverage = _groundtruth_at(session, frames.utime, groundtruth_max_gap_us(cfg))
     prior = initial_prior(cfg, frames.slice(slice(0, 1)), session.groundtruth)
     log = EstimatesJournal(journal) if journal is not None else None
     result, timing = run_backend(frames, relative, prior, cfg, log)
@@ -236,7 +311,7 @@ def replay(
     valid = np.all(np.isfinite(result.smoothed_pose), axis=1)
     smoothed = PoseSeries(frames.utime[valid], result.smoothed_pose[valid], name="smoothed")
     odometry_only = _odometry_only(odometry, frames.utime, gt, online, cfg)
-    counts: dict[str, int | None] = {"dropped_outside_odometry": dropped, **result.counts}
+    counts: dict[str, int | None] = {"dropped_outside_odometry": dropped, **floored, **result.counts}
     metrics = compute_metrics(
         session=session,
         measurements=frames,
@@ -244,6 +319,7 @@ def replay(
         smoothed=smoothed,
         odometry_only=odometry_only,
         groundtruth=gt,
+        groundtruth_coverage=gt_coverage,
         nis=result.nis,
         nis_dimension=result.nis_dimension,
         counts=counts,
@@ -258,6 +334,7 @@ def replay(
         smoothed=smoothed,
         odometry_only=odometry_only,
         groundtruth=gt,
+        groundtruth_coverage=gt_coverage,
         nis=result.nis,
         nis_dimension=result.nis_dimension,
         counts=counts,

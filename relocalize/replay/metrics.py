@@ -1,6 +1,8 @@
 """The metrics of one replay (``metrics.json``; schema in docs/formats.md, "metrics.json").
 
-Trajectories evaluated against ground truth at the frames it covers: the online estimate, the smoothed
+Trajectories evaluated against ground truth at the frames it covers — inside its time span and in no gap
+longer than the replay's ``max_groundtruth_gap_s`` (:mod:`relocalize.evaluation.coverage`); the other
+frames are not scored, and ``groundtruth_coverage`` says how many and why: the online estimate, the smoothed
 trajectory, the raw measurements and odometry alone (anchored at the first ground-truth pose). For each:
 ATE (absolute translation and heading error, without alignment — the map frame is the reference — and
 after an SE(2) Umeyama alignment, as evo's ``-a``) and RPE over consecutive frames (evo's RPE with
@@ -19,7 +21,17 @@ from numpy.typing import NDArray
 from scipy.stats import chi2
 
 from relocalize.errors import DataError
-from relocalize.evaluation import ape, ape_errors, chi2_mean_bounds, compute_statistics, nees, rpe
+from relocalize.evaluation import (
+    ReferenceCoverage,
+    ape,
+    ape_errors,
+    chi2_mean_bounds,
+    compute_statistics,
+    nees,
+    reference_at,
+    rpe,
+    rpe_errors,
+)
 from relocalize.types import Estimates, Measurements, PoseSeries, Session, interpolate_poses
 
 FloatArray = NDArray[np.float64]
@@ -42,9 +54,15 @@ def _match(
     return pose[i], reference.pose[j]
 
 
-def trajectory_errors(est: PoseSeries, ref: PoseSeries) -> dict[str, Any]:
+def trajectory_errors(
+    est: PoseSeries, ref: PoseSeries, frames: NDArray[np.int64] | None = None
+) -> dict[str, Any]:
     """An errors block (docs/formats.md §9) with relocalize.evaluation's evo definitions: APE
-    translation and heading without alignment, APE translation after SE(2) alignment, RPE over one frame."""
+    translation and heading without alignment, APE translation after SE(2) alignment, RPE over one frame.
+
+    ``frames``: every frame time of the replay (sorted), scored or not; given, the RPE pairs only rows
+    that are consecutive frames, so that a pair never spans frames left out (a ground-truth gap).
+    """
     out: dict[str, Any] = {"n": 0}
     if len(est) == 0:
         return out
@@ -63,13 +81,36 @@ def trajectory_errors(est: PoseSeries, ref: PoseSeries) -> dict[str, Any]:
             "translation_m": aligned.statistics.as_dict(),
             "alignment": aligned.alignment.as_dict() if aligned.alignment is not None else None,
         }
-    if ate.statistics.n >= 2:
+    if frames is not None:
+        block = _rpe_consecutive_frames(est, ref, frames)
+        if block is not None:
+            out["rpe"] = block
+    elif ate.statistics.n >= 2:
         out["rpe"] = {
             "delta_frames": 1,
             "translation_m": rpe(est, ref, delta="1f", kind="trans_part").statistics.as_dict(),
             "heading_rad": rpe(est, ref, delta="1f", kind="angle_rad").statistics.as_dict(),
         }
     return out
+
+
+def _rpe_consecutive_frames(
+    est: PoseSeries, ref: PoseSeries, frames: NDArray[np.int64]
+) -> dict[str, Any] | None:
+    """evo's RPE with delta = 1 frame over the rows ``est`` and ``ref`` share exactly, pairing only
+    rows that are consecutive in ``frames``; None when no such pair exists."""
+    common, i, j = np.intersect1d(est.utime, ref.utime, assume_unique=True, return_indices=True)
+    k = np.searchsorted(frames, common)
+    start = np.flatnonzero(np.diff(k) == 1)
+    if start.size == 0:
+        return None
+    pairs = np.stack([start, start + 1], axis=1).astype(np.int64)
+    p, q = est.pose[i], ref.pose[j]
+    return {
+        "delta_frames": 1,
+        "translation_m": compute_statistics(rpe_errors(p, q, pairs, "trans_part")).as_dict(),
+        "heading_rad": compute_statistics(rpe_errors(p, q, pairs, "angle_rad")).as_dict(),
+    }
 
 
 def measurement_errors(measurements: Measurements, ref: PoseSeries) -> dict[str, Any]:
@@ -106,9 +147,23 @@ def _chi2_summary(values: FloatArray, dof: int) -> dict[str, Any] | None:
     }
 
 
-def _nees(online: Estimates, groundtruth: PoseSeries) -> dict[str, Any] | None:
+def _at_utimes(series: PoseSeries, utime: NDArray[np.int64]) -> PoseSeries:
+    """The rows of ``series`` at the given times (the frames ground truth covers)."""
+    return series.slice(np.isin(series.utime, utime))
+
+
+def _coverage_block(coverage: ReferenceCoverage | None) -> dict[str, Any] | None:
+    """metrics.json's ``groundtruth_coverage``: the gap rule, the frames scored, the others and why."""
+    if coverage is None:
+        return None
+    counts = coverage.counts()
+    scored = counts.pop("scored")
+    gap_s = None if coverage.max_gap_us is None else coverage.max_gap_us / 1e6
+    return {"max_gap_s": gap_s, "frames_scored": scored, "frames_not_scored": counts}
+
+
+def _nees(series: PoseSeries, groundtruth: PoseSeries) -> dict[str, Any] | None:
     """The χ² block of the online estimate's NEES (relocalize.evaluation.nees, dof 3, world axes)."""
-    series = online.as_series()
     if len(series) == 0:
         return None
     try:
@@ -119,23 +174,34 @@ def _nees(online: Estimates, groundtruth: PoseSeries) -> dict[str, Any] | None:
 
 
 def _at_nodes(
-    session: Session, trajectories: dict[str, PoseSeries], groundtruth: PoseSeries | None
+    session: Session,
+    trajectories: dict[str, PoseSeries],
+    groundtruth: PoseSeries | None,
+    max_gap_us: int | None,
 ) -> dict[str, Any] | None:
     nodes = session.groundtruth_node_utimes
     if nodes is None or session.groundtruth is None or groundtruth is None or len(groundtruth) < 2:
         return None
-    q = nodes[(nodes >= groundtruth.utime[0]) & (nodes <= groundtruth.utime[-1])]
-    if q.size == 0:
+    within = nodes[(nodes >= groundtruth.utime[0]) & (nodes <= groundtruth.utime[-1])]
+    if within.size == 0:
         return None
-    ref = interpolate_poses(session.groundtruth, q)
-    out: dict[str, Any] = {"n_nodes": int(q.size)}
+    truth, coverage = reference_at(session.groundtruth, within, max_gap_us=max_gap_us)
+    q, ref = truth.utime, truth.pose
+    out: dict[str, Any] = {
+        "n_nodes": int(q.size),
+        "n_nodes_in_groundtruth_gap": int(np.count_nonzero(coverage.in_gap)),
+    }
+    if q.size == 0:
+        return out
     for name, series in trajectories.items():
         if len(series) < 2 or not np.all(np.isfinite(series.pose[:, 2])):
             continue
         inside = (q >= series.utime[0]) & (q <= series.utime[-1])
         if np.any(inside):
             est = PoseSeries(q[inside], interpolate_poses(series, q[inside]), name=name)
-            out[name] = trajectory_errors(est, PoseSeries(q[inside], ref[inside], name="groundtruth"))
+            out[name] = trajectory_errors(
+                est, PoseSeries(q[inside], ref[inside], name="groundtruth"), frames=within
+            )
     return out
 
 
@@ -160,9 +226,18 @@ def compute_metrics(
     counts: dict[str, int | None],
     odometry_noise: dict[str, str],
     timing_s: dict[str, float],
+    groundtruth_coverage: ReferenceCoverage | None = None,
 ) -> dict[str, Any]:
-    """The metrics.json dictionary (plain JSON types; NaN never appears, absent values are null)."""
-    trajectories = {"online": online.as_series(), "smoothed": smoothed, "odometry": odometry_only}
+    """The metrics.json dictionary (plain JSON types; NaN never appears, absent values are null).
+
+    ``groundtruth`` holds the ground truth at the frames it covers (``groundtruth_coverage`` says which
+    and why the others are not); every error and NEES is computed at those frames only.
+    """
+    every_frame = {"online": online.as_series(), "smoothed": smoothed, "odometry": odometry_only}
+    trajectories = every_frame
+    if groundtruth is not None:
+        # Only the scored frames: a frame in a ground-truth gap must not pair with a neighbour's truth.
+        trajectories = {k: _at_utimes(v, groundtruth.utime) for k, v in every_frame.items()}
     out: dict[str, Any] = {
         "schema": SCHEMA,
         "session": session.name,
@@ -173,6 +248,7 @@ def compute_metrics(
         "kidnaps_declared": declared_kidnaps(online),
         "odometry_noise": odometry_noise,
         "groundtruth": groundtruth is not None,
+        "groundtruth_coverage": _coverage_block(groundtruth_coverage),
         "trajectories": {},
         "at_groundtruth_nodes": None,
         "consistency": {"nees": None, "nis": {}},
@@ -180,10 +256,12 @@ def compute_metrics(
     }
     if groundtruth is not None:
         for name, series in trajectories.items():
-            out["trajectories"][name] = trajectory_errors(series, groundtruth)
+            out["trajectories"][name] = trajectory_errors(series, groundtruth, frames=online.utime)
         out["trajectories"]["measurements"] = measurement_errors(measurements, groundtruth)
-        out["at_groundtruth_nodes"] = _at_nodes(session, trajectories, groundtruth)
-        out["consistency"]["nees"] = _nees(online, groundtruth)
+        max_gap_us = groundtruth_coverage.max_gap_us if groundtruth_coverage is not None else None
+        # Estimates exist at every frame: interpolated at the nodes from all of them, not across a hole.
+        out["at_groundtruth_nodes"] = _at_nodes(session, every_frame, groundtruth, max_gap_us)
+        out["consistency"]["nees"] = _nees(trajectories["online"], groundtruth)
     for dim, name in ((3, "full_pose"), (2, "position_only")):
         summary = _chi2_summary(nis[nis_dimension == dim], dim)
         if summary is not None:
