@@ -38,7 +38,10 @@ the same seed) the ``train`` step is skipped and a ``predict`` step replaces the
 measurements of the main replay with the regressor's predictions from the rendered frames.
 ``--no-train`` leaves the regressor steps out.
 
-Each step is a function of the demo's state; :data:`STEPS` is the chain, read top to bottom.
+Each step takes what it needs and returns what it made, so no step can run before its inputs exist;
+:func:`run` is the chain, read top to bottom. ``--config FILE`` and ``--set key=value`` set any key of
+:class:`DemoConfig` (the flags win); the resolved config is saved as ``OUT/demo.toml`` (``OUT/config.toml``
+is the main replay's) and the machine's description as ``OUT/machine.json``.
 """
 
 from __future__ import annotations
@@ -50,15 +53,16 @@ import logging
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from relocalize.backend import DEFAULT_STRATEGY
-from relocalize.cli.info import describe
+from relocalize.config import from_dict, resolve, to_dict
+from relocalize.describe import describe
 from relocalize.errors import RelocalizeError
 from relocalize.evaluation import recovery_after_events
 from relocalize.experiments.runner import RESULTS_NAME, SPEC_NAME, make_executor, read_results, run_sweep
@@ -67,6 +71,7 @@ from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import write_events, write_measurements
 from relocalize.io.nclt import read_session, write_session
 from relocalize.plots import new_figure, plot_heatmap, plot_kidnap_recovery, save_png, seconds_since
+from relocalize.provenance import write_run_record
 from relocalize.replay import ReplayConfig, ReplayResult, replay, write_outputs
 from relocalize.replay.config import PriorConfig
 from relocalize.report import write_report
@@ -83,7 +88,7 @@ class DemoConfig:
     """What the demo makes.
 
     Attributes:
-        out_dir: where everything goes (the report, its figures, replay.mcap; the synthetic root in
+        out: where everything goes (the report, its figures, replay.mcap; the synthetic root in
             ``synthetic/`` below it).
         seed: world, route, odometry and measurement seed.
         date: the synthetic session's name (an NCLT date: it sets the season).
@@ -116,14 +121,14 @@ class DemoConfig:
             ``relocalize train --set`` takes them.
     """
 
-    out_dir: Path = Path("out/demo")
+    out: str = "out/demo"
     seed: int = 0
     date: str = "2012-01-08"
     duration_s: float = 480.0
     image_width_px: int = 128
     image_height_px: int = 32
     strategy: str = DEFAULT_STRATEGY
-    model: Path | None = None
+    model: str | None = None
     kidnap_duration_s: float = 300.0
     kidnap_teleports: int = 2
     kidnap_strategies: tuple[str, ...] = ("detect", "robust")
@@ -193,68 +198,63 @@ class DemoConfig:
         )
 
 
-@dataclass
-class DemoState:
-    """What the steps hand each other."""
+@dataclass(frozen=True)
+class Trained:
+    """What the ``train`` step made: the checkpoint and how it was trained."""
 
-    config: DemoConfig
-    session: Session | None = None
-    measurements: Measurements | None = None
-    result: ReplayResult | None = None
-    report: Path | None = None
-    kidnap: list[dict[str, Any]] = field(default_factory=list)
-    sweep: list[dict[str, str]] = field(default_factory=list)
-    trained: dict[str, Any] = field(default_factory=dict)
-    timing_s: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def root(self) -> Path:
-        """The synthetic NCLT-layout root."""
-        return self.config.out_dir / "synthetic"
+    model: Path
+    train_frames: int
+    val_frames: int
+    epochs: int
+    seconds: float
+    calibration: tuple[float, ...]
 
 
-def synthesize(state: DemoState) -> None:
-    """Write the synthetic session in the NCLT layout (with simulated measurements)."""
-    c = state.config
-    dates = write_synthetic_root(state.root, c.synth_config(), [c.date], seed=c.seed)
-    logger.info("synthetic root %s: sessions %s", state.root, ", ".join(dates))
+def synthesize(c: DemoConfig) -> Path:
+    """Write the synthetic session in the NCLT layout (with simulated measurements); returns the root."""
+    root = Path(c.out) / "synthetic"
+    dates = write_synthetic_root(root, c.synth_config(), [c.date], seed=c.seed)
+    logger.info("synthetic root %s: sessions %s", root, ", ".join(dates))
+    return root
 
 
-def read(state: DemoState) -> None:
+def read(c: DemoConfig, root: Path) -> Session:
     """Read the session back through the NCLT reader and write what ``relocalize info`` would print."""
-    state.session = read_session(state.root, state.config.date)
-    state.measurements = state.session.measurements
-    summary = describe(state.session)
-    write_text_atomic(state.config.out_dir / "session_info.txt", summary + "\n")
+    session = read_session(root, c.date)
+    summary = describe(session)
+    write_text_atomic(Path(c.out) / "session_info.txt", summary + "\n")
     logger.info("session read back:\n%s", summary)
+    return session
 
 
-def predict(state: DemoState) -> None:
+def simulated(session: Session) -> Measurements:
+    """The session's own (simulated) measurements."""
+    if session.measurements is None:
+        raise RelocalizeError(f"session {session.name} has no measurements to replay")
+    return session.measurements
+
+
+def predict(session: Session, model: Path) -> Measurements:
     """The regressor's measurements from the session's rendered frames (replacing the simulated ones)."""
     from relocalize.regressor.predict import predict_session  # torch is loaded only for this step
 
-    if state.session is None or state.config.model is None:
-        raise RelocalizeError("the predict step needs the session (read step) and a --model checkpoint")
-    state.measurements = predict_session(state.session, state.config.model)
-    logger.info("predicted %d measurements with %s", len(state.measurements), state.config.model)
+    measurements = predict_session(session, model)
+    logger.info("predicted %d measurements with %s", len(measurements), model)
+    return measurements
 
 
-def fuse(state: DemoState) -> None:
+def fuse(c: DemoConfig, session: Session, measurements: Measurements) -> ReplayResult:
     """Replay the session's odometry with the measurements; write the replay's outputs."""
-    session, measurements = state.session, state.measurements
-    if session is None or measurements is None:
-        raise RelocalizeError("the replay step needs a session with measurements (run the read step first)")
-    result = replay(session, measurements, ReplayConfig(strategy=state.config.strategy))
-    write_outputs(result, state.config.out_dir)
-    state.result = result
+    result = replay(session, measurements, ReplayConfig(strategy=c.strategy))
+    write_outputs(result, Path(c.out))
+    return result
 
 
-def report(state: DemoState) -> None:
-    """Write report.md and its figures beside the replay's outputs."""
-    c = state.config
-    source = f"measurements predicted by {c.model.name}" if c.model else "simulated measurements"
-    state.report = write_report(
-        c.out_dir,
+def report(c: DemoConfig) -> Path:
+    """Write report.md and its figures beside the replay's outputs; returns report.md."""
+    source = f"measurements predicted by {Path(c.model).name}" if c.model else "simulated measurements"
+    return write_report(
+        Path(c.out),
         title=f"relocalize demo: synthetic session {c.date} ({c.duration_s:g} s, seed {c.seed}, {source})",
     )
 
@@ -268,10 +268,10 @@ KIDNAP_HEADING_TOLERANCE_DEG = 10.0
 KIDNAP_HOLD_S = 10.0
 
 
-def kidnap(state: DemoState) -> None:
-    """A session with teleports, replayed per strategy: outputs, reports, recovery table and figure."""
-    c = state.config
-    out = c.out_dir / "kidnap"
+def kidnap(c: DemoConfig) -> list[dict[str, Any]]:
+    """A session with teleports, replayed per strategy: outputs, reports, recovery table and figure;
+    returns the table's rows (one per strategy)."""
+    out = Path(c.out) / "kidnap"
     synth = c.kidnap_synth_config()
     made = make_session(make_world(synth.world, c.seed), c.date, synth, c.seed)
     # Written without images (the measurements are simulated from ground truth), then read back as
@@ -281,7 +281,7 @@ def kidnap(state: DemoState) -> None:
     if session.events is None or len(session.events) == 0 or session.groundtruth is None:
         raise RelocalizeError(f"the kidnap session {out / 'synthetic'} has no teleports or no ground truth")
     results = {s: _kidnap_replay(session, s, out / s, c) for s in c.kidnap_strategies}
-    state.kidnap = [row for row, _ in results.values()]
+    rows = [row for row, _ in results.values()]
     summary = {
         "session": str(out / "synthetic"),
         "teleports": [
@@ -293,12 +293,13 @@ def kidnap(state: DemoState) -> None:
             "heading_tolerance_deg": KIDNAP_HEADING_TOLERANCE_DEG,
             "hold_s": KIDNAP_HOLD_S,
         },
-        "strategies": state.kidnap,
+        "strategies": rows,
     }
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     _kidnap_figure(session, {s: r for s, (_, r) in results.items()}, out / "kidnap_recovery.png", c)
-    write_text_atomic(out / "kidnap.md", "\n".join(kidnap_markdown(state.kidnap, c, "")) + "\n")
-    logger.info("kidnap example:\n%s", "\n".join(kidnap_table(state.kidnap, "")))
+    write_text_atomic(out / "kidnap.md", "\n".join(kidnap_markdown(rows, c, "")) + "\n")
+    logger.info("kidnap example:\n%s", "\n".join(kidnap_table(rows, "")))
+    return rows
 
 
 def _kidnap_replay(
@@ -416,22 +417,21 @@ def sweep_document(root: Path, measurements: Path, c: DemoConfig) -> dict[str, A
     }
 
 
-def prior_sweep(state: DemoState) -> None:
-    """The demo session over a grid of wrong priors (local process pool); result table and heatmap."""
-    c = state.config
-    if state.measurements is None:
-        raise RelocalizeError("the prior sweep needs the demo's measurements (run the read step first)")
-    out = c.out_dir / "prior_sweep"
+def prior_sweep(c: DemoConfig, root: Path, replayed: Measurements) -> list[dict[str, str]]:
+    """The demo session over a grid of wrong priors (local process pool); result table and heatmap;
+    returns the table's rows."""
+    out = Path(c.out) / "prior_sweep"
     # The demo remakes its session every time: an earlier demo's table is not this session's.
     for name in (RESULTS_NAME, SPEC_NAME):
         (out / name).unlink(missing_ok=True)
     measurements = out / "measurements.csv"  # the replay step's measurements (simulated or predicted)
-    write_measurements(measurements, state.measurements)
-    spec = parse_spec(sweep_document(state.root, measurements, c))
+    write_measurements(measurements, replayed)
+    spec = parse_spec(sweep_document(root, measurements, c))
     done = run_sweep(spec, out, executor=make_executor("local", workers=c.sweep_workers))
-    state.sweep = list(read_results(done.results))
+    rows = list(read_results(done.results))
     logger.info("prior sweep: %d runs (%d failed) in %.1f s", done.ran, done.failed, done.wall_s)
-    heatmap(state.sweep, c, out / "heatmap.png")
+    heatmap(rows, c, out / "heatmap.png")
+    return rows
 
 
 def _f(row: dict[str, str], key: str) -> float:
@@ -521,29 +521,33 @@ def _listed(values: Sequence[float]) -> str:
 EXTRAS_HEADING = "## Demo extras"
 
 
-def extras(state: DemoState) -> None:
-    """The kidnap example and the prior sweep on the report's page, before its configuration section."""
-    c = state.config
-    if state.report is None or not state.kidnap or not state.sweep:
-        raise RelocalizeError("the extras step needs the report, kidnap and prior sweep steps first")
+def extras(
+    c: DemoConfig,
+    report_md: Path,
+    kidnap_rows: Sequence[dict[str, Any]],
+    sweep_rows: Sequence[dict[str, str]],
+    trained: dict[str, Any] | None,
+) -> None:
+    """The kidnap example, the prior sweep and (when trained) the regressor on the report's page, before
+    its configuration section."""
     section = [
         EXTRAS_HEADING,
         "",
         "### Kidnapped robot: `detect` against `robust`",
         "",
-        *kidnap_markdown(state.kidnap, c, "kidnap/"),
+        *kidnap_markdown(kidnap_rows, c, "kidnap/"),
         "",
         "### Prior sensitivity: a small sweep",
         "",
-        *sweep_markdown(state.sweep, c, "prior_sweep/"),
+        *sweep_markdown(sweep_rows, c, "prior_sweep/"),
         "",
     ]
-    if state.trained.get("metrics"):
-        section += ["### The trained regressor", "", *regressor_markdown(state.trained, c, "regressor/"), ""]
-    text = state.report.read_text(encoding="utf-8")
+    if trained is not None and trained.get("metrics"):
+        section += ["### The trained regressor", "", *regressor_markdown(trained, c, "regressor/"), ""]
+    text = report_md.read_text(encoding="utf-8")
     at = text.find("\n## Configuration")
     at = len(text) if at < 0 else at + 1
-    write_text_atomic(state.report, text[:at].rstrip("\n") + "\n\n" + "\n".join(section) + "\n" + text[at:])
+    write_text_atomic(report_md, text[:at].rstrip("\n") + "\n\n" + "\n".join(section) + "\n" + text[at:])
 
 
 # ------------------------------------------------------------------------------------------ the regressor
@@ -557,15 +561,13 @@ REGRESSOR_ROWS = (
 )
 
 
-def train(state: DemoState) -> None:
+def train(c: DemoConfig) -> Trained:
     """Train and calibrate the small CNN on other synthetic sessions (``OUT/regressor/model.pt``)."""
-    from relocalize.config import resolve  # torch is loaded only by the regressor steps
-    from relocalize.regressor.config import RegressorConfig
+    from relocalize.regressor.config import RegressorConfig  # torch is loaded only by the regressor steps
     from relocalize.regressor.datasets import open_dataset
     from relocalize.regressor.train import train_model
 
-    c = state.config
-    folder = c.out_dir / "regressor"
+    folder = Path(c.out) / "regressor"
     root = folder / "synthetic"
     write_synthetic_root(root, c.train_synth_config(), [*c.train_dates, c.val_date], seed=c.seed)
     config = resolve(RegressorConfig, overrides=[f"train.seed={c.seed}", *c.train_overrides])
@@ -573,14 +575,6 @@ def train(state: DemoState) -> None:
     train_data = open_dataset("nclt", root, list(c.train_dates), camera=cam, frame_stride=stride)
     val_data = open_dataset("nclt", root, [c.val_date], camera=cam, frame_stride=stride)
     result = train_model(train_data, val_data, config, folder / "model.pt", progress=False)
-    state.trained = {
-        "model": folder / "model.pt",
-        "train_frames": len(train_data),
-        "val_frames": len(val_data),
-        "epochs": result.epochs_run,
-        "seconds": result.seconds,
-        "calibration": [float(v) for v in result.calibration],
-    }
     logger.info(
         "trained %s on %d frames (%d epochs, %.0f s)",
         folder / "model.pt",
@@ -588,38 +582,47 @@ def train(state: DemoState) -> None:
         result.epochs_run,
         result.seconds,
     )
+    return Trained(
+        model=folder / "model.pt",
+        train_frames=len(train_data),
+        val_frames=len(val_data),
+        epochs=result.epochs_run,
+        seconds=result.seconds,
+        calibration=tuple(float(v) for v in result.calibration),
+    )
 
 
-def regressor(state: DemoState) -> None:
-    """The trained model's measurements on the demo session, replayed: regressor alone against fused."""
+def regressor(c: DemoConfig, session: Session, trained: Trained) -> dict[str, Any]:
+    """The trained model's measurements on the demo session, replayed: regressor alone against fused;
+    returns ``OUT/regressor/summary.json``'s content (how it was trained, its ATE, its NIS)."""
     from relocalize.regressor.predict import predict_session  # torch is loaded only by the regressor steps
 
-    c = state.config
-    if state.session is None or not state.trained:
-        raise RelocalizeError("the regressor step needs the session (read step) and a model (train step)")
-    folder = c.out_dir / "regressor"
-    measurements = predict_session(state.session, state.trained["model"])
+    folder = Path(c.out) / "regressor"
+    measurements = predict_session(session, trained.model)
     write_measurements(folder / "measurements.csv", measurements)
     # from the known start pose (PoseNet++'s good prior): the regressor's first answer may be far off
     config = ReplayConfig(strategy=c.strategy, prior=PriorConfig(mode="truth"))
-    result = replay(state.session, measurements, config)
+    result = replay(session, measurements, config)
     write_outputs(result, folder / "replay")
     write_report(
         folder / "replay",
         title=f"relocalize demo: synthetic session {c.date} with the trained regressor's measurements",
     )
     metrics = result.metrics  # what metrics.json holds
-    state.trained["metrics"] = {
-        key: metrics["trajectories"][key]["ate"]
-        for _, key in REGRESSOR_ROWS
-        if key in metrics["trajectories"]
+    summary = {
+        **asdict(trained),
+        "model": str(trained.model),
+        "calibration": list(trained.calibration),
+        "metrics": {
+            key: metrics["trajectories"][key]["ate"]
+            for _, key in REGRESSOR_ROWS
+            if key in metrics["trajectories"]
+        },
+        "measurement_nis": metrics["consistency"].get("nis", {}).get("full_pose", {}),
     }
-    state.trained["measurement_nis"] = metrics["consistency"].get("nis", {}).get("full_pose", {})
-    write_text_atomic(
-        folder / "summary.json",
-        json.dumps({**state.trained, "model": str(state.trained["model"])}, indent=2) + "\n",
-    )
-    logger.info("regressor on %s:\n%s", c.date, "\n".join(regressor_markdown(state.trained, c, "")))
+    write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
+    logger.info("regressor on %s:\n%s", c.date, "\n".join(regressor_markdown(summary, c, "")))
+    return summary
 
 
 def regressor_markdown(trained: dict[str, Any], c: DemoConfig, link_prefix: str) -> list[str]:
@@ -657,83 +660,107 @@ def regressor_markdown(trained: dict[str, Any], c: DemoConfig, link_prefix: str)
     return lines
 
 
-Step = Callable[[DemoState], None]
-
-#: The demo, top to bottom (with a given model ``predict`` joins after ``read`` and the model is not
-#: trained; ``--no-train`` leaves ``train`` and ``regressor`` out).
-STEPS: tuple[tuple[str, Step], ...] = (
-    ("synthesize", synthesize),
-    ("read", read),
-    ("replay", fuse),
-    ("report", report),
-    ("kidnap", kidnap),
-    ("prior sweep", prior_sweep),
-    ("train", train),
-    ("regressor", regressor),
-    ("extras", extras),
-)
+def steps_for(config: DemoConfig) -> tuple[str, ...]:
+    """The names of the steps this config runs, in order (what :func:`run` logs)."""
+    steps: tuple[str, ...] = ("synthesize", "read")
+    steps += ("predict",) if config.model is not None else ()
+    steps += ("replay", "report", "kidnap", "prior sweep")
+    steps += ("train", "regressor") if config.model is None and config.train else ()
+    return (*steps, "extras")
 
 
-def steps_for(config: DemoConfig) -> tuple[tuple[str, Step], ...]:
-    """The chain this config runs."""
-    steps = STEPS
-    if config.model is not None or not config.train:
-        steps = tuple(s for s in steps if s[0] not in ("train", "regressor"))
-    if config.model is not None:
-        steps = (*steps[:2], ("predict", predict), *steps[2:])
-    return steps
+class _Clock:
+    """Times each step of the chain and logs it."""
+
+    def __init__(self) -> None:
+        self.timing_s: dict[str, float] = {}
+        self._t0 = time.perf_counter()
+
+    def done(self, name: str) -> None:
+        now = time.perf_counter()
+        self.timing_s[name] = now - self._t0
+        logger.info("step %s: %.1f s", name, self.timing_s[name])
+        self._t0 = now
 
 
-def run(config: DemoConfig, steps: Sequence[tuple[str, Step]] | None = None) -> DemoState:
-    """Run ``steps`` (default :func:`steps_for` the config) in order; returns the final state."""
-    config.out_dir.mkdir(parents=True, exist_ok=True)
-    state = DemoState(config)
-    steps = steps_for(config) if steps is None else steps
-    for name, step in steps:
-        t0 = time.perf_counter()
-        step(state)
-        state.timing_s[name] = time.perf_counter() - t0
-        logger.info("step %s: %.1f s", name, state.timing_s[name])
-    return state
+def run(cfg: DemoConfig) -> Path:
+    """The demo, top to bottom (:func:`steps_for`); returns the output folder (``report.md`` in it).
+
+    With a ``model`` the ``predict`` step replaces the simulated measurements and nothing is trained;
+    without ``train`` the regressor steps are left out."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_run_record(out, to_dict(cfg), config_name="demo.toml")
+    clock = _Clock()
+    root = synthesize(cfg)
+    clock.done("synthesize")
+    session = read(cfg, root)
+    clock.done("read")
+    if cfg.model is not None:
+        measurements = predict(session, Path(cfg.model))
+        clock.done("predict")
+    else:
+        measurements = simulated(session)
+    fuse(cfg, session, measurements)
+    clock.done("replay")
+    report_md = report(cfg)
+    clock.done("report")
+    kidnap_rows = kidnap(cfg)
+    clock.done("kidnap")
+    sweep_rows = prior_sweep(cfg, root, measurements)
+    clock.done("prior sweep")
+    trained = None
+    if cfg.model is None and cfg.train:
+        model = train(cfg)
+        clock.done("train")
+        trained = regressor(cfg, session, model)
+        clock.done("regressor")
+    extras(cfg, report_md, kidnap_rows, sweep_rows, trained)
+    clock.done("extras")
+    return out
 
 
 def parse_args(argv: Sequence[str] | None) -> DemoConfig:
-    """The command line → a DemoConfig."""
+    """The command line → a resolved DemoConfig (flags win over ``--config`` and ``--set``)."""
     d = DemoConfig()
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0] if __doc__ else None)
-    p.add_argument("--out", type=Path, default=d.out_dir, help=f"output folder (default {d.out_dir})")
-    p.add_argument("--seed", type=int, default=d.seed, help=f"seed (default {d.seed})")
-    p.add_argument("--duration-s", type=float, default=d.duration_s, help="length of the synthetic drive (s)")
-    p.add_argument("--strategy", default=d.strategy, help=f"back-end strategy preset (default {d.strategy})")
-    p.add_argument("--model", type=Path, default=None, help="regressor checkpoint: predict the measurements")
+    p.add_argument("--out", help=f"output folder (default {d.out})")
+    p.add_argument("--seed", type=int, help=f"seed (default {d.seed})")
+    p.add_argument(
+        "--duration-s", type=float, help=f"length of the synthetic drive (s; default {d.duration_s:g})"
+    )
+    p.add_argument("--strategy", help=f"back-end strategy preset (default {d.strategy})")
+    p.add_argument("--model", help="regressor checkpoint: predict the measurements")
     p.add_argument("--no-train", action="store_true", help="leave out training and replaying the regressor")
+    p.add_argument("--config", action="append", default=[], metavar="FILE", help="TOML config file(s)")
+    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
     p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     a = p.parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING if a.quiet else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
-    return replace(
-        d,
-        out_dir=a.out,
-        seed=a.seed,
-        duration_s=a.duration_s,
-        strategy=a.strategy,
-        model=a.model,
-        train=not a.no_train,
-    )
+    flags: dict[str, Any] = {
+        k: v
+        for k, v in (("out", a.out), ("seed", a.seed), ("duration_s", a.duration_s),
+                     ("strategy", a.strategy), ("model", a.model))
+        if v is not None
+    }  # fmt: skip
+    if a.no_train:
+        flags["train"] = False
+    config = resolve(DemoConfig, files=a.config, overrides=a.overrides)
+    return from_dict(DemoConfig, flags, base=config)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo and print the report's path."""
-    config = parse_args(argv)
     t0 = time.perf_counter()
     try:
-        state = run(config)
+        out = run(parse_args(argv))
     except RelocalizeError as e:
         print(f"demo: error: {e}", file=sys.stderr)
         return 2
     logger.info("demo done in %.1f s", time.perf_counter() - t0)
-    print(state.report)
+    print(out / "report.md")
     return 0
 
 

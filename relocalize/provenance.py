@@ -136,14 +136,19 @@ def write_run_record(
     out: str | Path,
     config: Mapping[str, Any] | None,
     machine: Mapping[str, Any] | None = None,
+    *,
+    config_name: str = CONFIG_NAME,
 ) -> dict[str, Any]:
-    """Write ``config.toml`` (``config``, the resolved config as plain tables: ``relocalize.config.to_dict``
+    """Write ``config_name`` (``config``, the resolved config as plain tables: ``relocalize.config.to_dict``
     or a component's document; None where the library step already wrote it) and ``machine.json``
-    (``machine``, default :func:`describe_machine` now) into ``out``; returns the machine description."""
+    (``machine``, default :func:`describe_machine` now) into ``out``; returns the machine description.
+
+    ``config_name`` is ``config.toml`` unless a library step writes its own ``config.toml`` in the same
+    folder (a replay's): the script's config is then ``<script>.toml`` beside it."""
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     if config is not None:
-        write_text_atomic(folder / CONFIG_NAME, dumps_toml(config))
+        write_text_atomic(folder / config_name, dumps_toml(config))
     described = dict(machine) if machine is not None else describe_machine()
     write_machine(folder / MACHINE_NAME, described)
     return described

@@ -36,6 +36,8 @@ def test_demo_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
 
     for name in (
         "report.md",
+        "demo.toml",
+        "machine.json",
         "replay.mcap",
         "metrics.json",
         "config.toml",
@@ -70,6 +72,12 @@ def test_demo_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert int(_row(text, "rejected")[1]) == counts["rejected"]
 
     config = demo.DemoConfig()
+    from relocalize.config import resolve
+    from relocalize.provenance import read_machine
+
+    saved = resolve(demo.DemoConfig, files=[out / "demo.toml"])  # the resolved config reads back
+    assert saved == demo.DemoConfig(out=str(out), duration_s=300.0)
+    assert read_machine(out / "machine.json")["cpu_count"] >= 1
     _check_kidnap(out / "kidnap", config.recovery_tolerance_m)
     _check_prior_sweep(out / "prior_sweep", config)
     _check_extras(out, text)
@@ -171,9 +179,9 @@ def _check_extras(out: Path, text: str) -> None:
         assert (out / target).is_file(), target
 
 
-def test_the_chain_of_steps() -> None:
+def test_the_chain_of_steps(tmp_path: Path) -> None:
     demo = load_pipeline("demo")
-    plain = [name for name, _ in demo.steps_for(demo.DemoConfig())]
+    plain = list(demo.steps_for(demo.DemoConfig()))
     assert plain == [
         "synthesize",
         "read",
@@ -185,9 +193,9 @@ def test_the_chain_of_steps() -> None:
         "regressor",
         "extras",
     ]
-    no_train = [name for name, _ in demo.steps_for(demo.DemoConfig(train=False))]
+    no_train = list(demo.steps_for(demo.DemoConfig(train=False)))
     assert no_train == [n for n in plain if n not in ("train", "regressor")]
-    with_model = [name for name, _ in demo.steps_for(demo.DemoConfig(model=Path("m.pt")))]
+    with_model = list(demo.steps_for(demo.DemoConfig(model="m.pt")))
     assert with_model == [
         "synthesize",
         "read",
@@ -199,8 +207,17 @@ def test_the_chain_of_steps() -> None:
         "extras",
     ]
     config = demo.parse_args(["--out", "x", "--duration-s", "12", "--model", "m.pt", "-q"])
-    assert (config.out_dir, config.duration_s, config.model) == (Path("x"), 12.0, Path("m.pt"))
+    assert (config.out, config.duration_s, config.model) == ("x", 12.0, "m.pt")
     assert demo.parse_args(["--no-train"]).train is False and demo.parse_args([]).train is True
+    # --config and --set reach every key; the flags win over both
+    toml = tmp_path / "demo.toml"
+    toml.write_text('seed = 4\nsweep_workers = 1\nkidnap_strategies = ["detect"]\n', encoding="utf-8")
+    config = demo.parse_args(["--config", str(toml), "--set", "sweep_workers=3", "--seed", "7"])
+    assert (config.seed, config.sweep_workers, config.kidnap_strategies) == (7, 3, ("detect",))
+    from relocalize.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown configuration key no_such_key"):
+        demo.parse_args(["--set", "no_such_key=1"])
 
 
 def test_sweep_cells_and_kidnap_table() -> None:

@@ -17,6 +17,8 @@ LAYERS: dict[str, int] = {
     "synth": 2,
     "odometry": 2,
     "evaluation": 2,
+    "describe": 2,
+    "provenance": 2,
     "regressor": 3,
     "backend": 3,
     "replay": 4,
@@ -104,3 +106,25 @@ def test_importing_the_package_has_no_side_effects(tmp_path: Path) -> None:
     subprocess.run([sys.executable, "-c", code], check=True, cwd=tmp_path)
     assert set(os.listdir(tmp_path)) == before
     assert logging.getLogger("relocalize").level == logging.NOTSET
+
+
+PIPELINES = PACKAGE.parent / "pipelines"
+
+
+def _pipeline_scripts() -> list[Path]:
+    return sorted(PIPELINES.glob("*.py"))
+
+
+def test_pipelines_import_the_library_but_not_the_cli_or_each_other() -> None:
+    """A pipeline is a chain of library calls: any layer of relocalize but the CLI, no other script
+    (STYLE.md rule 1), whether imported at the top or inside a function."""
+    scripts = {p.stem for p in _pipeline_scripts()}
+    violations = []
+    for path in _pipeline_scripts():
+        for name in _imports(path):
+            root = name.split(".")[0]
+            if name == "relocalize.cli" or name.startswith("relocalize.cli."):
+                violations.append(f"{path.name} imports {name}")
+            elif root in scripts or root == "pipelines":
+                violations.append(f"{path.name} imports the pipeline {name}")
+    assert not violations, "\n".join(violations)
