@@ -121,8 +121,9 @@ def other_calibrations(checkpoint: Path, val_data: Any, test_data: Any) -> dict[
     """The test session's consistency had the checkpoint been calibrated another way on the same
     validation frames: every ``train.calibration`` its head takes but the one it has, keyed by it."""
     from relocalize.regressor.calibrate import consistency, pose_errors, resolve_statistic
+    from relocalize.regressor.calibrate_model import fit_predictor_calibration
     from relocalize.regressor.checkpoint import load_predictor
-    from relocalize.regressor.predict import fit_predictor_calibration, predict_resized
+    from relocalize.regressor.predict import predict_resized
     from relocalize.regressor.preprocess import load_resized
 
     cpu = torch.device("cpu")

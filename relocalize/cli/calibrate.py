@@ -66,7 +66,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
-    from relocalize.regressor.train import recalibrate
+    from relocalize.regressor.calibrate_model import recalibrate
 
     val = calibration_data(args, args.model, "calibrate")
     fitted = recalibrate(args.model, val, args.out, statistic=args.calibration, device=args.device or "auto")

@@ -22,7 +22,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
-    from relocalize.regressor.ensemble import build_ensemble
+    from relocalize.regressor.ensemble_build import build_ensemble
 
     val = calibration_data(args, args.model[0], "ensemble")
     fitted = build_ensemble(

@@ -9,7 +9,14 @@ Layout (``format == "relocalize-regressor"``, ``version == 1``):
     epoch, best_epoch, best_score, bad_epochs, history_json
     last_state, optimizer   the latest weights and optimiser state, for ``--resume``
 
-Writes are atomic (temporary file + rename).
+An ensemble (:class:`~relocalize.regressor.ensemble.EnsembleRegressor`) has the same layout with an empty
+``model_state`` and ``num_inducing`` 0, its first member's ``config_json``, and
+    members         a list of the members' ``config_json`` / ``num_inducing`` / ``model_state``
+    calibration, mixture_calibration   the ensemble's own calibration
+
+This module reads and writes both; it builds the networks (:mod:`relocalize.regressor.heads`,
+:mod:`relocalize.regressor.ensemble`) and is imported by prediction and the workflows above it, never the
+other way. Writes are atomic (temporary file + rename).
 """
 
 from __future__ import annotations
@@ -25,11 +32,8 @@ from relocalize.config import from_dict, to_dict
 from relocalize.errors import ConfigError, ModelError
 from relocalize.io.atomic import write_bytes_atomic
 from relocalize.regressor.config import RegressorConfig
-from relocalize.regressor.ensemble import EnsembleRegressor, ensemble_from_checkpoint
+from relocalize.regressor.ensemble import EnsembleRegressor, Predictor
 from relocalize.regressor.heads import PoseRegressor
-
-#: What prediction takes: one network, or an ensemble of them (:mod:`relocalize.regressor.ensemble`).
-Predictor = PoseRegressor | EnsembleRegressor
 
 FORMAT = "relocalize-regressor"
 VERSION = 1
@@ -94,6 +98,11 @@ def check_compatible(stored: RegressorConfig, wanted: RegressorConfig, where: st
             raise ModelError(f"{where}: checkpoint was made for {what} {have!r}, not {want!r}")
 
 
+def state_copy(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """``model``'s weights and buffers detached and copied to the CPU: what ``model_state`` holds."""
+    return {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+
+
 def model_from_checkpoint(
     data: dict[str, Any], *, where: str = "checkpoint", state_key: str = "model_state"
 ) -> tuple[PoseRegressor, RegressorConfig]:
@@ -110,6 +119,40 @@ def model_from_checkpoint(
         raise ModelError(f"{where}: weights do not fit the stored configuration ({e})") from None
     model.eval()
     return model, config
+
+
+def member_entry(data: dict[str, Any], config: RegressorConfig) -> dict[str, Any]:
+    """One entry of an ensemble's ``members``: a single model's checkpoint ``data`` (with its
+    ``config``) reduced to what the ensemble keeps."""
+    return {"config_json": config_to_json(config), "num_inducing": int(data["num_inducing"]),
+            "model_state": data["model_state"]}  # fmt: skip
+
+
+def ensemble_payload(
+    ensemble: EnsembleRegressor, members: list[dict[str, Any]], config: RegressorConfig
+) -> dict[str, Any]:
+    """The checkpoint of ``ensemble`` (for :func:`save_checkpoint`): its ``members`` entries
+    (:func:`member_entry`), the first member's ``config`` and the ensemble's calibration."""
+    return {"config_json": config_to_json(config), "num_inducing": 0, "model_state": {}, "complete": True,
+            "members": members, "calibration": ensemble.calibration.detach().cpu().clone(),
+            "mixture_calibration": ensemble.mixture_calibration.detach().cpu().clone()}  # fmt: skip
+
+
+def ensemble_from_checkpoint(data: dict[str, Any], where: str) -> tuple[EnsembleRegressor, RegressorConfig]:
+    """Rebuild an ensemble from a loaded checkpoint dict (on the CPU, eval mode)."""
+    members, configs = [], []
+    for i, member in enumerate(data["members"]):
+        if not isinstance(member, dict):
+            raise ModelError(f"{where}: ensemble member {i} is not a checkpoint entry")
+        model, config = model_from_checkpoint(member, where=f"{where} (member {i})")
+        members.append(model)
+        configs.append(config)
+    ensemble = EnsembleRegressor(members)
+    ensemble.calibration.copy_(torch.as_tensor(data["calibration"], dtype=torch.float32))
+    if "mixture_calibration" in data:
+        ensemble.mixture_calibration.copy_(torch.as_tensor(data["mixture_calibration"], dtype=torch.float32))
+    ensemble.eval()
+    return ensemble, configs[0]
 
 
 def load_model(

@@ -16,8 +16,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from relocalize.errors import DataError, InputFormatError, MissingInputError
+from relocalize.io.nclt import NcltReadConfig, read_session
 from relocalize.types import FloatArray, IntArray, Session, interpolate_poses
 
 logger = logging.getLogger(__name__)
@@ -190,8 +192,6 @@ def covered_by(
     PoseNet++ evaluated on the part of the test route that overlapped the training routes: an appearance
     regressor cannot localize where it never was, and its errors there measure coverage, not learning.
     """
-    from scipy.spatial import cKDTree
-
     if reference.shape[0] == 0 or query.shape[0] == 0:
         return np.zeros(query.shape[0], dtype=bool)
     tree = cKDTree(reference[:, :2])
@@ -444,8 +444,6 @@ def open_dataset(
         frame_stride, max_frames: subsampling (applied per session).
     """
     if kind == "nclt":
-        from relocalize.io.nclt import NcltReadConfig, read_session
-
         if not sessions:
             raise DataError("an NCLT-layout dataset needs at least one session date")
         config = NcltReadConfig(cameras=(camera,))

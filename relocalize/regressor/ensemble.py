@@ -12,29 +12,23 @@ the training images — make a wide one, which a single network's softmax or cov
 - the other heads: the members' Gaussians as an equal-weight mixture, moment-matched — mean of the
   means (circular for θ), covariance = mean of the covariances + the spread of the means.
 
-The ensemble has its own calibration, fitted on a validation split like a single model's
-(:func:`build_ensemble`): scales, or for ``mixture`` members the pooled mixture's temperatures; the
-members' own are not used. Checkpoint layout: the regressor checkpoint's
-(``relocalize.regressor.checkpoint``) with ``members``, a list of the members' ``config_json`` /
-``num_inducing`` / ``model_state``, and the ensemble's ``calibration`` and ``mixture_calibration``.
+The ensemble has its own calibration, fitted on a validation split like a single model's: scales, or for
+``mixture`` members the pooled mixture's temperatures; the members' own are not used. This module is the
+network only; :func:`relocalize.regressor.ensemble_build.build_ensemble` builds and calibrates one from
+member checkpoints, and :mod:`relocalize.regressor.checkpoint` writes and reads it.
 """
 
 from __future__ import annotations
 
-import logging
 import math
 from collections.abc import Sequence
-from pathlib import Path
-from typing import Any
 
 import torch
 from torch import nn
 
 from relocalize.errors import ModelError
-from relocalize.regressor.config import McMode, RegressorConfig
+from relocalize.regressor.config import McMode
 from relocalize.regressor.heads import PoseRegressor, mixture_gaussian, scale_covariance, wrap
-
-logger = logging.getLogger(__name__)
 
 
 class EnsembleRegressor(nn.Module):
@@ -121,90 +115,5 @@ class EnsembleRegressor(nn.Module):
         return scale_covariance(cov, self.calibration)
 
 
-def ensemble_from_checkpoint(data: dict[str, Any], where: str) -> tuple[EnsembleRegressor, RegressorConfig]:
-    """Rebuild an ensemble from a loaded checkpoint dict (on the CPU, eval mode)."""
-    from relocalize.regressor.checkpoint import model_from_checkpoint
-
-    members, configs = [], []
-    for i, member in enumerate(data["members"]):
-        if not isinstance(member, dict):
-            raise ModelError(f"{where}: ensemble member {i} is not a checkpoint entry")
-        model, config = model_from_checkpoint(member, where=f"{where} (member {i})")
-        members.append(model)
-        configs.append(config)
-    ensemble = EnsembleRegressor(members)
-    ensemble.calibration.copy_(torch.as_tensor(data["calibration"], dtype=torch.float32))
-    if "mixture_calibration" in data:
-        ensemble.mixture_calibration.copy_(torch.as_tensor(data["mixture_calibration"], dtype=torch.float32))
-    ensemble.eval()
-    return ensemble, configs[0]
-
-
-def build_ensemble(
-    member_paths: Sequence[str | Path],
-    val_data: Any,
-    out_path: str | Path,
-    *,
-    statistic: str | None = None,
-    device: str = "auto",
-) -> dict[str, float]:
-    """Combine trained checkpoints into one ensemble checkpoint, calibrated on ``val_data``.
-
-    Args:
-        member_paths: finished checkpoints of the same head and input size.
-        val_data: a :class:`~relocalize.regressor.datasets.PoseImageSet` for the calibration (not used
-            by any member's training).
-        statistic: ``median``, ``winsorized``, ``likelihood`` (mixture members) or ``auto``; default the
-            first member's ``train.calibration``.
-
-    Returns:
-        What :func:`~relocalize.regressor.predict.fit_predictor_calibration` fitted (``position`` and
-        ``heading`` scales; a mixture's temperatures).
-    """
-    from relocalize.regressor.checkpoint import (
-        check_compatible,
-        config_to_json,
-        load_checkpoint,
-        save_checkpoint,
-        single_model,
-    )
-    from relocalize.regressor.device import select_device
-    from relocalize.regressor.predict import fit_predictor_calibration
-    from relocalize.regressor.preprocess import load_resized
-
-    if not member_paths:
-        raise ModelError("ensemble: no member checkpoints given")
-    entries: list[dict[str, Any]] = []
-    models: list[PoseRegressor] = []
-    configs: list[RegressorConfig] = []
-    for path in member_paths:
-        data = load_checkpoint(path)
-        if data.get("members"):
-            raise ModelError(f"{path}: is already an ensemble; give its members instead")
-        model, config = single_model(data, path)
-        if configs:
-            check_compatible(config, configs[0], str(path))
-        entries.append(
-            {"config_json": config_to_json(config), "num_inducing": int(data["num_inducing"]),
-             "model_state": data["model_state"]}
-        )  # fmt: skip
-        models.append(model)
-        configs.append(config)
-    ensemble = EnsembleRegressor(models)
-    dev = select_device(device)
-    images = load_resized(val_data.loader, len(val_data), configs[0].input)
-    fitted = fit_predictor_calibration(
-        ensemble, images, val_data.pose, configs[0].input, statistic or configs[0].train.calibration,
-        device=dev, where=f"ensemble on {val_data.name}",
-    )  # fmt: skip
-    save_checkpoint(
-        out_path,
-        {"config_json": config_to_json(configs[0]), "num_inducing": 0, "model_state": {}, "complete": True,
-         "members": entries, "calibration": ensemble.calibration.detach().cpu().clone(),
-         "mixture_calibration": ensemble.mixture_calibration.detach().cpu().clone()},
-    )  # fmt: skip
-    logger.info(
-        "ensemble of %d %s models written to %s, calibration %s",
-        len(models), configs[0].model.head, out_path, fitted,
-    )  # fmt: skip
-    return fitted
+#: What prediction takes: one network, or an ensemble of them.
+Predictor = PoseRegressor | EnsembleRegressor

@@ -21,10 +21,11 @@ from scipy import stats
 
 from relocalize.errors import ConfigError
 from relocalize.regressor.calibrate import apply_calibration, consistency, pose_errors
-from relocalize.regressor.checkpoint import Predictor, load_predictor
+from relocalize.regressor.checkpoint import load_predictor
 from relocalize.regressor.config import InputConfig, McMode
 from relocalize.regressor.datasets import PoseImageSet
 from relocalize.regressor.device import select_device
+from relocalize.regressor.ensemble import Predictor
 from relocalize.regressor.heads import PoseRegressor
 from relocalize.regressor.predict import predict_resized
 from relocalize.regressor.preprocess import load_resized

@@ -1,11 +1,15 @@
-"""Prediction: frames → mean (x, y, θ) and calibrated world-axes covariance; sessions → Measurements."""
+"""Prediction: frames → mean (x, y, θ) and calibrated world-axes covariance; sessions → Measurements.
+
+Above the checkpoint layer (it loads a trained model or ensemble) and below the workflows that train,
+calibrate and combine models (:mod:`relocalize.regressor.train`, :mod:`relocalize.regressor.calibrate_model`,
+:mod:`relocalize.regressor.ensemble_build`), which use it.
+"""
 
 from __future__ import annotations
 
 import hashlib
 import json
 import logging
-import math
 import re
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -14,18 +18,13 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from relocalize.errors import MissingInputError, ModelError
+from relocalize.errors import MissingInputError
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import read_measurements, write_measurements
-from relocalize.regressor.calibrate import (
-    fit_calibration,
-    fit_mixture_likelihood,
-    pose_errors,
-    resolve_statistic,
-)
-from relocalize.regressor.checkpoint import Predictor, load_predictor, read_config
+from relocalize.regressor.checkpoint import load_predictor, read_config
 from relocalize.regressor.config import InputConfig, McMode
 from relocalize.regressor.device import select_device, use_amp
+from relocalize.regressor.ensemble import Predictor
 from relocalize.regressor.preprocess import load_resized, to_network_input
 from relocalize.types import FloatArray, Measurements, Session
 
@@ -116,55 +115,6 @@ def mixture_parts_resized(
     out["bins"] = model.bin_centres().cpu().numpy().astype(np.float64)
     out["floor_m2"] = np.asarray(floor)
     return out
-
-
-def fit_predictor_calibration(
-    model: Predictor,
-    images: NDArray[np.uint8],
-    pose: FloatArray,
-    input_config: InputConfig,
-    statistic: str,
-    *,
-    device: torch.device,
-    batch_size: int = 128,
-    where: str = "validation frames",
-) -> dict[str, float]:
-    """Fit and store ``model``'s calibration on validation frames (already resized) with true ``pose``;
-    a ModelError naming ``where`` if a fitted value is not finite.
-
-    ``statistic`` is ``train.calibration`` (``auto`` resolved by
-    :func:`~relocalize.regressor.calibrate.resolve_statistic`): ``median`` / ``winsorized`` fit the
-    position and heading scales; ``likelihood`` (mixture heads) fits the mixture's temperatures and
-    within-place variance and leaves the scales at 1.
-
-    Returns:
-        ``position`` and ``heading`` scales, and for ``likelihood`` ``place_temperature``,
-        ``heading_temperature`` and ``within_place_factor``.
-    """
-    statistic = resolve_statistic(statistic, model.head)
-    model.calibration.fill_(1.0)
-    result: dict[str, float] = {}
-    if statistic == "likelihood":
-        parts = mixture_parts_resized(model, images, input_config, device=device, batch_size=batch_size)
-        t_place, t_heading, factor = fit_mixture_likelihood(
-            parts["place_logp"], parts["centres"], parts["heading_logp"], parts["bins"], pose,
-            float(parts["floor_m2"]),
-        )  # fmt: skip
-        model.mixture_calibration.copy_(torch.tensor([t_place, t_heading, factor], dtype=torch.float32))
-        result.update(place_temperature=t_place, heading_temperature=t_heading, within_place_factor=factor)
-        scales = (1.0, 1.0)
-    else:
-        if model.head == "mixture":
-            model.mixture_calibration.fill_(1.0)
-        mean, cov = predict_resized(
-            model, images, input_config, device=device, batch_size=batch_size, calibrated=False
-        )
-        scales = fit_calibration(pose_errors(mean, pose), cov, statistic)
-        model.calibration.copy_(torch.as_tensor(scales, dtype=torch.float32))
-    result.update(position=scales[0], heading=scales[1])
-    if not all(math.isfinite(v) for v in result.values()):
-        raise ModelError(f"calibration of {model.head} model on {where} gave {result}")
-    return result
 
 
 def predict_frames(

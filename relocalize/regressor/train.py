@@ -12,24 +12,26 @@ import json
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
-from torch import nn
 from tqdm import tqdm
 
 from relocalize.errors import DataError, ModelError
-from relocalize.regressor.calibrate import pose_errors
+from relocalize.regressor.calibrate import pose_errors, resolve_statistic
+from relocalize.regressor.calibrate_model import fit_predictor_calibration
 from relocalize.regressor.checkpoint import (
     check_compatible,
+    config_from_json,
     config_to_json,
     load_checkpoint,
     model_from_checkpoint,
     save_checkpoint,
+    state_copy,
 )
 from relocalize.regressor.config import RegressorConfig
 from relocalize.regressor.datasets import PoseImageSet
@@ -43,7 +45,7 @@ from relocalize.regressor.losses import (
     posenet_loss,
     svgp_negative_elbo,
 )
-from relocalize.regressor.predict import fit_predictor_calibration, predict_resized
+from relocalize.regressor.predict import predict_resized
 from relocalize.regressor.preprocess import (
     channel_stats,
     crop_offsets,
@@ -329,7 +331,7 @@ def _finish(
     model: PoseRegressor, val: LoadedSplit, config: RegressorConfig, device: torch.device
 ) -> dict[str, float]:
     """Fixed covariance (``fixed`` head) and calibration from the validation split
-    (:func:`~relocalize.regressor.predict.fit_predictor_calibration`'s result)."""
+    (:func:`~relocalize.regressor.calibrate_model.fit_predictor_calibration`'s result)."""
     if config.model.head == "fixed":
         mean, _ = predict_resized(model, val.images, config.input, device=device, calibrated=False)
         err = pose_errors(mean, val.pose)
@@ -345,10 +347,6 @@ def _finish(
             fitted["within_place_factor"],
         )  # fmt: skip
     return fitted
-
-
-def _state(model: nn.Module) -> dict[str, torch.Tensor]:
-    return {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
 
 
 def train_model(
@@ -369,8 +367,6 @@ def train_model(
         config: the resolved configuration (saved in the checkpoint).
         resume: continue from ``out_path`` if it exists (it must be for the same head and input size).
     """
-    from relocalize.regressor.calibrate import resolve_statistic
-
     started = time.perf_counter()
     resolve_statistic(config.train.calibration, config.model.head)  # refused now, not after training
     out = Path(out_path)
@@ -424,7 +420,7 @@ def train_model(
             _init_inducing(model, train, config, n_ind, device)
         score, pos, head = _validate(model, val, config, device)
         if score < best_score:
-            best_score, best_epoch, bad, best_state = score, epoch, 0, _state(model)
+            best_score, best_epoch, bad, best_state = score, epoch, 0, state_copy(model)
         else:
             bad += 1
         history.append(
@@ -437,7 +433,7 @@ def train_model(
             }
         )
         logger.info("epoch %d: loss %.4f, validation median %.2f m %.2f°", epoch + 1, loss, pos, head)
-        current = _state(model)
+        current = state_copy(model)
         save_checkpoint(
             out,
             _payload(
@@ -454,7 +450,7 @@ def train_model(
                 complete=False,
             ),
         )
-    last_state = _state(model)
+    last_state = state_copy(model)
     if best_state is None:
         best_state = last_state
     model.load_state_dict(best_state)
@@ -465,7 +461,7 @@ def train_model(
         if "place_temperature" in fitted
         else None
     )
-    final = _state(model)
+    final = state_copy(model)
     save_checkpoint(
         out,
         _payload(
@@ -487,8 +483,6 @@ def train_model(
 
 
 def _config_of(data: dict[str, Any], where: Path) -> RegressorConfig:
-    from relocalize.regressor.checkpoint import config_from_json
-
     return config_from_json(data["config_json"], str(where))
 
 
@@ -542,15 +536,13 @@ def derive_head(
     Returns:
         The calibration scales (position, heading) fitted on ``val_data``.
     """
-    import dataclasses
-
     data = load_checkpoint(checkpoint_path)
     source, config = model_from_checkpoint(data, where=str(checkpoint_path))
     pair = {"fixed", "mc-dropout"}
     if config.model.head not in pair or head not in pair:
         raise ModelError(f"{checkpoint_path}: only fixed ↔ mc-dropout share their training, not {head!r}")
-    model_cfg = dataclasses.replace(config.model, head=head, **(overrides or {}))  # type: ignore[arg-type]
-    new_config = dataclasses.replace(config, model=model_cfg)
+    model_cfg = replace(config.model, head=head, **(overrides or {}))  # type: ignore[arg-type]
+    new_config = replace(config, model=model_cfg)
     device = select_device(config.train.device)
     model = PoseRegressor(new_config, num_inducing=1)
     model.load_state_dict(source.state_dict())
@@ -563,7 +555,7 @@ def derive_head(
         {
             "config_json": config_to_json(new_config),
             "num_inducing": 0,
-            "model_state": _state(model),
+            "model_state": state_copy(model),
             "epoch": int(data.get("epoch", 0)),
             "best_epoch": int(data.get("best_epoch", 0)),
             "best_score": float(data.get("best_score", float("nan"))),
@@ -573,49 +565,3 @@ def derive_head(
         },
     )
     return scales
-
-
-def recalibrate(
-    checkpoint_path: str | Path,
-    val_data: PoseImageSet,
-    out_path: str | Path,
-    *,
-    statistic: str | None = None,
-    device: str = "auto",
-) -> dict[str, float]:
-    """A copy of a finished checkpoint (one model or an ensemble) with its calibration fitted anew on
-    ``val_data`` — e.g. on more held-out sessions than training had — the weights unchanged.
-
-    Args:
-        statistic: ``train.calibration``'s choices; default the checkpoint's own. The one used is stored
-            in the copy's configuration.
-
-    Returns:
-        What :func:`~relocalize.regressor.predict.fit_predictor_calibration` fitted.
-    """
-    import dataclasses
-
-    from relocalize.regressor.calibrate import resolve_statistic
-    from relocalize.regressor.checkpoint import predictor_from_checkpoint
-
-    data = load_checkpoint(checkpoint_path)
-    model, config = predictor_from_checkpoint(data, checkpoint_path)
-    chosen = resolve_statistic(statistic or config.train.calibration, config.model.head)
-    train_cfg = dataclasses.replace(config.train, calibration=chosen)  # type: ignore[arg-type]
-    new_config = dataclasses.replace(config, train=train_cfg)
-    dev = select_device(device)
-    images = load_resized(val_data.loader, len(val_data), config.input)
-    fitted = fit_predictor_calibration(
-        model, images, val_data.pose, config.input, chosen, device=dev,
-        where=f"{checkpoint_path} on {val_data.name}",
-    )  # fmt: skip
-    payload = {**data, "config_json": config_to_json(new_config)}
-    if data.get("members"):
-        payload["calibration"] = model.calibration.detach().cpu().clone()
-        payload["mixture_calibration"] = model.mixture_calibration.detach().cpu().clone()
-    else:
-        payload["model_state"] = _state(model)
-    save_checkpoint(out_path, payload)
-    logger.info("%s recalibrated (%s) on %d frames of %s → %s", checkpoint_path, chosen, len(val_data),
-                val_data.name, out_path)  # fmt: skip
-    return fitted

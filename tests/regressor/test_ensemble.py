@@ -12,7 +12,8 @@ import torch
 from relocalize.errors import ModelError
 from relocalize.regressor.checkpoint import load_model, load_predictor
 from relocalize.regressor.datasets import PoseImageSet
-from relocalize.regressor.ensemble import EnsembleRegressor, build_ensemble
+from relocalize.regressor.ensemble import EnsembleRegressor
+from relocalize.regressor.ensemble_build import build_ensemble
 from relocalize.regressor.heads import PoseRegressor
 from relocalize.regressor.predict import predict_resized
 from relocalize.regressor.preprocess import load_resized

@@ -241,8 +241,8 @@ def test_mixture_calibration_is_fitted_by_likelihood_and_can_be_redone(
         pytest.skip("the likelihood calibration is the mixture head's")
     from scipy import stats
 
-    from relocalize.regressor.ensemble import build_ensemble
-    from relocalize.regressor.train import recalibrate
+    from relocalize.regressor.calibrate_model import recalibrate
+    from relocalize.regressor.ensemble_build import build_ensemble
 
     model, config = load_model(path)
     fitted = model.mixture_calibration.clone()
