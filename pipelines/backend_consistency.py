@@ -26,13 +26,16 @@ import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.stats import chi2
 
-from relocalize.config import from_dict
+from relocalize.config import from_dict, resolve, to_dict
 from relocalize.evaluation import nees
+from relocalize.io.atomic import write_text_atomic
+from relocalize.provenance import write_run_record
 from relocalize.replay import ReplayConfig, replay
 from relocalize.synth.config import SynthConfig, white_odometry, white_regressor
 from relocalize.synth.regressor_sim import simulate_measurements
@@ -44,6 +47,18 @@ DATE = "2012-03-31"
 
 @dataclass(frozen=True)
 class Study:
+    """The studies' size (``--set`` keys; the flags set the same).
+
+    Attributes:
+        out: output folder (``backend_consistency.md``, ``config.toml``, ``machine.json``).
+        runs: Monte-Carlo sessions with white errors.
+        duration_s: length of each session (s).
+        strategies: back-end strategies compared.
+        realistic_runs: sessions with every error source on.
+        workers: worker processes.
+    """
+
+    out: str = "out/backend_consistency"
     runs: int = 30
     duration_s: float = 300.0
     strategies: tuple[str, ...] = ("detect", "none")
@@ -131,12 +146,15 @@ def accuracy_table(rows: list[dict[str, Any]], strategies: Sequence[str]) -> str
     return "\n".join(lines)
 
 
-def run(study: Study) -> str:
+def run(study: Study) -> Path:
+    """Both studies; the tables in ``OUT/backend_consistency.md`` (printed too); returns the folder."""
+    out = Path(study.out)
+    write_run_record(out, to_dict(study))
     t0 = time.perf_counter()
     white = _map(study, True, study.runs)
     realistic = _map(study, False, study.realistic_runs)
     wall = time.perf_counter() - t0
-    return "\n\n".join(
+    text = "\n\n".join(
         [
             consistency_table(white, study.strategies),
             accuracy_table(realistic, study.strategies),
@@ -144,31 +162,35 @@ def run(study: Study) -> str:
             f"wall time {wall:.0f} s with {study.workers} workers.",
         ]
     )
+    write_text_atomic(out / "backend_consistency.md", text + "\n")
+    print(text)
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    parser.add_argument("--runs", type=int, default=Study.runs)
-    parser.add_argument("--realistic-runs", type=int, default=Study.realistic_runs)
-    parser.add_argument("--duration-s", type=float, default=Study.duration_s)
-    parser.add_argument("--strategies", default=",".join(Study.strategies))
-    parser.add_argument("--workers", type=int, default=Study.workers)
+    parser.add_argument("--out", help=f"output folder (default {Study.out})")
+    parser.add_argument("--runs", type=int)
+    parser.add_argument("--realistic-runs", type=int)
+    parser.add_argument("--duration-s", type=float)
+    parser.add_argument("--strategies", help="comma-separated")
+    parser.add_argument("--workers", type=int)
     parser.add_argument("--markdown", help="also write the tables to this file")
+    parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    study = Study(
-        runs=args.runs,
-        duration_s=args.duration_s,
-        strategies=tuple(args.strategies.split(",")),
-        realistic_runs=args.realistic_runs,
-        workers=args.workers,
-    )
-    text = run(study)
-    print(text)
+    flags: dict[str, Any] = {
+        k: v
+        for k, v in (("out", args.out), ("runs", args.runs), ("realistic_runs", args.realistic_runs),
+                     ("duration_s", args.duration_s), ("workers", args.workers))
+        if v is not None
+    }  # fmt: skip
+    if args.strategies is not None:
+        flags["strategies"] = [s for s in args.strategies.split(",") if s]
+    study = from_dict(Study, flags, base=resolve(Study, overrides=args.overrides))
+    out = run(study)
     if args.markdown:
-        from relocalize.io.atomic import write_text_atomic
-
-        write_text_atomic(args.markdown, text + "\n")
+        write_text_atomic(args.markdown, (out / "backend_consistency.md").read_text(encoding="utf-8"))
     return 0
 
 

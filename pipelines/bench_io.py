@@ -16,18 +16,21 @@ utime, symmetric PSD), detect cumulative/per-step, project and floor. Best of ``
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
+from relocalize.config import from_dict, resolve, to_dict
 from relocalize.geometry import wrap_angle
+from relocalize.io.atomic import write_text_atomic
 from relocalize.io.nclt import (
     ODOMETRY_100HZ,
     ODOMETRY_COV_100HZ,
@@ -36,11 +39,16 @@ from relocalize.io.nclt import (
     read_odometry_100hz,
     write_session,
 )
+from relocalize.provenance import write_run_record
 from relocalize.types import Odometry, Session
 
 
 @dataclass(frozen=True)
 class BenchIoConfig:
+    """The benchmark's size (``--set`` keys; the flags set the same). ``out``: where ``results.json``,
+    ``config.toml`` and ``machine.json`` go."""
+
+    out: str = "out/bench_io"
     rows: int = 400_000
     repeat: int = 3
     seed: int = 0
@@ -90,7 +98,7 @@ def _best(fn: Callable[[], object], repeat: int) -> tuple[float, float]:
     return min(wall), min(cpu)
 
 
-def run(config: BenchIoConfig) -> dict[str, float]:
+def measure(config: BenchIoConfig) -> dict[str, float]:
     """Write the files, time the reads; returns seconds and sizes."""
     session = make_session(config.rows, config.seed)
     with tempfile.TemporaryDirectory() as tmp:
@@ -124,13 +132,12 @@ def run(config: BenchIoConfig) -> dict[str, float]:
     }
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    parser.add_argument("--rows", type=int, default=BenchIoConfig.rows)
-    parser.add_argument("--repeat", type=int, default=BenchIoConfig.repeat)
-    parser.add_argument("--seed", type=int, default=BenchIoConfig.seed)
-    args = parser.parse_args(argv)
-    r = run(BenchIoConfig(rows=args.rows, repeat=args.repeat, seed=args.seed))
+def run(cfg: BenchIoConfig) -> Path:
+    """Measure, print the figures and write them to ``OUT/results.json``; returns the folder."""
+    out = Path(cfg.out)
+    write_run_record(out, to_dict(cfg))
+    r = measure(cfg)
+    write_text_atomic(out / "results.json", json.dumps(r, indent=2) + "\n")
     print(f"python {platform.python_version()}, numpy {np.__version__}, {int(r['rows'])} rows")
     print(f"write_session (mu + cov): {r['write_s']:.2f} s wall")
     print(
@@ -142,6 +149,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{r['read_dense_cpu_s']:.2f} s CPU"
     )
     print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--out", help=f"output folder (default {BenchIoConfig.out})")
+    parser.add_argument("--rows", type=int, help=f"default {BenchIoConfig.rows}")
+    parser.add_argument("--repeat", type=int, help=f"default {BenchIoConfig.repeat}")
+    parser.add_argument("--seed", type=int, help=f"default {BenchIoConfig.seed}")
+    parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    args = parser.parse_args(argv)
+    keys = {f.name for f in fields(BenchIoConfig)}
+    flags = {k: v for k, v in vars(args).items() if k in keys and v is not None}
+    run(from_dict(BenchIoConfig, flags, base=resolve(BenchIoConfig, overrides=args.overrides)))
     return 0
 
 

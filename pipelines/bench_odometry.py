@@ -13,21 +13,30 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import os
 import platform
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from pathlib import Path
 
 import numpy as np
 
+from relocalize.config import from_dict, resolve, to_dict
+from relocalize.io.atomic import write_text_atomic
 from relocalize.odometry import AccumulatorConfig, OdometryNoiseConfig, RelativePoses, accumulate
+from relocalize.provenance import write_run_record
 from relocalize.types import FloatArray, IntArray, Odometry
 
 
 @dataclass(frozen=True)
 class BenchConfig:
+    """The benchmark's size (``--set`` keys; the flags set the same). ``out``: where ``results.json``,
+    ``config.toml`` and ``machine.json`` go."""
+
+    out: str = "out/bench_odometry"
     increments: int = 400_000
     intervals: int = 20_000
     repeat: int = 5
@@ -113,7 +122,8 @@ def _time(fn: Callable[[], object], repeat: int) -> Timing:
     return Timing(min(wall), min(cpu), float(np.median(wall)))
 
 
-def run(config: BenchConfig) -> dict[str, float]:
+def measure(config: BenchConfig) -> dict[str, float]:
+    """Time the accumulator and the gtsam loop on the same stream; returns the figures."""
     odo = make_stream(config.increments, config.seed)
     q = make_queries(odo, config.intervals, config.seed)
     # No floors, so that the covariances can be compared with the loop's (floors cost nothing extra).
@@ -154,17 +164,13 @@ def run(config: BenchConfig) -> dict[str, float]:
     }
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--increments", type=int, default=BenchConfig.increments)
-    parser.add_argument("--intervals", type=int, default=BenchConfig.intervals)
-    parser.add_argument("--repeat", type=int, default=BenchConfig.repeat)
-    parser.add_argument("--loop-increments", type=int, default=BenchConfig.loop_increments)
-    parser.add_argument("--seed", type=int, default=BenchConfig.seed)
-    args = parser.parse_args(argv)
-    cfg = BenchConfig(args.increments, args.intervals, args.repeat, args.loop_increments, args.seed)
+def run(cfg: BenchConfig) -> Path:
+    """Measure, print the figures and write them to ``OUT/results.json``; returns the folder."""
+    out = Path(cfg.out)
+    write_run_record(out, to_dict(cfg))
     load_before = os.getloadavg()[0]
-    r = run(cfg)
+    r = measure(cfg)
+    write_text_atomic(out / "results.json", json.dumps(r, indent=2) + "\n")
     print(
         f"python {platform.python_version()}, numpy {np.__version__}; load average "
         f"{load_before:.1f} → {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
@@ -191,6 +197,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"agreement: max |Δ mean| {r['max_abs_mean_difference']:.1e}, "
         f"max relative covariance difference {r['max_rel_covariance_difference']:.1e}"
     )
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", help=f"output folder (default {BenchConfig.out})")
+    parser.add_argument("--increments", type=int, help=f"default {BenchConfig.increments}")
+    parser.add_argument("--intervals", type=int, help=f"default {BenchConfig.intervals}")
+    parser.add_argument("--repeat", type=int, help=f"default {BenchConfig.repeat}")
+    parser.add_argument("--loop-increments", type=int, help=f"default {BenchConfig.loop_increments}")
+    parser.add_argument("--seed", type=int, help=f"default {BenchConfig.seed}")
+    parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    args = parser.parse_args(argv)
+    keys = {f.name for f in fields(BenchConfig)}
+    flags = {k: v for k, v in vars(args).items() if k in keys and v is not None}
+    run(from_dict(BenchConfig, flags, base=resolve(BenchConfig, overrides=args.overrides)))
     return 0
 
 

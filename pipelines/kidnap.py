@@ -12,7 +12,11 @@ Steps, top to bottom:
 3. ``figure_example``: one teleport session replayed with ``none``, ``robust`` and ``detect``: position
    error against time with the teleports and the declared kidnaps.
 4. ``markdown``: OUT/kidnap.md — the table with the command, date and machine, to append to
-   docs/results.md.
+   docs/results.md; the machine's description in OUT/machine.json.
+
+``--config FILE`` and ``--set key=value`` set keys of the study
+(:class:`relocalize.experiments.kidnap.KidnapStudyConfig`, saved as OUT/config.toml); ``--workers``
+is ``--set workers=N`` placed before the other ``--set``.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import logging
 import shlex
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -41,6 +46,7 @@ from relocalize.experiments.kidnap import (
 )
 from relocalize.io.atomic import write_text_atomic
 from relocalize.plots import new_figure, plot_kidnap_recovery, save_png, seconds_since
+from relocalize.provenance import describe_machine, machine_line, write_run_record
 from relocalize.replay import replay
 from relocalize.synth import simulate_measurements
 from relocalize.synth.kidnap import TELEPORT_FEATURELESS
@@ -48,7 +54,6 @@ from relocalize.types import interpolate_poses
 
 logger = logging.getLogger("kidnap")
 
-MACHINE = "2-core shared VM, Python 3.11"
 EXAMPLE_STRATEGIES = ("none", "robust", "detect")
 
 
@@ -108,11 +113,13 @@ def figure_example(out: Path, c: KidnapStudyConfig) -> Path | None:
     return save_png(fig, out / "kidnap_example.png")
 
 
-def markdown(out: Path, summary: dict[str, Any], argv: Sequence[str], elapsed_s: float) -> Path:
+def markdown(
+    out: Path, summary: dict[str, Any], argv: Sequence[str], elapsed_s: float, machine: dict[str, Any]
+) -> Path:
     """OUT/kidnap.md: the results section (command, date, machine, table, figures)."""
     command = "  .venv/bin/python pipelines/kidnap.py " + " ".join(shlex.quote(a) for a in argv)
     text = (
-        f"\n## Kidnapped-robot recovery ({datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {MACHINE})\n\n"
+        f"\n## Kidnapped-robot recovery ({datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {machine_line(machine)})\n\n"
         f"Command (wall time {elapsed_s / 60:.1f} min):\n\n    {command.strip()}\n\n"
         + markdown_table(summary)
         + "\n![time to recover](figures/kidnap_recovery_cdf.png)\n"
@@ -122,15 +129,34 @@ def markdown(out: Path, summary: dict[str, Any], argv: Sequence[str], elapsed_s:
     return out / "kidnap.md"
 
 
-def run(c: KidnapStudyConfig, out: Path, argv: Sequence[str]) -> Path:
+@dataclass(frozen=True)
+class KidnapPipelineConfig:
+    """The script's settings.
+
+    Attributes:
+        out: output folder.
+        study: the study (``--config`` / ``--set`` keys; saved as ``OUT/config.toml`` by ``run_study``).
+        command: the command line's arguments, quoted in ``kidnap.md``.
+    """
+
+    out: str = "out/kidnap"
+    study: KidnapStudyConfig = field(default_factory=KidnapStudyConfig)
+    command: tuple[str, ...] = ()
+
+
+def run(cfg: KidnapPipelineConfig) -> Path:
+    """The study, its figures and its results section; returns the output folder."""
+    out, c = Path(cfg.out), cfg.study
+    machine = describe_machine()  # the load average at the start
     start = datetime.now(UTC)
     summary = run_study(c, out, progress=sys.stderr.isatty())
     elapsed = (datetime.now(UTC) - start).total_seconds()
+    write_run_record(out, None, machine)  # config.toml: the study's, written by run_study
     figure_recovery_cdf(out, c)
     figure_example(out, c)
-    md = markdown(out, summary, argv, elapsed)
+    markdown(out, summary, cfg.command, elapsed, machine)
     print(markdown_table(summary), end="")
-    return md
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -143,9 +169,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(args_list)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     overrides = ([f"workers={args.workers}"] if args.workers else []) + list(args.overrides)
-    config = resolve(KidnapStudyConfig, files=args.config, overrides=overrides)
-    md = run(config, args.out, args_list)
-    print(f"results section: {md}")
+    study = resolve(KidnapStudyConfig, files=args.config, overrides=overrides)
+    out = run(KidnapPipelineConfig(out=str(args.out), study=study, command=tuple(args_list)))
+    print(f"results section: {out / 'kidnap.md'}")
     return 0
 
 

@@ -46,11 +46,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from relocalize.config import dumps_toml, from_dict, resolve, to_dict
+from relocalize.config import from_dict, resolve, to_dict
 from relocalize.errors import ConfigError, DataError, RelocalizeError
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import write_measurements
 from relocalize.io.nclt import NcltReadConfig, read_session
+from relocalize.provenance import write_run_record
 from relocalize.regressor.config import HEADS, RegressorConfig
 from relocalize.regressor.datasets import PoseImageSet, concatenate, from_session
 from relocalize.replay import ReplayConfig, replay, write_outputs
@@ -749,7 +750,7 @@ def _json_runs(runs: Mapping[tuple[str, str, str], Any]) -> dict[str, Any]:
 
 
 def run(config: NcltStudyConfig) -> Path:
-    """The study, top to bottom; returns the path of ``tables.md``."""
+    """The study, top to bottom; returns the output folder (``tables.md`` in it)."""
     config.check()
     if config.threads:
         from relocalize.regressor.device import set_threads
@@ -757,7 +758,7 @@ def run(config: NcltStudyConfig) -> Path:
         set_threads(config.threads)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(out / "config.toml", dumps_toml(to_dict(config)))
+    write_run_record(out, to_dict(config))
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     train_sessions, val_sessions, test = read_sessions(config)
@@ -788,7 +789,7 @@ def run(config: NcltStudyConfig) -> Path:
     results = {"facts": dataclasses.asdict(facts), "timing_s": timing, "runs": _json_runs(runs)}
     write_text_atomic(out / "results.json", json.dumps(results, indent=2) + "\n")
     logger.info("timing: %s", ", ".join(f"{k} {v:.1f} s" for k, v in timing.items()))
-    return tables
+    return out
 
 
 def parse_args(argv: Sequence[str] | None) -> NcltStudyConfig:
@@ -833,7 +834,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = parse_args(argv)
         t0 = time.perf_counter()
-        tables = run(config)
+        tables = run(config) / "tables.md"
     except RelocalizeError as e:
         print(f"nclt: error: {e}", file=sys.stderr)
         return 2

@@ -23,13 +23,14 @@ import argparse
 import json
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from relocalize.config import resolve
+from relocalize.config import resolve, to_dict
 from relocalize.io.csvfiles import read_measurements, read_predictions_csv, write_measurements
 from relocalize.io.nclt import read_session
+from relocalize.provenance import write_run_record
 from relocalize.replay import ReplayConfig, replay, write_outputs
 
 DATE = "2012-01-08"
@@ -38,10 +39,14 @@ DEFAULT_ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures
 
 
 @dataclass(frozen=True)
-class Run:
-    root: Path
-    out: Path
-    config: ReplayConfig
+class NcltFixtureConfig:
+    """The script's settings: the fixture's folder, the output folder, and the replay's config (every
+    key at its default unless ``--set`` says otherwise; saved as ``OUT/config.toml`` by the replay, and
+    the whole of this config as ``OUT/nclt_fixture.toml``)."""
+
+    root: str = str(DEFAULT_ROOT)
+    out: str = "out/nclt_fixture"
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
 
 
 def import_predictions(root: Path, out: Path) -> Path:
@@ -55,14 +60,19 @@ def import_predictions(root: Path, out: Path) -> Path:
     return path
 
 
-def run(job: Run) -> dict[str, Any]:
-    """Steps 2–3: replay with the defaults and write the outputs; returns metrics.json's content."""
-    job.out.mkdir(parents=True, exist_ok=True)
-    measurements = read_measurements(import_predictions(job.root, job.out)).measurements
-    session = read_session(job.root, DATE)
-    result = replay(session, measurements, job.config)
-    write_outputs(result, job.out)
-    return result.metrics
+def run(cfg: NcltFixtureConfig) -> Path:
+    """Steps 1–3: import the predictions, replay with the defaults, write the outputs and the run
+    record, print the errors; returns the output folder."""
+    root, out = Path(cfg.root), Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_run_record(out, to_dict(cfg), config_name="nclt_fixture.toml")
+    measurements = read_measurements(import_predictions(root, out)).measurements
+    session = read_session(root, DATE)
+    result = replay(session, measurements, cfg.replay)
+    write_outputs(result, out)
+    print(summary(result.metrics))
+    print(json.dumps(result.metrics["counts"]))
+    return out
 
 
 def summary(metrics: dict[str, Any]) -> str:
@@ -81,17 +91,15 @@ def summary(metrics: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    parser.add_argument("--root", type=Path, default=DEFAULT_ROOT)
-    parser.add_argument("--out", type=Path, default=Path("out/nclt_fixture"))
+    parser.add_argument("--root", default=NcltFixtureConfig.root)
+    parser.add_argument("--out", default=NcltFixtureConfig.out)
     parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
     parser.add_argument("--outputs", default="tum,estimates,metrics")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     outputs = "outputs=[" + ",".join(f'"{o}"' for o in args.outputs.split(",")) + "]"
     config = resolve(ReplayConfig, overrides=[outputs, *args.overrides])
-    metrics = run(Run(args.root, args.out, config))
-    print(summary(metrics))
-    print(json.dumps(metrics["counts"]))
+    run(NcltFixtureConfig(root=str(args.root), out=str(args.out), replay=config))
     return 0
 
 
