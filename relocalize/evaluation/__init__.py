@@ -1,4 +1,5 @@
-"""Evaluation: ATE/RPE with evo's definitions, planar Umeyama, NEES/NIS with χ² bounds, kidnap recovery.
+"""Evaluation: ATE/RPE with evo's definitions, planar Umeyama, NEES/NIS with χ² bounds, kidnap recovery,
+per-frame errors against ground truth under one gap rule, and where a test route meets the training data.
 
 numpy and scipy only. The main entry points are re-exported here.
 """
@@ -21,6 +22,7 @@ from relocalize.evaluation.coverage import (
     reference_at,
     reference_coverage,
 )
+from relocalize.evaluation.errors import NOT_SCORED_REASONS, FrameErrors, frame_errors
 from relocalize.evaluation.metrics import (
     EvaluationConfig,
     MetricResult,
@@ -33,6 +35,7 @@ from relocalize.evaluation.metrics import (
     rpe,
     rpe_errors,
 )
+from relocalize.evaluation.overlap import covered_by_training, posenet_overlap
 from relocalize.evaluation.recovery import (
     DetectionResult,
     EventRecovery,
@@ -45,12 +48,14 @@ from relocalize.evaluation.statistics import Statistics, compute_statistics
 __all__ = [
     "DEFAULT_MAX_GROUNDTRUTH_GAP_US",
     "DEFAULT_MAX_TIME_DIFF_US",
+    "NOT_SCORED_REASONS",
     "Alignment",
     "Association",
     "ConsistencyResult",
     "DetectionResult",
     "EvaluationConfig",
     "EventRecovery",
+    "FrameErrors",
     "MetricResult",
     "RecoveryResult",
     "ReferenceCoverage",
@@ -64,7 +69,9 @@ __all__ = [
     "associate",
     "chi2_mean_bounds",
     "compute_statistics",
+    "covered_by_training",
     "evaluate_trajectory",
+    "frame_errors",
     "is_plane_flip",
     "kidnap_detections",
     "measurement_nis",
@@ -72,6 +79,7 @@ __all__ = [
     "nis",
     "pair_indices",
     "pose_error_world",
+    "posenet_overlap",
     "recovery_after_events",
     "reference_at",
     "reference_coverage",
