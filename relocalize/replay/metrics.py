@@ -1,8 +1,9 @@
 """The metrics of one replay (``metrics.json``; schema in docs/formats.md, "metrics.json").
 
 Trajectories evaluated against ground truth at the frames it covers — inside its time span and in no gap
-longer than the replay's ``max_groundtruth_gap_s`` (:mod:`relocalize.evaluation.coverage`); the other
-frames are not scored, and ``groundtruth_coverage`` says how many and why: the online estimate, the smoothed
+longer than the replay's ``max_groundtruth_gap_s`` — with :func:`relocalize.evaluation.frame_errors`, the
+error every score uses (the report's, a sweep's); the other frames are not scored, and
+``groundtruth_coverage`` says how many and why: the online estimate, the smoothed
 trajectory, the raw measurements and odometry alone (anchored at the first ground-truth pose). For each:
 ATE (absolute translation and heading error, without alignment — the map frame is the reference — and
 after an SE(2) Umeyama alignment, as evo's ``-a``) and RPE over consecutive frames (evo's RPE with
@@ -22,13 +23,14 @@ from scipy.stats import chi2
 
 from relocalize.errors import DataError
 from relocalize.evaluation import (
+    FrameErrors,
     ReferenceCoverage,
     ape,
-    ape_errors,
     chi2_mean_bounds,
     compute_statistics,
+    frame_errors,
     nees,
-    reference_at,
+    reference_coverage,
     rpe,
     rpe_errors,
 )
@@ -46,36 +48,28 @@ def _stats(values: FloatArray) -> dict[str, float | int] | None:
     return compute_statistics(v).as_dict() if v.size else None
 
 
-def _match(
-    utime: NDArray[np.int64], pose: FloatArray, reference: PoseSeries
-) -> tuple[FloatArray, FloatArray]:
-    """Rows of ``pose`` and ``reference`` at the utimes both have (exact matches)."""
-    _, i, j = np.intersect1d(utime, reference.utime, assume_unique=True, return_indices=True)
-    return pose[i], reference.pose[j]
-
-
 def trajectory_errors(
-    est: PoseSeries, ref: PoseSeries, frames: NDArray[np.int64] | None = None
+    errors: FrameErrors, frames: NDArray[np.int64] | None = None, name: str = "estimate"
 ) -> dict[str, Any]:
-    """An errors block (docs/formats.md §9) with relocalize.evaluation's evo definitions: APE
-    translation and heading without alignment, APE translation after SE(2) alignment, RPE over one frame.
+    """An errors block (docs/formats.md §9) of a trajectory's per-frame errors, with relocalize.evaluation's
+    evo definitions: APE translation and heading without alignment (the scored frames' errors), APE
+    translation after SE(2) alignment, RPE over one frame.
 
     ``frames``: every frame time of the replay (sorted), scored or not; given, the RPE pairs only rows
     that are consecutive frames, so that a pair never spans frames left out (a ground-truth gap).
     """
-    out: dict[str, Any] = {"n": 0}
-    if len(est) == 0:
+    scored = errors.scored
+    n = int(np.count_nonzero(scored))
+    out: dict[str, Any] = {"n": n}
+    if n == 0:
         return out
-    try:
-        ate = ape(est, ref, kind="trans_part")
-    except DataError:
-        return out  # nothing associated
-    out["n"] = ate.statistics.n
+    what = f"APE of {name}"
     out["ate"] = {
-        "translation_m": ate.statistics.as_dict(),
-        "heading_rad": ape(est, ref, kind="angle_rad").statistics.as_dict(),
+        "translation_m": compute_statistics(errors.position_m[scored], what=what).as_dict(),
+        "heading_rad": compute_statistics(errors.heading_rad[scored], what=what).as_dict(),
     }
-    if ate.statistics.n >= 3:
+    est, ref = errors.scored_series(name)
+    if n >= 3:
         aligned = ape(est, ref, kind="trans_part", align="se2")
         out["ate_aligned"] = {
             "translation_m": aligned.statistics.as_dict(),
@@ -85,7 +79,7 @@ def trajectory_errors(
         block = _rpe_consecutive_frames(est, ref, frames)
         if block is not None:
             out["rpe"] = block
-    elif ate.statistics.n >= 2:
+    elif n >= 2:
         out["rpe"] = {
             "delta_frames": 1,
             "translation_m": rpe(est, ref, delta="1f", kind="trans_part").statistics.as_dict(),
@@ -113,18 +107,16 @@ def _rpe_consecutive_frames(
     }
 
 
-def measurement_errors(measurements: Measurements, ref: PoseSeries) -> dict[str, Any]:
-    """The errors block of raw measurements: APE translation (and heading where measured), no RPE —
-    a position-only measurement has no relative pose."""
-    est, truth = _match(measurements.utime, measurements.pose, ref)
-    out: dict[str, Any] = {"n": int(est.shape[0])}
-    if est.shape[0] == 0:
+def measurement_errors(errors: FrameErrors) -> dict[str, Any]:
+    """The errors block of raw measurements' per-frame errors: APE translation (and heading where
+    measured), no RPE — a position-only measurement has no relative pose."""
+    scored = errors.scored
+    out: dict[str, Any] = {"n": int(np.count_nonzero(scored))}
+    if out["n"] == 0:
         return out
-    full = np.isfinite(est[:, 2])
-    heading = ape_errors(est[full], truth[full], "angle_rad") if np.any(full) else np.zeros(0)
     out["ate"] = {
-        "translation_m": _stats(ape_errors(est, truth, "trans_part")),
-        "heading_rad": _stats(heading),
+        "translation_m": _stats(errors.position_m[scored]),
+        "heading_rad": _stats(errors.heading_rad[scored]),
     }
     return out
 
@@ -147,11 +139,6 @@ def _chi2_summary(values: FloatArray, dof: int) -> dict[str, Any] | None:
     }
 
 
-def _at_utimes(series: PoseSeries, utime: NDArray[np.int64]) -> PoseSeries:
-    """The rows of ``series`` at the given times (the frames ground truth covers)."""
-    return series.slice(np.isin(series.utime, utime))
-
-
 def _coverage_block(coverage: ReferenceCoverage | None) -> dict[str, Any] | None:
     """metrics.json's ``groundtruth_coverage``: the gap rule, the frames scored, the others and why."""
     if coverage is None:
@@ -162,12 +149,14 @@ def _coverage_block(coverage: ReferenceCoverage | None) -> dict[str, Any] | None
     return {"max_gap_s": gap_s, "frames_scored": scored, "frames_not_scored": counts}
 
 
-def _nees(series: PoseSeries, groundtruth: PoseSeries) -> dict[str, Any] | None:
-    """The χ² block of the online estimate's NEES (relocalize.evaluation.nees, dof 3, world axes)."""
-    if len(series) == 0:
+def _nees(online: PoseSeries, errors: FrameErrors) -> dict[str, Any] | None:
+    """The χ² block of the online estimate's NEES at its scored frames (relocalize.evaluation.nees, dof 3,
+    world axes); ``errors`` are the errors of ``online``'s rows."""
+    if not np.any(errors.scored):
         return None
+    _, truth = errors.scored_series()
     try:
-        result = nees(series, groundtruth, dof=3, confidence=BOUND_PROBABILITY)
+        result = nees(online.slice(errors.scored), truth, dof=3, confidence=BOUND_PROBABILITY)
     except DataError:
         return None
     return _chi2_summary(result.values, 3)
@@ -185,8 +174,8 @@ def _at_nodes(
     within = nodes[(nodes >= groundtruth.utime[0]) & (nodes <= groundtruth.utime[-1])]
     if within.size == 0:
         return None
-    truth, coverage = reference_at(session.groundtruth, within, max_gap_us=max_gap_us)
-    q, ref = truth.utime, truth.pose
+    coverage = reference_coverage(session.groundtruth, within, max_gap_us=max_gap_us)
+    q = within[coverage.covered]
     out: dict[str, Any] = {
         "n_nodes": int(q.size),
         "n_nodes_in_groundtruth_gap": int(np.count_nonzero(coverage.in_gap)),
@@ -198,10 +187,9 @@ def _at_nodes(
             continue
         inside = (q >= series.utime[0]) & (q <= series.utime[-1])
         if np.any(inside):
-            est = PoseSeries(q[inside], interpolate_poses(series, q[inside]), name=name)
-            out[name] = trajectory_errors(
-                est, PoseSeries(q[inside], ref[inside], name="groundtruth"), frames=within
-            )
+            at_nodes = interpolate_poses(series, q[inside])
+            errors = frame_errors(session.groundtruth, q[inside], at_nodes, max_gap_us=max_gap_us)
+            out[name] = trajectory_errors(errors, frames=within, name=name)
     return out
 
 
@@ -231,13 +219,10 @@ def compute_metrics(
     """The metrics.json dictionary (plain JSON types; NaN never appears, absent values are null).
 
     ``groundtruth`` holds the ground truth at the frames it covers (``groundtruth_coverage`` says which
-    and why the others are not); every error and NEES is computed at those frames only.
+    and why the others are not); every error and NEES is computed at those frames only, by
+    :func:`relocalize.evaluation.frame_errors` from the session's ground truth under the same gap rule.
     """
     every_frame = {"online": online.as_series(), "smoothed": smoothed, "odometry": odometry_only}
-    trajectories = every_frame
-    if groundtruth is not None:
-        # Only the scored frames: a frame in a ground-truth gap must not pair with a neighbour's truth.
-        trajectories = {k: _at_utimes(v, groundtruth.utime) for k, v in every_frame.items()}
     out: dict[str, Any] = {
         "schema": SCHEMA,
         "session": session.name,
@@ -254,14 +239,20 @@ def compute_metrics(
         "consistency": {"nees": None, "nis": {}},
         "timing_s": timing_s,
     }
-    if groundtruth is not None:
-        for name, series in trajectories.items():
-            out["trajectories"][name] = trajectory_errors(series, groundtruth, frames=online.utime)
-        out["trajectories"]["measurements"] = measurement_errors(measurements, groundtruth)
+    if groundtruth is not None and session.groundtruth is not None:
         max_gap_us = groundtruth_coverage.max_gap_us if groundtruth_coverage is not None else None
+        errors = {
+            name: frame_errors(session.groundtruth, series.utime, series.pose, max_gap_us=max_gap_us)
+            for name, series in every_frame.items()
+        }
+        for name, e in errors.items():
+            out["trajectories"][name] = trajectory_errors(e, frames=online.utime, name=name)
+        out["trajectories"]["measurements"] = measurement_errors(
+            frame_errors(session.groundtruth, measurements.utime, measurements.pose, max_gap_us=max_gap_us)
+        )
         # Estimates exist at every frame: interpolated at the nodes from all of them, not across a hole.
         out["at_groundtruth_nodes"] = _at_nodes(session, every_frame, groundtruth, max_gap_us)
-        out["consistency"]["nees"] = _nees(trajectories["online"], groundtruth)
+        out["consistency"]["nees"] = _nees(every_frame["online"], errors["online"])
     for dim, name in ((3, "full_pose"), (2, "position_only")):
         summary = _chi2_summary(nis[nis_dimension == dim], dim)
         if summary is not None:
