@@ -26,6 +26,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
@@ -34,13 +35,17 @@ import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from relocalize.backend import Backend, BackendConfig, InitialPrior, resolve_backend
+from relocalize.config import from_dict, resolve, to_dict
 from relocalize.geometry import compose, wrap_angle
+from relocalize.io.atomic import write_text_atomic
 from relocalize.odometry import AccumulatorConfig, accumulate
+from relocalize.provenance import write_run_record
 from relocalize.replay import ReplayConfig, replay, write_outputs
 from relocalize.types import Measurements, Odometry, PoseSeries, Session
 
@@ -228,9 +233,6 @@ ACCURACY_CANDIDATES: tuple[tuple[str, tuple[str, ...]], ...] = (
 
 def accuracy(nclt_root: str, seed: int) -> str:
     """The strategy comparison as a Markdown table (mean position error, m, online / smoothed)."""
-    import dataclasses
-
-    from relocalize.config import resolve
     from relocalize.io.csvfiles import read_predictions_csv
     from relocalize.io.nclt import read_session
     from relocalize.synth import (
@@ -281,25 +283,43 @@ def accuracy(nclt_root: str, seed: int) -> str:
     return "\n".join(rows)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=20000)
-    parser.add_argument("--compare-frames", type=int, default=5000)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", help="also write the figures to this JSON file")
-    parser.add_argument("--accuracy", action="store_true", help="compare strategies instead of timing")
-    parser.add_argument("--nclt-root", default="../shared/fixtures/nclt_2012-01-08")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING)
-    if args.accuracy:
-        print(accuracy(args.nclt_root, args.seed))
-        return 0
-    workload = make_workload(args.frames, args.seed)
+@dataclass(frozen=True)
+class BenchBackendConfig:
+    """The benchmark's settings (``--set`` keys; the flags set the same).
+
+    Attributes:
+        out: where ``bench_backend.json`` (or ``accuracy.md``), ``config.toml`` and ``machine.json`` go.
+        frames: frames of the timed replay.
+        compare_frames: frames of the comparison with the PoseNet++-style loop.
+        seed: workload seed.
+        accuracy: compare strategies instead of timing.
+        nclt_root: the NCLT fixture of the accuracy comparison.
+    """
+
+    out: str = "out/bench_backend"
+    frames: int = 20000
+    compare_frames: int = 5000
+    seed: int = 0
+    accuracy: bool = False
+    nclt_root: str = "../shared/fixtures/nclt_2012-01-08"
+
+
+def run(cfg: BenchBackendConfig) -> Path:
+    """Time the back end (or compare the strategies' accuracy), print and save the figures; returns the
+    output folder."""
+    out = Path(cfg.out)
+    write_run_record(out, to_dict(cfg))
+    if cfg.accuracy:
+        table = accuracy(cfg.nclt_root, cfg.seed)
+        print(table)
+        write_text_atomic(out / "accuracy.md", table + "\n")
+        return out
+    workload = make_workload(cfg.frames, cfg.seed)
     config = resolve_backend("robust", BackendConfig())
-    ours = bench_online(workload, config, args.frames)
-    ours_cmp = bench_online(workload, config, args.compare_frames)
-    theirs = bench_posenetpp(workload, args.compare_frames)
-    io = bench_outputs(workload, args.frames)
+    ours = bench_online(workload, config, cfg.frames)
+    ours_cmp = bench_online(workload, config, cfg.compare_frames)
+    theirs = bench_posenetpp(workload, cfg.compare_frames)
+    io = bench_outputs(workload, cfg.frames)
     report = {
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "python": platform.python_version(),
@@ -307,7 +327,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "load_average_1min": os.getloadavg()[0],
         "backend": ours,
         "compare": {
-            "frames": args.compare_frames,
+            "frames": cfg.compare_frames,
             "this_backend_frames_per_s": ours_cmp["online_frames_per_s"],
             "posenetpp_loop_frames_per_s": theirs["online_frames_per_s"],
             "speedup_wall": ours_cmp["online_frames_per_s"] / theirs["online_frames_per_s"],
@@ -317,9 +337,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     text = json.dumps(report, indent=2)
     print(text)
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
+    write_text_atomic(out / "bench_backend.json", text + "\n")
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    d = BenchBackendConfig()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", help=f"output folder (default {d.out})")
+    parser.add_argument("--frames", type=int, help=f"default {d.frames}")
+    parser.add_argument("--compare-frames", type=int, help=f"default {d.compare_frames}")
+    parser.add_argument("--seed", type=int, help=f"default {d.seed}")
+    parser.add_argument("--json", help="also write the figures to this JSON file")
+    parser.add_argument(
+        "--accuracy", action="store_true", default=None, help="compare strategies instead of timing"
+    )
+    parser.add_argument("--nclt-root", help=f"default {d.nclt_root}")
+    parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    keys = {f.name for f in dataclasses.fields(BenchBackendConfig)}
+    flags = {k: v for k, v in vars(args).items() if k in keys and v is not None}
+    cfg = from_dict(BenchBackendConfig, flags, base=resolve(BenchBackendConfig, overrides=args.overrides))
+    out = run(cfg)
+    if args.json and not cfg.accuracy:
+        write_text_atomic(args.json, (out / "bench_backend.json").read_text(encoding="utf-8"))
     return 0
 
 

@@ -28,11 +28,16 @@ import platform
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from relocalize.config import from_dict, resolve, to_dict
+from relocalize.io.atomic import write_text_atomic
+from relocalize.provenance import machine_line, write_run_record
 from relocalize.regressor.checkpoint import load_model
 from relocalize.regressor.config import ModelConfig, RegressorConfig
 from relocalize.regressor.evaluate import time_distribution
@@ -54,7 +59,37 @@ def head_model(head: str, base: RegressorConfig, inducing: int, samples: int) ->
     return PoseRegressor(dataclasses.replace(base, model=model_cfg), num_inducing=inducing).eval()
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
+@dataclass(frozen=True)
+class BenchRegressorConfig:
+    """The benchmark's settings (``--set`` keys; the flags set the same).
+
+    Attributes:
+        out: where ``bench_regressor.json``, ``bench_regressor.md``, ``config.toml`` and ``machine.json`` go.
+        threads: torch intra-op threads.
+        frames: images timed per head.
+        batch_size: images per forward pass.
+        samples: MC-dropout samples.
+        inducing: SVGP inducing points.
+        repeats: timed repeats (the best is kept).
+        checkpoints: trained checkpoints to time instead of fresh models.
+        machine: a note on the machine, added to its description (which is read from the machine).
+        command: the command line's arguments, quoted in the markdown block.
+    """
+
+    out: str = "out/bench_regressor"
+    threads: int = 2
+    frames: int = 512
+    batch_size: int = 128
+    samples: int = 40
+    inducing: int = 256
+    repeats: int = 3
+    checkpoints: tuple[str, ...] = ()
+    machine: str = ""
+    command: tuple[str, ...] = ()
+
+
+def measure(args: BenchRegressorConfig, machine: dict[str, Any]) -> dict[str, Any]:
+    """Time every head on random frames; returns the record (``bench_regressor.json``)."""
     torch.set_num_threads(args.threads)
     base = RegressorConfig(model=ModelConfig())
     images = frames(args.frames, base, seed=0)
@@ -68,7 +103,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         models.setdefault(head, head_model(head, base, args.inducing, args.samples))
     result: dict[str, Any] = {
         "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "machine": args.machine,
+        "machine": machine_line(machine) + (f" ({args.machine})" if args.machine else ""),
         "python": platform.python_version(),
         "torch": torch.__version__,
         "threads": args.threads,
@@ -146,31 +181,44 @@ def markdown(result: dict[str, Any], command: str) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--frames", type=int, default=512)
-    parser.add_argument("--batch-size", type=int, default=128)
-    parser.add_argument("--samples", type=int, default=40)
-    parser.add_argument("--inducing", type=int, default=256)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--checkpoints", nargs="*", default=[], help="trained checkpoints to time instead")
-    parser.add_argument("--machine", default="2-core shared VM, Python 3.11")
-    parser.add_argument("--json", help="also write the JSON record here")
-    parser.add_argument("--markdown", help="also write the markdown block here")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    result = run(args)
-    command = "python pipelines/bench_regressor.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    text = markdown(result, command.strip())
+def run(cfg: BenchRegressorConfig) -> Path:
+    """Measure, print the record and the markdown block and save both; returns the output folder."""
+    out = Path(cfg.out)
+    machine = write_run_record(out, to_dict(cfg))
+    result = measure(cfg, machine)
+    text = markdown(result, ("python pipelines/bench_regressor.py " + " ".join(cfg.command)).strip())
     print(json.dumps(result, indent=2))
     print(text)
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(result, f, indent=2)
-    if args.markdown:
-        with open(args.markdown, "w", encoding="utf-8") as f:
-            f.write(text)
+    write_text_atomic(out / "bench_regressor.json", json.dumps(result, indent=2))
+    write_text_atomic(out / "bench_regressor.md", text)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    d = BenchRegressorConfig()
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", help=f"output folder (default {d.out})")
+    parser.add_argument("--threads", type=int, help=f"default {d.threads}")
+    parser.add_argument("--frames", type=int, help=f"default {d.frames}")
+    parser.add_argument("--batch-size", type=int, help=f"default {d.batch_size}")
+    parser.add_argument("--samples", type=int, help=f"default {d.samples}")
+    parser.add_argument("--inducing", type=int, help=f"default {d.inducing}")
+    parser.add_argument("--repeats", type=int, help=f"default {d.repeats}")
+    parser.add_argument("--checkpoints", nargs="*", help="trained checkpoints to time instead")
+    parser.add_argument("--machine", help="a note on the machine (its description is read from it)")
+    parser.add_argument("--json", help="also write the JSON record here")
+    parser.add_argument("--markdown", help="also write the markdown block here")
+    parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    keys = {f.name for f in dataclasses.fields(BenchRegressorConfig)}
+    flags = {k: v for k, v in vars(args).items() if k in keys and v is not None}
+    flags["command"] = list(argv if argv is not None else sys.argv[1:])
+    cfg = from_dict(BenchRegressorConfig, flags, base=resolve(BenchRegressorConfig, overrides=args.overrides))
+    out = run(cfg)
+    for copy, name in ((args.json, "bench_regressor.json"), (args.markdown, "bench_regressor.md")):
+        if copy:
+            write_text_atomic(copy, (out / name).read_text(encoding="utf-8"))
     return 0
 
 

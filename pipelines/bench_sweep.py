@@ -24,7 +24,6 @@ import json
 import logging
 import math
 import os
-import platform
 import resource
 import subprocess
 import sys
@@ -35,11 +34,12 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from relocalize.config import resolve
+from relocalize.config import resolve, to_dict
 from relocalize.experiments.runner import Executor, LocalExecutor, make_executor, run_sweep
 from relocalize.experiments.sweep import parse_spec
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.nclt import write_session
+from relocalize.provenance import machine_line, write_run_record
 from relocalize.synth import SynthConfig, make_session, make_world
 from relocalize.synth.config import RouteConfig
 
@@ -188,7 +188,12 @@ def memory(root: Path, cfg: BenchSweepConfig, out: Path) -> dict[str, Any]:
 
 
 def markdown(
-    cfg: BenchSweepConfig, frames: int, memory_frames: int, tp: dict[str, Any], mem: dict[str, Any]
+    cfg: BenchSweepConfig,
+    frames: int,
+    memory_frames: int,
+    tp: dict[str, Any],
+    mem: dict[str, Any],
+    machine: dict[str, Any],
 ) -> str:
     """The results section."""
     date = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
@@ -196,7 +201,7 @@ def markdown(
         "## Sweep throughput and memory",
         "",
         f"Command: `.venv/bin/python pipelines/bench_sweep.py --out {cfg.out}` — {date}, "
-        f"machine: 2-core shared VM, Python {platform.python_version()}.",
+        f"machine: {machine_line(machine)}.",
         "",
         f"Throughput: {cfg.runs} replays of a synthetic {frames}-frame session (100 Hz odometry, "
         "prior = truth + 0–5 m, default strategy), one thread per worker, timed in "
@@ -242,19 +247,21 @@ def markdown(
     return "\n".join(lines) + "\n"
 
 
-def run(cfg: BenchSweepConfig) -> dict[str, Any]:
-    """All the steps; returns what was measured (also written to OUT/bench_sweep.json)."""
+def run(cfg: BenchSweepConfig) -> Path:
+    """All the steps; returns the output folder (what was measured in OUT/bench_sweep.json, the section
+    in OUT/bench_sweep.md, the run record in OUT/config.toml and OUT/machine.json)."""
     out = Path(cfg.out)
     if out.exists() and any(out.iterdir()):
         raise SystemExit(f"{out} is not empty; choose another --out (a benchmark starts from nothing)")
+    machine = write_run_record(out, to_dict(cfg))
     root, frames = make_root(out / "session", cfg.duration_s, cfg.seed)
     mroot, mframes = make_root(out / "session-short", cfg.memory_duration_s, cfg.seed)
     tp = throughput(root, cfg, out / "throughput")
     mem = memory(mroot, cfg, out / "memory")
     result = {"frames": frames, "memory_frames": mframes, "throughput": tp, "memory": mem}
     write_text_atomic(out / "bench_sweep.json", json.dumps(result, indent=2) + "\n")
-    write_text_atomic(out / "bench_sweep.md", markdown(cfg, frames, mframes, tp, mem))
-    return result
+    write_text_atomic(out / "bench_sweep.md", markdown(cfg, frames, mframes, tp, mem, machine))
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -265,10 +272,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     overrides = list(args.set) + ([f'out="{args.out}"'] if args.out else [])
     cfg = resolve(BenchSweepConfig, overrides=overrides)
-    result = run(cfg)
+    out = run(cfg)
+    result = json.loads((out / "bench_sweep.json").read_text(encoding="utf-8"))
     print(json.dumps(result["throughput"], indent=2))
     print(json.dumps(result["memory"], indent=2))
-    print(Path(cfg.out) / "bench_sweep.md")
+    print(out / "bench_sweep.md")
     return 0
 
 

@@ -34,11 +34,12 @@ import shlex
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from relocalize.config import resolve, to_dict
+from relocalize.config import from_dict, resolve, to_dict
 from relocalize.experiments.kidnap import (
     EVENT_COLUMNS,
     RUN_COLUMNS,
@@ -51,6 +52,7 @@ from relocalize.experiments.kidnap import (
 )
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.nclt import read_session
+from relocalize.provenance import machine_line, write_run_record
 from relocalize.replay import replay
 from relocalize.synth import KidnapConfig, SynthConfig, make_world
 from relocalize.synth.session import write_synthetic_root
@@ -77,7 +79,52 @@ def ensure_sessions(root: Path, dates: Sequence[str], seed: int, *, kidnaps: int
     write_synthetic_root(root, config, missing, seed, progress=False)
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
+@dataclass(frozen=True)
+class KidnapRegressorConfig:
+    """The script's settings (the flags; saved as ``OUT/config.toml``).
+
+    Attributes:
+        model: a trained checkpoint (``relocalize train``).
+        root, free_root: roots of the teleport and the kidnap-free sessions (made when missing).
+        out: output folder.
+        dates, free_dates: comma-separated session dates of each set.
+        kidnaps: teleports per session; piece_s: driving time between them (s).
+        free_duration_s: length of each kidnap-free session (s).
+        strategies: comma-separated back-end strategies.
+        seed: world seed (the model's training world).
+        overrides: ``key=value`` settings of the study's config (KidnapStudyConfig), as ``--set`` gives them.
+        command: the command line's arguments, quoted in ``kidnap_regressor.md``.
+    """
+
+    model: str = ""
+    root: str = "out/synth-kidnap"
+    free_root: str = "out/synth-long"
+    out: str = "out/kidnap-regressor"
+    dates: str = KIDNAP_DATES
+    free_dates: str = FREE_DATES
+    kidnaps: int = 6
+    piece_s: float = 132.0
+    free_duration_s: float = 900.0
+    strategies: str = "none,kernel,gate,robust,detect"
+    seed: int = 0
+    overrides: tuple[str, ...] = ()
+    command: tuple[str, ...] = ()
+
+
+def run(cfg: KidnapRegressorConfig) -> Path:
+    """The study with the model's measurements; returns the output folder (events.csv, runs.csv,
+    summary.json, kidnap_regressor.md, config.toml, machine.json)."""
+    t0 = time.perf_counter()
+    machine = write_run_record(cfg.out, to_dict(cfg))
+    summary = study(cfg)
+    text = markdown(summary, cfg.command, time.perf_counter() - t0, machine)
+    write_text_atomic(Path(cfg.out) / "kidnap_regressor.md", text)
+    print(text)
+    return Path(cfg.out)
+
+
+def study(args: KidnapRegressorConfig) -> dict[str, Any]:
+    """Every session replayed with every strategy; returns summary.json's content."""
     from relocalize.regressor.predict import cached_predict_session  # torch only here
 
     out = Path(args.out)
@@ -124,7 +171,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return summary
 
 
-def markdown(summary: dict[str, Any], argv: Sequence[str], elapsed_s: float) -> str:
+def markdown(summary: dict[str, Any], argv: Sequence[str], elapsed_s: float, machine: dict[str, Any]) -> str:
     command = ".venv/bin/python pipelines/kidnap_regressor.py " + " ".join(shlex.quote(a) for a in argv)
     when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     s = summary["sessions"]
@@ -132,7 +179,7 @@ def markdown(summary: dict[str, Any], argv: Sequence[str], elapsed_s: float) -> 
         f"### Kidnap recovery with the trained regressor ({when})\n\n"
         f"Command (wall time {elapsed_s / 60:.1f} min):\n\n    {command}\n\n"
         f"Model `{summary['model']}`; teleport sessions {', '.join(s['kidnap-long'])}; kidnap-free "
-        f"{', '.join(s['free'])}. Machine: 2-core shared VM, Python 3.11.\n\n" + markdown_table(summary)
+        f"{', '.join(s['free'])}. Machine: {machine_line(machine)}.\n\n" + markdown_table(summary)
     )
 
 
@@ -155,11 +202,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     )  # fmt: skip
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    t0 = time.perf_counter()
-    summary = run(args)
-    text = markdown(summary, list(argv if argv is not None else sys.argv[1:]), time.perf_counter() - t0)
-    write_text_atomic(Path(args.out) / "kidnap_regressor.md", text)
-    print(text)
+    keys = {f.name for f in dataclasses.fields(KidnapRegressorConfig)}
+    flags = {k: v for k, v in vars(args).items() if k in keys and v is not None}
+    flags["command"] = list(argv if argv is not None else sys.argv[1:])
+    run(from_dict(KidnapRegressorConfig, flags))
     return 0
 
 

@@ -28,7 +28,6 @@ import argparse
 import dataclasses
 import logging
 import math
-import platform
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -39,13 +38,14 @@ from typing import Any
 import numpy as np
 
 from relocalize.backend import DEFAULT_STRATEGY, STRATEGIES
-from relocalize.config import resolve
+from relocalize.config import resolve, to_dict
 from relocalize.experiments.runner import make_executor, read_results, run_sweep
 from relocalize.experiments.sweep import RunTask, expand, parse_spec
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import read_estimates
 from relocalize.io.nclt import read_session, write_session
 from relocalize.plots import new_figure, plot_error_over_time, plot_heatmap, save_png
+from relocalize.provenance import machine_line, write_run_record
 from relocalize.synth import SynthConfig, make_session, make_world
 from relocalize.synth.config import RouteConfig
 from relocalize.types import interpolate_poses
@@ -447,6 +447,7 @@ def markdown(
     st: dict[str, Any],
     figures: Sequence[Path],
     figure_prefix: str,
+    machine: Mapping[str, Any],
 ) -> str:
     date = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     n_failed = sum(r["status"] != "ok" for r in grid)
@@ -454,8 +455,7 @@ def markdown(
         "## Prior sensitivity (PoseNet++ Table II and the grid beyond it)",
         "",
         f"Command: `.venv/bin/python pipelines/prior_sweep.py --out {cfg.out}` — {date}, "
-        "machine: 2-core shared VM, "
-        f"Python {platform.python_version()}. Data: {what}. Prior = ground truth at the first frame plus the "
+        f"machine: {machine_line(machine)}. Data: {what}. Prior = ground truth at the first frame plus the "
         "offset (world axes). Errors are online (causal) and smoothed position errors without alignment; "
         f"convergence = the online error falls below {cfg.threshold_m:g} m and stays there, "
         "timed from the first "
@@ -523,9 +523,10 @@ def markdown(
 
 
 def run(cfg: PriorSweepConfig) -> Path:
-    """All the steps; returns the markdown section's path."""
+    """All the steps; returns the output folder (the markdown section in ``prior_sweep.md``, the
+    resolved config in ``config.toml``, the machine in ``machine.json``)."""
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    machine = write_run_record(out, to_dict(cfg))
     figures = out / "figures"
     root, session, what = prepare_root(cfg, out)
     t2 = run_table2(root, session, cfg, out / "table2")
@@ -536,8 +537,8 @@ def run(cfg: PriorSweepConfig) -> Path:
         paths.append(curve)
     st = study(grid, cfg)
     md = out / "prior_sweep.md"
-    write_text_atomic(md, markdown(cfg, what, t2, grid, st, paths, "figures/prior_sweep/"))
-    return md
+    write_text_atomic(md, markdown(cfg, what, t2, grid, st, paths, "figures/prior_sweep/", machine))
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -549,7 +550,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     overrides = list(args.set) + ([f'out="{args.out}"'] if args.out else [])
     cfg = resolve(PriorSweepConfig, files=args.config, overrides=overrides)
-    print(run(cfg))
+    print(run(cfg) / "prior_sweep.md")
     return 0
 
 

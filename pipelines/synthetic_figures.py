@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import matplotlib
@@ -26,7 +26,9 @@ import numpy as np
 from matplotlib.axes import Axes
 from scipy.stats import chi2
 
+from relocalize.config import from_dict, to_dict
 from relocalize.geometry import between, wrap_angle
+from relocalize.provenance import write_run_record
 from relocalize.synth.config import (
     CameraConfig,
     KidnapConfig,
@@ -277,17 +279,33 @@ def draw_errors(ax_m: Axes, ax_o: Axes, world: World, session: Session, cfg: Syn
     ax_o.legend(fontsize=6)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("docs/figures"))
-    parser.add_argument("--duration-s", type=float, default=600.0)
-    parser.add_argument("--seeds", type=int, default=30)
-    parser.add_argument("--place-duration-s", type=float, default=1200.0, help="sessions of the place test")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--quick", action="store_true", help="short sessions, no place-recognition run")
-    parser.add_argument("--skip-place", action="store_true", help="no place-recognition run")
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+@dataclass(frozen=True)
+class SyntheticFiguresConfig:
+    """The figures' settings (the flags; saved as ``OUT/config.toml``).
+
+    Attributes:
+        out: output folder of the figures.
+        duration_s: length of the sessions drawn (s).
+        seeds: seeds of the simulated-error consistency numbers.
+        place_duration_s: length of the place-recognition test's sessions (s).
+        seed: world and route seed.
+        quick: short sessions, no place-recognition run.
+        skip_place: no place-recognition run.
+    """
+
+    out: str = "docs/figures"
+    duration_s: float = 600.0
+    seeds: int = 30
+    place_duration_s: float = 1200.0
+    seed: int = 0
+    quick: bool = False
+    skip_place: bool = False
+
+
+def run(args: SyntheticFiguresConfig) -> Path:
+    """Every figure of docs/synthetic.md and its numbers (printed); returns the output folder."""
+    out = Path(args.out)
+    write_run_record(out, to_dict(args))
     duration = 120.0 if args.quick else args.duration_s
     cfg = SynthConfig(route=RouteConfig(duration_s=duration))
     world = make_world(cfg.world, args.seed)
@@ -305,13 +323,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         fontsize=9,
     )
     fig.tight_layout()
-    fig.savefig(args.out / "synthetic_map.png", dpi=130)
+    fig.savefig(out / "synthetic_map.png", dpi=130)
     plt.close(fig)
 
     fig = plt.figure(figsize=(10, 6))
     draw_textures(fig, world)
     fig.tight_layout()
-    fig.savefig(args.out / "synthetic_textures.png", dpi=130)
+    fig.savefig(out / "synthetic_textures.png", dpi=130)
     plt.close(fig)
 
     route = sessions[-1]
@@ -341,7 +359,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     axes[-1].axis("off")
     fig.tight_layout()
-    fig.savefig(args.out / "synthetic_frames.png", dpi=130)
+    fig.savefig(out / "synthetic_frames.png", dpi=130)
     plt.close(fig)
 
     # the session that spends most time in both the field and the look-alike blocks
@@ -349,7 +367,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     fig, (ax_m, ax_o) = plt.subplots(1, 2, figsize=(11, 3.8))
     draw_errors(ax_m, ax_o, world, showcase, cfg)
     fig.tight_layout()
-    fig.savefig(args.out / "synthetic_errors.png", dpi=130)
+    fig.savefig(out / "synthetic_errors.png", dpi=130)
     plt.close(fig)
 
     meas = measurement_numbers(world, showcase, args.seeds)
@@ -392,6 +410,28 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             for name in REGION_NAMES:
                 print(f"  - {name}: {100 * pr[name]:.1f} % of {pr[f'{name}_frames']:.0f} frames")
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    d = SyntheticFiguresConfig()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", help=f"output folder (default {d.out})")
+    parser.add_argument("--duration-s", type=float, help=f"default {d.duration_s:g}")
+    parser.add_argument("--seeds", type=int, help=f"default {d.seeds}")
+    parser.add_argument("--place-duration-s", type=float, help="sessions of the place test")
+    parser.add_argument("--seed", type=int, help=f"default {d.seed}")
+    parser.add_argument(
+        "--quick", action="store_true", default=None, help="short sessions, no place-recognition run"
+    )
+    parser.add_argument("--skip-place", action="store_true", default=None, help="no place-recognition run")
+    args = parser.parse_args(argv)
+    keys = {f.name for f in fields(SyntheticFiguresConfig)}
+    run(
+        from_dict(
+            SyntheticFiguresConfig, {k: v for k, v in vars(args).items() if k in keys and v is not None}
+        )
+    )
     return 0
 
 

@@ -15,6 +15,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
 import json
 import logging
@@ -22,14 +23,16 @@ import os
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from relocalize.config import resolve
+from relocalize.config import from_dict, resolve, to_dict
 from relocalize.io.nclt import read_session
+from relocalize.provenance import machine_line, write_run_record
 from relocalize.regressor.config import RegressorConfig
 from relocalize.regressor.datasets import covered_by, open_dataset
 from relocalize.regressor.device import set_threads
@@ -54,7 +57,55 @@ def ensure_root(root: Path, dates: Sequence[str], seed: int) -> None:
         write_synthetic_root(root, sessions=missing, seed=seed)
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
+@dataclass(frozen=True)
+class UncertaintyConfig:
+    """The study's settings (the flags; saved as ``OUT/config.toml``).
+
+    Attributes:
+        root: synthetic NCLT-layout root (sessions made when missing).
+        out: output folder.
+        train, val, test: comma-separated session dates of each part.
+        heads: comma-separated uncertainty heads.
+        frame_stride: every how many training and validation frames are used.
+        threads: torch intra-op threads.
+        seed: world and training seed.
+        overrides: ``key=value`` settings of the regressor (RegressorConfig), as ``--set`` gives them.
+        machine: a note on the machine, added to its description (which is read from the machine).
+        markdown: also write the markdown block to this file ("" for none).
+        no_progress: no progress bars.
+        command: the command line's arguments, quoted in the markdown block.
+    """
+
+    root: str = "out/synth-regressor"
+    out: str = "out/uncertainty"
+    train: str = TRAIN_DATES
+    val: str = VAL_DATES
+    test: str = TEST_DATE
+    heads: str = "fixed,mc-dropout,svgp,heteroscedastic,mixture"
+    frame_stride: int = 2
+    threads: int = 2
+    seed: int = 0
+    overrides: tuple[str, ...] = ()
+    machine: str = ""
+    markdown: str = ""
+    no_progress: bool = False
+    command: tuple[str, ...] = ()
+
+
+def run(cfg: UncertaintyConfig) -> Path:
+    """The study; returns the output folder (summary.json, per-head checkpoints and reports,
+    config.toml, machine.json)."""
+    machine = write_run_record(cfg.out, to_dict(cfg))
+    summary = study(cfg, machine_line(machine) + (f" ({cfg.machine})" if cfg.machine else ""))
+    text = markdown(summary, ("python pipelines/uncertainty.py " + " ".join(cfg.command)).strip())
+    print(text)
+    if cfg.markdown:
+        Path(cfg.markdown).write_text(text, encoding="utf-8")
+    return Path(cfg.out)
+
+
+def study(args: UncertaintyConfig, machine: str) -> dict[str, Any]:
+    """Train, calibrate, evaluate and replay every head; returns summary.json's content."""
     set_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -99,7 +150,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         print(format_report(report), flush=True)
     summary = {
         "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "machine": args.machine,
+        "machine": machine,
         "train": train_dates,
         "val": val_dates,
         "test": args.test,
@@ -294,28 +345,27 @@ def markdown(summary: dict[str, Any], command: str) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--root", default="out/synth-regressor", help="synthetic NCLT-layout root")
-    parser.add_argument("--out", default="out/uncertainty")
-    parser.add_argument("--train", default=TRAIN_DATES)
-    parser.add_argument("--val", default=VAL_DATES)
-    parser.add_argument("--test", default=TEST_DATE)
-    parser.add_argument("--heads", default="fixed,mc-dropout,svgp,heteroscedastic,mixture")
-    parser.add_argument("--frame-stride", type=int, default=2)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--seed", type=int, default=0)
+    d = UncertaintyConfig()
+    parser.add_argument("--root", help=f"synthetic NCLT-layout root (default {d.root})")
+    parser.add_argument("--out", help=f"output folder (default {d.out})")
+    parser.add_argument("--train", help=f"default {d.train}")
+    parser.add_argument("--val", help=f"default {d.val}")
+    parser.add_argument("--test", help=f"default {d.test}")
+    parser.add_argument("--heads", help=f"default {d.heads}")
+    parser.add_argument("--frame-stride", type=int, help=f"default {d.frame_stride}")
+    parser.add_argument("--threads", type=int, help=f"default {d.threads}")
+    parser.add_argument("--seed", type=int, help=f"default {d.seed}")
     parser.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
-    parser.add_argument("--machine", default="2-core shared VM, Python 3.11")
+    parser.add_argument("--machine", help="a note on the machine (its description is read from it)")
     parser.add_argument("--markdown", help="also write the markdown block here")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true", default=None)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     started = time.perf_counter()
-    summary = run(args)
-    command = "python pipelines/uncertainty.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    text = markdown(summary, command.strip())
-    print(text)
-    if args.markdown:
-        Path(args.markdown).write_text(text, encoding="utf-8")
+    keys = {f.name for f in dataclasses.fields(UncertaintyConfig)}
+    flags = {k: v for k, v in vars(args).items() if k in keys and v is not None}
+    flags["command"] = list(argv if argv is not None else sys.argv[1:])
+    run(from_dict(UncertaintyConfig, flags))
     logger.info("done in %.0f s", time.perf_counter() - started)
     return 0
 
