@@ -24,8 +24,7 @@ from numpy.typing import NDArray
 
 from relocalize import plots
 from relocalize.errors import InputFormatError, MissingInputError, RelocalizeError
-from relocalize.evaluation import DEFAULT_MAX_GROUNDTRUTH_GAP_US, reference_at
-from relocalize.geometry import wrap_angle
+from relocalize.evaluation import DEFAULT_MAX_GROUNDTRUTH_GAP_US, frame_errors
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import read_estimates, read_events, read_measurements
 from relocalize.io.tum import read_tum
@@ -257,8 +256,9 @@ class ErrorSeries:
 
     @property
     def position_error(self) -> FloatArray:
-        """(N,) Euclidean position error (m)."""
-        return np.asarray(np.hypot(self.error[:, 0], self.error[:, 1]))
+        """(N,) Euclidean position error (m), as :func:`relocalize.evaluation.frame_errors` computes it."""
+        e = self.error[:, :2]
+        return np.asarray(np.sqrt(np.sum(e * e, axis=1)))
 
     def position_sigma_along_error(self) -> FloatArray | None:
         """(N,) σ of the claimed covariance along the error direction: √(eᵀΣe)/|e| (m)."""
@@ -295,16 +295,15 @@ def errors_against(
     *,
     max_gap_us: int = GROUNDTRUTH_MAX_GAP_US,
 ) -> ErrorSeries:
-    """Errors of poses at ``utime`` against ``groundtruth`` interpolated there, with the replay's gap
-    rule (:mod:`relocalize.evaluation.coverage`); frames without an estimate, outside the ground truth's
-    span or in gaps longer than ``max_gap_us`` are left out (those in gaps counted)."""
-    has = np.all(np.isfinite(pose[:, :2]), axis=1)
-    truth, coverage = reference_at(groundtruth, utime[has], max_gap_us=max_gap_us)
-    ok = np.flatnonzero(has)[coverage.covered]
-    err = pose[ok] - truth.pose
-    err[:, 2] = wrap_angle(err[:, 2])
+    """Errors of poses at ``utime`` against ``groundtruth`` interpolated there
+    (:func:`relocalize.evaluation.frame_errors`, the replay's error and gap rule); frames without an
+    estimate, outside the ground truth's span or in gaps longer than ``max_gap_us`` are left out (those
+    with an estimate in a gap counted)."""
+    errors = frame_errors(groundtruth, utime, pose, max_gap_us=max_gap_us)
+    ok = errors.scored
     cov = None if covariance is None else covariance[ok]
-    return ErrorSeries(truth.utime, err, cov, int(np.count_nonzero(coverage.in_gap)))
+    in_gap = int(np.count_nonzero(errors.coverage.in_gap & ~errors.no_estimate))
+    return ErrorSeries(errors.utime[ok], errors.error[ok], cov, in_gap)
 
 
 def groundtruth_max_gap_us(metrics: Mapping[str, Any]) -> int:
