@@ -65,6 +65,7 @@ from relocalize.config import from_dict, resolve, to_dict
 from relocalize.describe import describe
 from relocalize.errors import RelocalizeError
 from relocalize.evaluation import recovery_after_events
+from relocalize.experiments.results import Cell, number
 from relocalize.experiments.runner import RESULTS_NAME, SPEC_NAME, make_executor, read_results, run_sweep
 from relocalize.experiments.sweep import parse_spec
 from relocalize.io.atomic import write_text_atomic
@@ -417,7 +418,7 @@ def sweep_document(root: Path, measurements: Path, c: DemoConfig) -> dict[str, A
     }
 
 
-def prior_sweep(c: DemoConfig, root: Path, replayed: Measurements) -> list[dict[str, str]]:
+def prior_sweep(c: DemoConfig, root: Path, replayed: Measurements) -> list[dict[str, Cell]]:
     """The demo session over a grid of wrong priors (local process pool); result table and heatmap;
     returns the table's rows."""
     out = Path(c.out) / "prior_sweep"
@@ -434,11 +435,7 @@ def prior_sweep(c: DemoConfig, root: Path, replayed: Measurements) -> list[dict[
     return rows
 
 
-def _f(row: dict[str, str], key: str) -> float:
-    return float(row[key]) if row.get(key) else math.nan
-
-
-def sweep_matrices(rows: Sequence[dict[str, str]], c: DemoConfig) -> tuple[np.ndarray, np.ndarray]:
+def sweep_matrices(rows: Sequence[dict[str, Cell]], c: DemoConfig) -> tuple[np.ndarray, np.ndarray]:
     """Final error and convergence time of every run: rows (strategy, prior σ), columns (offset, heading
     offset); NaN where a run failed or, for the time, never converged."""
     shape = (
@@ -451,15 +448,15 @@ def sweep_matrices(rows: Sequence[dict[str, str]], c: DemoConfig) -> tuple[np.nd
     for r in rows:
         if r["status"] != "ok":
             continue
-        i = rows_at.index((r["strategy"], _f(r, "prior_sigma_m")))
-        j = cols_at.index((_f(r, "prior_offset_m"), _f(r, "prior_heading_offset_deg")))
-        err[i, j] = _f(r, "final_error_m")
-        if r["converged"] == "true":
-            conv[i, j] = _f(r, "convergence_time_s")
+        i = rows_at.index((r["strategy"], number(r, "prior_sigma_m")))
+        j = cols_at.index((number(r, "prior_offset_m"), number(r, "prior_heading_offset_deg")))
+        err[i, j] = number(r, "final_error_m")
+        if r["converged"] is True:
+            conv[i, j] = number(r, "convergence_time_s")
     return err, conv
 
 
-def heatmap(rows: Sequence[dict[str, str]], c: DemoConfig, path: Path) -> Path:
+def heatmap(rows: Sequence[dict[str, Cell]], c: DemoConfig, path: Path) -> Path:
     """Final error and convergence time of every run, the strategies stacked on one colour scale."""
     err, conv = sweep_matrices(rows, c)
     row_labels = [
@@ -492,7 +489,7 @@ def heatmap(rows: Sequence[dict[str, str]], c: DemoConfig, path: Path) -> Path:
     return save_png(fig, path)
 
 
-def sweep_markdown(rows: Sequence[dict[str, str]], c: DemoConfig, link_prefix: str) -> list[str]:
+def sweep_markdown(rows: Sequence[dict[str, Cell]], c: DemoConfig, link_prefix: str) -> list[str]:
     """What the sweep ran, how many runs converged per strategy, and the heatmap."""
     failed = sum(r["status"] != "ok" for r in rows)
     converged = []
@@ -525,7 +522,7 @@ def extras(
     c: DemoConfig,
     report_md: Path,
     kidnap_rows: Sequence[dict[str, Any]],
-    sweep_rows: Sequence[dict[str, str]],
+    sweep_rows: Sequence[dict[str, Cell]],
     trained: dict[str, Any] | None,
 ) -> None:
     """The kidnap example, the prior sweep and (when trained) the regressor on the report's page, before

@@ -22,7 +22,6 @@ is ``--set workers=N`` placed before the other ``--set``.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import logging
 import shlex
@@ -37,6 +36,7 @@ import numpy as np
 
 from relocalize.config import resolve
 from relocalize.experiments.kidnap import (
+    EVENT_SCHEMA,
     EVENTS_CSV,
     KidnapStudyConfig,
     make_task_session,
@@ -44,6 +44,7 @@ from relocalize.experiments.kidnap import (
     run_study,
     tasks,
 )
+from relocalize.experiments.results import number, read_table
 from relocalize.io.atomic import write_text_atomic
 from relocalize.plots import new_figure, plot_kidnap_recovery, save_png, seconds_since
 from relocalize.provenance import describe_machine, machine_line, write_run_record
@@ -60,8 +61,7 @@ EXAMPLE_STRATEGIES = ("none", "robust", "detect")
 def figure_recovery_cdf(out: Path, c: KidnapStudyConfig) -> Path:
     """CDF of the time to recover of the ordinary teleports: of the long-piece set, where every strategy
     ran, or of the short-piece set in a study without long pieces."""
-    with (out / EVENTS_CSV).open(encoding="utf-8") as f:
-        ordinary = [r for r in csv.DictReader(f) if r["kind"] != TELEPORT_FEATURELESS]
+    ordinary = [r for r in read_table(out / EVENTS_CSV, EVENT_SCHEMA) if r["kind"] != TELEPORT_FEATURELESS]
     set_name = "kidnap-long" if any(r["set"] == "kidnap-long" for r in ordinary) else "kidnap"
     rows = [r for r in ordinary if r["set"] == set_name]
     fig, (ax,) = new_figure(7.5, 4.5)
@@ -69,7 +69,7 @@ def figure_recovery_cdf(out: Path, c: KidnapStudyConfig) -> Path:
         mine = [r for r in rows if r["strategy"] == s]
         if not mine:
             continue
-        t = np.sort([float(r["time_to_recover_s"]) for r in mine if r["recovered"] == "True"])
+        t = np.sort([number(r, "time_to_recover_s") for r in mine if r["recovered"]])
         y = np.arange(1, t.size + 1) / len(mine)
         xs = np.concatenate([[0.0], t, [c.give_up_s]])
         ys = np.concatenate([[0.0], y, y[-1:] if t.size else [0.0]])

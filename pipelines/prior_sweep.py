@@ -39,6 +39,7 @@ import numpy as np
 
 from relocalize.backend import DEFAULT_STRATEGY, STRATEGIES
 from relocalize.config import resolve, to_dict
+from relocalize.experiments.results import Cell, number
 from relocalize.experiments.runner import make_executor, read_results, run_sweep
 from relocalize.experiments.sweep import RunTask, expand, parse_spec
 from relocalize.io.atomic import write_text_atomic
@@ -194,13 +195,13 @@ def curve_tasks(doc: dict[str, Any], cfg: PriorSweepConfig) -> list[RunTask]:
     return out
 
 
-def run_table2(root: Path, session: str | None, cfg: PriorSweepConfig, out: Path) -> list[dict[str, str]]:
+def run_table2(root: Path, session: str | None, cfg: PriorSweepConfig, out: Path) -> list[dict[str, Cell]]:
     return list(read_results(_sweep(table2_doc(root, session, cfg), out, cfg)))
 
 
 def run_grid(
     root: Path, session: str | None, cfg: PriorSweepConfig, out: Path
-) -> tuple[list[dict[str, str]], list[RunTask]]:
+) -> tuple[list[dict[str, Cell]], list[RunTask]]:
     doc = grid_doc(root, session, cfg)
     chosen = curve_tasks(doc, cfg)
     doc["outputs"] = {"runs": [t.run_id for t in chosen], "kinds": ["estimates"]}
@@ -210,22 +211,19 @@ def run_grid(
 # --------------------------------------------------------------------------------------------- analysis
 
 
-def _f(row: Mapping[str, str], key: str) -> float:
-    v = row.get(key, "")
-    return float(v) if v not in ("", None) else math.nan
-
-
 def _cell_rows(
-    rows: Iterable[dict[str, str]], strategy: str, sigma: float, offset: float
-) -> list[dict[str, str]]:
+    rows: Iterable[dict[str, Cell]], strategy: str, sigma: float, offset: float
+) -> list[dict[str, Cell]]:
     return [
         r
         for r in rows
-        if r["strategy"] == strategy and _f(r, "prior_sigma_m") == sigma and _f(r, "prior_offset_m") == offset
+        if r["strategy"] == strategy
+        and number(r, "prior_sigma_m") == sigma
+        and number(r, "prior_offset_m") == offset
     ]
 
 
-def grid_matrices(rows: list[dict[str, str]], cfg: PriorSweepConfig, strategy: str) -> dict[str, np.ndarray]:
+def grid_matrices(rows: list[dict[str, Cell]], cfg: PriorSweepConfig, strategy: str) -> dict[str, np.ndarray]:
     """(sigmas × offsets) worst-case final error and convergence time (NaN: some run did not converge)."""
     shape = (len(cfg.sigmas_m), len(cfg.offsets_m))
     err, conv = np.full(shape, np.nan), np.full(shape, np.nan)
@@ -234,9 +232,9 @@ def grid_matrices(rows: list[dict[str, str]], cfg: PriorSweepConfig, strategy: s
             cell = _cell_rows(rows, strategy, s, o)
             if not cell or any(r["status"] != "ok" for r in cell):
                 continue
-            err[i, j] = max(_f(r, "final_error_m") for r in cell)
-            if all(r["converged"] == "true" for r in cell):
-                conv[i, j] = max(_f(r, "convergence_time_s") for r in cell)
+            err[i, j] = max(number(r, "final_error_m") for r in cell)
+            if all(r["converged"] is True for r in cell):
+                conv[i, j] = max(number(r, "convergence_time_s") for r in cell)
     return {"final_error_m": err, "convergence_time_s": conv}
 
 
@@ -263,7 +261,7 @@ def _heatmap(ax: Any, values: np.ndarray, rows: list[str], cols: list[str], **kw
     ax.set_title(f"{kw.get('title', '')} (one value)")
 
 
-def heatmaps(rows: list[dict[str, str]], cfg: PriorSweepConfig, figures: Path) -> list[Path]:
+def heatmaps(rows: list[dict[str, Cell]], cfg: PriorSweepConfig, figures: Path) -> list[Path]:
     """One figure per strategy: final error and convergence time over (prior sigma × prior offset)."""
     paths = []
     cols = [f"{o:g}" for o in cfg.offsets_m]
@@ -348,24 +346,26 @@ def curves(chosen: list[RunTask], root: Path, session: str | None, out: Path, fi
     return save_png(fig, figures / "prior_sweep_curves.png")
 
 
-def study(rows: list[dict[str, str]], cfg: PriorSweepConfig) -> dict[str, Any]:
+def study(rows: list[dict[str, Cell]], cfg: PriorSweepConfig) -> dict[str, Any]:
     """Per strategy: which priors converge to the perfect prior's error; the default strategy's claim."""
     out: dict[str, Any] = {}
     for strategy in cfg.strategies:
         same, total, worst_ok = 0, 0, {}
         for s in cfg.sigmas_m:
-            ref = [r for r in _cell_rows(rows, strategy, s, 0.0) if _f(r, "prior_heading_offset_deg") == 0.0]
+            ref = [
+                r for r in _cell_rows(rows, strategy, s, 0.0) if number(r, "prior_heading_offset_deg") == 0.0
+            ]
             if not ref or ref[0]["status"] != "ok":
                 continue
-            ref_final, ref_sm = _f(ref[0], "final_error_m"), _f(ref[0], "smoothed_ate_rmse_m")
+            ref_final, ref_sm = number(ref[0], "final_error_m"), number(ref[0], "smoothed_ate_rmse_m")
             largest, prefix_ok = None, True
             for o in sorted(cfg.offsets_m):
                 cell = _cell_rows(rows, strategy, s, o)
                 ok = [
                     r["status"] == "ok"
-                    and r["converged"] == "true"
-                    and abs(_f(r, "final_error_m") - ref_final) <= cfg.same_error_m
-                    and abs(_f(r, "smoothed_ate_rmse_m") - ref_sm) <= cfg.same_error_m
+                    and r["converged"] is True
+                    and abs(number(r, "final_error_m") - ref_final) <= cfg.same_error_m
+                    and abs(number(r, "smoothed_ate_rmse_m") - ref_sm) <= cfg.same_error_m
                     for r in cell
                 ]
                 same += sum(ok)
@@ -379,23 +379,27 @@ def study(rows: list[dict[str, str]], cfg: PriorSweepConfig) -> dict[str, Any]:
     return out
 
 
-def _claim(rows: list[dict[str, str]], cfg: PriorSweepConfig, strategy: str) -> dict[str, Any]:
+def _claim(rows: list[dict[str, Cell]], cfg: PriorSweepConfig, strategy: str) -> dict[str, Any]:
     """From every prior of the tightest sigma: converged within ``threshold_m``, staying, within
     ``deadline_s``; the priors that fail, with their convergence time."""
     tight = min(cfg.sigmas_m)
-    claim = [r for r in rows if r["strategy"] == strategy and _f(r, "prior_sigma_m") == tight]
+    claim = [r for r in rows if r["strategy"] == strategy and number(r, "prior_sigma_m") == tight]
     met = [
-        r["status"] == "ok" and r["converged"] == "true" and _f(r, "convergence_time_s") <= cfg.deadline_s
+        r["status"] == "ok" and r["converged"] is True and number(r, "convergence_time_s") <= cfg.deadline_s
         for r in claim
     ]
-    times = [_f(r, "convergence_time_s") for r in claim if r["converged"] == "true"]
+    times = [number(r, "convergence_time_s") for r in claim if r["converged"] is True]
     return {
         "sigma_m": tight,
         "runs": len(claim),
         "met": sum(met),
         "worst_time_s": max(times) if len(times) == len(claim) and times else math.nan,
         "failing": [
-            (_f(r, "prior_offset_m"), _f(r, "prior_heading_offset_deg"), _f(r, "convergence_time_s"))
+            (
+                number(r, "prior_offset_m"),
+                number(r, "prior_heading_offset_deg"),
+                number(r, "convergence_time_s"),
+            )
             for r, m in zip(claim, met, strict=True)
             if not m
         ],
@@ -409,7 +413,7 @@ def _num(v: float, fmt: str = "{:.2f}") -> str:
     return "–" if not math.isfinite(v) else fmt.format(v)
 
 
-def table2_markdown(rows: list[dict[str, str]], cfg: PriorSweepConfig) -> list[str]:
+def table2_markdown(rows: list[dict[str, Cell]], cfg: PriorSweepConfig) -> list[str]:
     names = {(round(dx, 6), round(dy, 6), round(dt, 6)): n for n, dx, dy, dt in TABLE2_PRIORS}
     lines = [
         "| prior | strategy | online mean ± std [m] | smoothed mean ± std [m] | final error [m] | "
@@ -418,7 +422,7 @@ def table2_markdown(rows: list[dict[str, str]], cfg: PriorSweepConfig) -> list[s
     ]
     order = {n: i for i, (n, *_) in enumerate(TABLE2_PRIORS)}
 
-    def key(r: dict[str, str]) -> tuple[int, int]:
+    def key(r: dict[str, Cell]) -> tuple[int, int]:
         off = tuple(round(float(x), 6) for x in r["prior.offset"].split(";"))
         return order[names[off]], cfg.strategies.index(r["strategy"])  # type: ignore[index]
 
@@ -428,13 +432,13 @@ def table2_markdown(rows: list[dict[str, str]], cfg: PriorSweepConfig) -> list[s
         if r["status"] != "ok":
             lines.append(f"| {name} | {r['strategy']} | failed: {r['failure']} | | | |")
             continue
-        conv = r["convergence_time_s"] if r["converged"] == "true" else "never"
+        conv = number(r, "convergence_time_s") if r["converged"] is True else None
         lines.append(
             f"| {name} | {r['strategy']} | "
-            f"{_num(_f(r, 'online_ate_mean_m'))} ± {_num(_f(r, 'online_ate_std_m'))} | "
-            f"{_num(_f(r, 'smoothed_ate_mean_m'))} ± {_num(_f(r, 'smoothed_ate_std_m'))} | "
-            f"{_num(_f(r, 'final_error_m'))} | "
-            f"{_num(float(conv), '{:.1f}') if conv != 'never' else 'never'} |"
+            f"{_num(number(r, 'online_ate_mean_m'))} ± {_num(number(r, 'online_ate_std_m'))} | "
+            f"{_num(number(r, 'smoothed_ate_mean_m'))} ± {_num(number(r, 'smoothed_ate_std_m'))} | "
+            f"{_num(number(r, 'final_error_m'))} | "
+            f"{_num(conv, '{:.1f}') if conv is not None else 'never'} |"
         )
     return lines
 
@@ -442,8 +446,8 @@ def table2_markdown(rows: list[dict[str, str]], cfg: PriorSweepConfig) -> list[s
 def markdown(
     cfg: PriorSweepConfig,
     what: str,
-    t2: list[dict[str, str]],
-    grid: list[dict[str, str]],
+    t2: list[dict[str, Cell]],
+    grid: list[dict[str, Cell]],
     st: dict[str, Any],
     figures: Sequence[Path],
     figure_prefix: str,

@@ -3,7 +3,6 @@ with accuracy floors on the numbers."""
 
 from __future__ import annotations
 
-import csv
 import json
 import re
 from pathlib import Path
@@ -13,6 +12,7 @@ import numpy as np
 import pytest
 from _pipelines import load_pipeline
 
+from relocalize.experiments.runner import read_results
 from relocalize.io.csvfiles import read_estimates, read_events
 from relocalize.io.tum import read_tum
 from relocalize.types import interpolate_poses
@@ -149,18 +149,15 @@ def _check_kidnap(kidnap: Path, tolerance_m: float) -> None:
 
 
 def _check_prior_sweep(sweep: Path, config: Any) -> None:
-    with (sweep / "results.csv").open(encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
+    rows = list(read_results(sweep / "results.csv"))
     assert len(rows) == config.sweep_runs() == 2 * 3 * 2 * 3
     assert all(r["status"] == "ok" for r in rows), [r["failure"] for r in rows if r["status"] != "ok"]
     assert len({r["run_id"] for r in rows}) == len(rows)
     # the perfect prior converges at once with either strategy; detect converges from more priors
-    perfect = [
-        r for r in rows if float(r["prior_offset_m"]) == 0 and float(r["prior_heading_offset_deg"]) == 0
-    ]
-    assert perfect and all(r["converged"] == "true" for r in perfect)
+    perfect = [r for r in rows if r["prior_offset_m"] == 0 and r["prior_heading_offset_deg"] == 0]
+    assert perfect and all(r["converged"] is True for r in perfect)
     converged = {
-        s: sum(r["converged"] == "true" for r in rows if r["strategy"] == s) for s in ("robust", "detect")
+        s: sum(r["converged"] is True for r in rows if r["strategy"] == s) for s in ("robust", "detect")
     }
     assert converged["detect"] > converged["robust"]
     png = sweep / "heatmap.png"
@@ -228,14 +225,14 @@ def test_sweep_cells_and_kidnap_table() -> None:
         sweep_sigmas_m=(1.0, 10.0),
         sweep_heading_offsets_deg=(0.0, 90.0),
     )
-    row = {"status": "ok", "converged": "true", "final_error_m": "2.5", "convergence_time_s": "7.0"}
+    row = {"status": "ok", "converged": True, "final_error_m": 2.5, "convergence_time_s": 7.0}
     rows = [
-        {**row, "strategy": "detect", "prior_sigma_m": "10.0", "prior_offset_m": "50.0",
-         "prior_heading_offset_deg": "0.0"},
-        {**row, "strategy": "robust", "prior_sigma_m": "1.0", "prior_offset_m": "0.0",
-         "prior_heading_offset_deg": "90.0", "converged": "false", "convergence_time_s": ""},
-        {**row, "strategy": "robust", "prior_sigma_m": "10.0", "prior_offset_m": "0.0",
-         "prior_heading_offset_deg": "0.0", "status": "failed"},
+        {**row, "strategy": "detect", "prior_sigma_m": 10.0, "prior_offset_m": 50.0,
+         "prior_heading_offset_deg": 0.0},
+        {**row, "strategy": "robust", "prior_sigma_m": 1.0, "prior_offset_m": 0.0,
+         "prior_heading_offset_deg": 90.0, "converged": False, "convergence_time_s": None},
+        {**row, "strategy": "robust", "prior_sigma_m": 10.0, "prior_offset_m": 0.0,
+         "prior_heading_offset_deg": 0.0, "status": "failed"},
     ]  # fmt: skip
     err, conv = demo.sweep_matrices(rows, c)
     assert err.shape == conv.shape == (4, 4)  # rows (strategy, σ), columns (offset, heading offset)

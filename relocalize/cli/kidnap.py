@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 
 from relocalize.config import resolve
 from relocalize.experiments.kidnap import (
@@ -41,6 +42,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     parser.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes")
     parser.add_argument("--strategies", metavar="LIST", help="comma-separated strategies to compare")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the study in DIR (same config, any --workers): keep its sessions, run the rest",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -55,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     config = resolve(KidnapStudyConfig, files=args.config, overrides=overrides)
     out = check_output_dir(args.out, files=(CONFIG_TOML, EVENTS_CSV, RUNS_CSV, SUMMARY_JSON))
     try:
-        summary = run_study(config, out, progress=not (args.no_progress or args.quiet))
+        summary = run_study(config, out, progress=not (args.no_progress or args.quiet), resume=args.resume)
     except KeyboardInterrupt:
         if not (out / RUNS_CSV).is_file():
             raise
@@ -63,4 +69,14 @@ def run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt(kept) from None
     print(markdown_table(summary), end="")
     print(f"kidnap study written to {args.out}")
+    failed = summary["failed_sessions"]
+    if failed:
+        first = failed[0]
+        print(
+            f"relocalize kidnap: {len(failed)} sessions failed and are left out of the tables and the "
+            f"summary (first: {first['set']} {first['session']}: {first['failure']}); "
+            "run them again with --resume",
+            file=sys.stderr,
+        )
+        return 1
     return 0

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from relocalize.errors import RelocalizeError
 from relocalize.experiments.runner import (
     RESULTS_NAME,
     SPEC_NAME,
@@ -101,7 +102,7 @@ def _kept_after_interrupt(results: Path, total: int) -> str:
         return "no run was recorded"
     try:
         recorded = sum(1 for _ in read_results(results))
-    except (OSError, UnicodeDecodeError):
+    except (OSError, UnicodeDecodeError, RelocalizeError):
         return f"the runs recorded so far are in {results}"
     return f"{recorded} of {total} runs recorded in {results}; continue with --resume"
 

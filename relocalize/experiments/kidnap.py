@@ -11,33 +11,57 @@ km; look-alike confusions of the regressor are counted apart, and a second pass 
 isolates the gross outliers.
 
 Per run: one row per event (``events.csv``) and one per (session, strategy) (``runs.csv``), appended as
-runs finish; :func:`summarize` turns them into the per-strategy table (``summary.json``).
+sessions finish (:class:`~relocalize.experiments.results.ResultStore`, the sweep's cell format);
+:func:`summarize` turns them into the per-strategy table (``summary.json``). Sessions are submitted
+through an executor (:mod:`relocalize.experiments.executors`): a session that raises, or whose worker
+process dies, is reported and the others go on; an interrupted study continues with ``resume`` (the
+sessions whose run rows are all recorded are kept, the rows of a session cut short are dropped and the
+session is replayed again).
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
+import functools
 import json
 import logging
 import math
-from collections.abc import Iterator, Sequence
+import tomllib
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import beta, chi2
 
 from relocalize.config import dumps_toml, to_dict
-from relocalize.errors import ConfigError
+from relocalize.errors import ConfigError, InputFormatError
 from relocalize.evaluation import kidnap_detections, recovery_after_events
+from relocalize.experiments.executors import Executor, Job, LocalExecutor, SerialExecutor
+from relocalize.experiments.kidnap_summary import KIDNAP_SETS, summarize
+from relocalize.experiments.kidnap_summary import markdown_table as markdown_table  # for the pipelines
+from relocalize.experiments.results import (
+    Cell,
+    ResultStore,
+    TableSchema,
+    drop_partial_line,
+    keep_rows,
+    read_table,
+    typed,
+)
+from relocalize.experiments.results import write_table as write_table  # the study's tables, for pipelines
 from relocalize.io.atomic import write_text_atomic
 from relocalize.replay import ReplayConfig, replay
-from relocalize.synth import KidnapConfig, SynthConfig, World, make_session, make_world, simulate_measurements
-from relocalize.synth.kidnap import TELEPORT_FEATURELESS
+from relocalize.synth import (
+    KidnapConfig,
+    RegressorSimConfig,
+    SynthConfig,
+    World,
+    make_session,
+    make_world,
+    simulate_measurements,
+)
 from relocalize.synth.session import session_dates
 from relocalize.synth.world import REGION_NAMES
 from relocalize.types import Estimates, PoseSeries, Session, interpolate_poses
@@ -51,21 +75,23 @@ RUNS_CSV = "runs.csv"
 SUMMARY_JSON = "summary.json"
 CONFIG_TOML = "config.toml"
 
-#: Session sets: teleports (default simulator), kidnap-free (default simulator: gross outliers and
-#: look-alike confusions on), kidnap-free with look-alike confusions off (gross outliers only).
-SETS: tuple[str, ...] = ("kidnap", "kidnap-long", "free", "free-no-look-alike")
-#: The teleport sets: short pieces (many teleports; an event not recovered before the next teleport
-#: counts as failed, stricter than the give-up time) and long pieces (the full 120 s give-up).
-KIDNAP_SETS: tuple[str, ...] = ("kidnap", "kidnap-long")
-EVENT_COLUMNS = (
-    "strategy", "set", "session", "event", "kind", "recovered", "outcome", "time_to_recover_s",
-    "distance_to_recover_m", "frames_to_recover", "detected", "detection_delay_s", "landing_region",
-)  # fmt: skip
-RUN_COLUMNS = (
-    "strategy", "set", "session", "frames", "km", "events", "declared", "false_declarations",
-    "false_ordinary", "false_featureless", "false_look_alike", "ate_outside_n", "ate_outside_sum_m",
-    "ate_outside_sum_sq_m2", "ate_ordinary_n", "ate_ordinary_sum_m", "online_s",
-)  # fmt: skip
+#: events.csv: one row per teleport of a run, typed.
+EVENT_SCHEMA = TableSchema({
+    "strategy": str, "set": str, "session": str, "event": int, "kind": str, "recovered": bool,
+    "outcome": str, "time_to_recover_s": float, "distance_to_recover_m": float, "frames_to_recover": int,
+    "detected": bool, "detection_delay_s": float, "landing_region": str,
+})  # fmt: skip
+#: runs.csv: one row per (session, set, strategy), typed.
+RUN_SCHEMA = TableSchema({
+    "strategy": str, "set": str, "session": str, "frames": int, "km": float, "events": int,
+    "declared": int, "false_declarations": int, "false_ordinary": int, "false_featureless": int,
+    "false_look_alike": int, "ate_outside_n": int, "ate_outside_sum_m": float,
+    "ate_outside_sum_sq_m2": float, "ate_ordinary_n": int, "ate_ordinary_sum_m": float, "online_s": float,
+})  # fmt: skip
+EVENT_COLUMNS = EVENT_SCHEMA.columns
+RUN_COLUMNS = RUN_SCHEMA.columns
+#: Config keys that change no row: a study resumes with other values of them.
+RESUMABLE_KEYS = ("workers",)
 
 
 def study_replay_config() -> ReplayConfig:
@@ -286,25 +312,44 @@ def evaluate_run(
     return event_rows, run_row
 
 
+def task_passes(c: KidnapStudyConfig, task: StudyTask) -> list[tuple[str, RegressorSimConfig]]:
+    """The (set, simulator) passes of a task: its own set, or, kidnap-free, look-alike confusions off
+    and (the first sessions) on."""
+    if task.set != "free":
+        return [(task.set, c.synth.regressor)]
+    passes = [("free-no-look-alike", dataclasses.replace(c.synth.regressor, aliasing=False))]
+    if task.index < max(c.look_alike_free_sessions, c.baseline_free_sessions):
+        passes.append(("free", c.synth.regressor))
+    return passes
+
+
+def pass_strategies(c: KidnapStudyConfig, task: StudyTask, set_name: str) -> tuple[str, ...]:
+    """The strategies a pass replays."""
+    out = []
+    for strategy in task.strategies:
+        full = strategy in c.full_strategies
+        if set_name == "free-no-look-alike" and not full:
+            continue  # the other strategies never declare: their false declarations are zero
+        if set_name == "free" and full and task.index >= c.look_alike_free_sessions:
+            continue
+        out.append(strategy)
+    return tuple(out)
+
+
+def planned_runs(c: KidnapStudyConfig, task: StudyTask) -> set[tuple[str, str]]:
+    """The (set, strategy) of every run row a task writes: a session is done when all are recorded."""
+    return {(name, s) for name, _ in task_passes(c, task) for s in pass_strategies(c, task, name)}
+
+
 def run_task(c: KidnapStudyConfig, task: StudyTask) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Replay one session with each of the task's strategies (and, kidnap-free, both passes)."""
     world, session = make_task_session(c, task)
-    passes = [(task.set, c.synth.regressor)]
-    if task.set == "free":
-        passes = [("free-no-look-alike", dataclasses.replace(c.synth.regressor, aliasing=False))]
-        if task.index < max(c.look_alike_free_sessions, c.baseline_free_sessions):
-            passes.append(("free", c.synth.regressor))
     events: list[dict[str, Any]] = []
     runs: list[dict[str, Any]] = []
-    for set_name, regressor in passes:
+    for set_name, regressor in task_passes(c, task):
         # Sessions have no rendered images: the simulator needs only the frame times.
         measurements = simulate_measurements(world, session, regressor, c.seed)
-        for strategy in task.strategies:
-            full = strategy in c.full_strategies
-            if set_name == "free-no-look-alike" and not full:
-                continue  # the other strategies never declare: their false declarations are zero
-            if set_name == "free" and full and task.index >= c.look_alike_free_sessions:
-                continue
+        for strategy in pass_strategies(c, task, set_name):
             config = dataclasses.replace(c.replay, strategy=strategy)
             result = replay(session, measurements, config)
             this = dataclasses.replace(task, set=set_name)
@@ -315,274 +360,168 @@ def run_task(c: KidnapStudyConfig, task: StudyTask) -> tuple[list[dict[str, Any]
     return events, runs
 
 
-def _run_task_star(
-    args: tuple[KidnapStudyConfig, StudyTask],
-) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    return run_task(*args)
+@dataclass(frozen=True)
+class StudyRows:
+    """What one task gives the study: its typed event and run rows, or why it failed.
+
+    Attributes:
+        task: the task.
+        events: events.csv rows (:data:`EVENT_SCHEMA`).
+        runs: runs.csv rows (:data:`RUN_SCHEMA`).
+        failure: None, or the reason the task failed (one line); it then has no rows.
+    """
+
+    task: StudyTask
+    events: list[dict[str, Cell]]
+    runs: list[dict[str, Cell]]
+    failure: str | None = None
 
 
-def _cell(v: Any) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return ""
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    return str(v)
+def _typed_rows(rows: Iterable[Mapping[str, Any]], schema: TableSchema) -> list[dict[str, Cell]]:
+    return [{k: typed(r.get(k), tp, k) for k, tp in schema.types.items()} for r in rows]
 
 
-def _cells(row: dict[str, Any], columns: Sequence[str]) -> list[str]:
-    return [_cell(row.get(k)) for k in columns]
+def task_rows(c: KidnapStudyConfig, task: StudyTask) -> StudyRows:
+    """:func:`run_task` with its rows typed as the tables hold them (the study's executor job)."""
+    events, runs = run_task(c, task)
+    return StudyRows(task, _typed_rows(events, EVENT_SCHEMA), _typed_rows(runs, RUN_SCHEMA))
 
 
-def write_table(path: str | Path, columns: Sequence[str], rows: Sequence[dict[str, Any]]) -> None:
-    """``rows`` as one CSV written atomically, cells as the study's own events.csv and runs.csv have them
-    (for a study that writes its table at the end, e.g. pipelines/kidnap_regressor.py)."""
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(columns)
-    writer.writerows(_cells(r, columns) for r in rows)
-    write_text_atomic(path, buffer.getvalue())
+def failed_task(task: StudyTask, reason: str) -> StudyRows:
+    """The result of a task that raised or whose worker died: no rows, the reason."""
+    return StudyRows(task, [], [], reason)
 
 
-class _Table:
-    """A CSV appended row by row (flushed), header first."""
+def check_resume(c: KidnapStudyConfig, path: Path) -> None:
+    """Refuse to resume a study whose saved config (``path``) differs from ``c`` in a key that changes
+    rows (every key but :data:`RESUMABLE_KEYS`).
 
-    def __init__(self, path: Path, columns: Sequence[str]) -> None:
-        self.columns = tuple(columns)
-        self._f = path.open("w", encoding="utf-8", newline="")
-        self._w = csv.writer(self._f, lineterminator="\n")
-        self._w.writerow(self.columns)
-
-    def append(self, rows: Sequence[dict[str, Any]]) -> None:
-        self._w.writerows(_cells(r, self.columns) for r in rows)
-        self._f.flush()
-
-    def close(self) -> None:
-        self._f.close()
-
-
-def _map(
-    c: KidnapStudyConfig, work: list[StudyTask]
-) -> Iterator[tuple[list[dict[str, Any]], list[dict[str, Any]]]]:
-    if c.workers == 1:
-        for t in work:
-            yield run_task(c, t)
-        return
-    from relocalize.experiments.runner import (
-        single_thread_environment,
-        spawn_pool,
-        submit,
-        terminate_pool,
-    )
-
-    # Longest tasks first (sessions with the most strategies), so the pool drains evenly.
-    ordered = sorted(work, key=lambda t: -len(t.strategies))
-    with single_thread_environment():
-        pool = spawn_pool(c.workers)
-        try:
-            futures = [submit(pool, _run_task_star, (c, t)) for t in ordered]
-            for fut in futures:
-                yield fut.result()
-        except BaseException:  # Ctrl-C (here, or in the caller, which closes this generator), a failure
-            terminate_pool(pool)  # the workers ignore SIGINT: stop them instead of awaiting their tasks
-            raise
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+    Raises:
+        ConfigError: naming the keys that differ.
+    """
+    if not path.is_file():
+        raise ConfigError(f"{path.parent}: no {CONFIG_TOML}; cannot check the tables are this study's")
+    try:
+        saved = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    new = tomllib.loads(dumps_toml(to_dict(c)))
+    differ = [k for k in new if k not in RESUMABLE_KEYS and saved.get(k) != new[k]]
+    if differ:
+        raise ConfigError(
+            f"{path.parent} holds a kidnap study with another config (differs in {', '.join(differ)}); "
+            "resume with the same config or choose another --out"
+        )
 
 
-def run_study(c: KidnapStudyConfig, out_dir: str | Path, *, progress: bool = False) -> dict[str, Any]:
+def recorded_sessions(c: KidnapStudyConfig, out: Path, work: Sequence[StudyTask]) -> set[str]:
+    """On resume: the sessions whose run rows are all in runs.csv. The rows of any other session (cut
+    short by an interruption) are dropped from both tables, to be written again when it is replayed."""
+    tables = [(out / EVENTS_CSV, EVENT_SCHEMA), (out / RUNS_CSV, RUN_SCHEMA)]
+    for path, _ in tables:
+        if path.is_file() and path.stat().st_size > 0:
+            drop_partial_line(path)
+    runs = out / RUNS_CSV
+    recorded: dict[str, set[tuple[str, str]]] = {}
+    if runs.is_file() and runs.stat().st_size > 0:
+        for r in read_table(runs, RUN_SCHEMA, owner="kidnap study"):
+            recorded.setdefault(str(r["session"]), set()).add((str(r["set"]), str(r["strategy"])))
+    done = {t.date for t in work if recorded.get(t.date) == planned_runs(c, t)}
+    for path, schema in tables:
+        if path.is_file() and path.stat().st_size > 0:
+            dropped = keep_rows(path, schema, lambda r: r["session"] in done)
+            if dropped:
+                logger.warning("%s: dropped %d rows of sessions cut short; they are replayed", path, dropped)
+    return done
+
+
+def read_study(
+    out: str | Path, work: Sequence[StudyTask]
+) -> tuple[list[dict[str, Cell]], list[dict[str, Cell]]]:
+    """The typed rows of a study's events.csv and runs.csv, in task order (each task's rows in the order
+    it wrote them), so that a summary does not depend on the workers or on resuming."""
+    position = {t.date: i for i, t in enumerate(work)}
+    tables = []
+    for name, schema in ((EVENTS_CSV, EVENT_SCHEMA), (RUNS_CSV, RUN_SCHEMA)):
+        rows = list(read_table(Path(out) / name, schema, owner="kidnap study"))
+        stray = next((r for r in rows if r["session"] not in position), None)
+        if stray is not None:
+            raise InputFormatError(Path(out) / name, f"session {stray['session']} is not one of this study's")
+        tables.append(sorted(rows, key=lambda r: position[str(r["session"])]))
+    return tables[0], tables[1]
+
+
+def run_study(
+    c: KidnapStudyConfig, out_dir: str | Path, *, progress: bool = False, resume: bool = False
+) -> dict[str, Any]:
     """Run every task, write events.csv, runs.csv, summary.json and config.toml into ``out_dir``.
+
+    Without ``resume`` the tables start empty; with it, the sessions already recorded (same config but
+    for ``workers``) are kept and only the others run. A session that fails is left out of the tables and
+    listed in the summary's ``failed_sessions`` (a resumed study runs it again).
 
     Returns:
         The summary (see :func:`summarize`).
     """
     check_study(c)
     out = Path(out_dir)
+    work = tasks(c)
+    if resume:
+        check_resume(c, out / CONFIG_TOML)
+        done = recorded_sessions(c, out, work)
+    else:
+        done = set()
+        for name in (EVENTS_CSV, RUNS_CSV, SUMMARY_JSON):
+            (out / name).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / CONFIG_TOML, dumps_toml(to_dict(c)))
-    work = tasks(c)
-    events_t, runs_t = _Table(out / EVENTS_CSV, EVENT_COLUMNS), _Table(out / RUNS_CSV, RUN_COLUMNS)
-    all_events: list[dict[str, Any]] = []
-    all_runs: list[dict[str, Any]] = []
-    it = _map(c, work)
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(it, total=len(work), unit="session", desc="kidnap study")
-    try:
-        for ev_rows, run_rows in it:
-            events_t.append(ev_rows)
-            runs_t.append(run_rows)
-            all_events += ev_rows
-            all_runs += run_rows
-    finally:
-        events_t.close()
-        runs_t.close()
-    summary = summarize(all_events, all_runs, c)
+    # Longest tasks first (sessions with the most strategies), so that a pool drains evenly.
+    todo = sorted((t for t in work if t.date not in done), key=lambda t: -len(t.strategies))
+    failed = _run_tasks(c, out, todo, progress=progress, initial=len(done), total=len(work))
+    events, runs = read_study(out, work)
+    summary = summarize(events, runs, c)
+    summary["failed_sessions"] = [
+        {"set": r.task.set, "session": r.task.date, "failure": r.failure} for r in failed
+    ]
     write_text_atomic(out / SUMMARY_JSON, json.dumps(summary, indent=2) + "\n")
     return summary
 
 
-def _quantiles(values: list[float]) -> dict[str, float | None]:
-    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=np.float64)
-    if v.size == 0:
-        return {"median": None, "p95": None}
-    return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95))}
+def _run_tasks(
+    c: KidnapStudyConfig, out: Path, todo: Sequence[StudyTask], *, progress: bool, initial: int, total: int
+) -> list[StudyRows]:
+    """Run ``todo`` through the study's executor, appending each session's rows (events first: a session
+    is recorded once its run rows are); returns the failed tasks."""
+    executor: Executor = SerialExecutor() if c.workers == 1 else LocalExecutor(c.workers)
+    job: Job[StudyTask, StudyRows] = Job(run=functools.partial(task_rows, c), failed=failed_task)
+    events_t, _ = ResultStore.open(out / EVENTS_CSV, EVENT_COLUMNS, owner="kidnap study")
+    runs_t, _ = ResultStore.open(out / RUNS_CSV, RUN_COLUMNS, owner="kidnap study")
+    bar = None
+    if progress:
+        from tqdm import tqdm
 
-
-def success_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float | None, float | None]:
-    """Two-sided Clopper–Pearson interval of a success rate k / n."""
-    if n == 0:
-        return None, None
-    a = 1.0 - confidence
-    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
-    return lo, hi
-
-
-def rate_upper_bound(count: int, exposure: float, confidence: float = 0.95) -> float | None:
-    """One-sided upper bound of a Poisson rate (count per unit of exposure)."""
-    if exposure <= 0:
-        return None
-    return float(chi2.ppf(confidence, 2 * (count + 1)) / 2.0 / exposure)
-
-
-def _recovery_block(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    n = len(rows)
-    k = sum(1 for r in rows if r["recovered"])
-    lo, hi = success_interval(k, n)
-    ok = [r for r in rows if r["recovered"]]
-    return {
-        "n": n,
-        "recovered": k,
-        "success_rate": k / n if n else None,
-        "success_95": [lo, hi],
-        "time_to_recover_s": _quantiles([r["time_to_recover_s"] for r in ok]),
-        "distance_to_recover_m": _quantiles([r["distance_to_recover_m"] for r in ok]),
-        "frames_to_recover": _quantiles([float(r["frames_to_recover"]) for r in ok]),
-        "outcomes": {
-            o: sum(1 for r in rows if r["outcome"] == o) for o in ("recovered", "gave up", "interrupted")
-        },
-    }
-
-
-def _ate(rows: list[dict[str, Any]]) -> dict[str, float | None]:
-    n = sum(int(r["ate_outside_n"]) for r in rows)
-    if n == 0:
-        return {"mean_m": None, "rmse_m": None, "frames": 0, "ordinary_mean_m": None}
-    s = sum(float(r["ate_outside_sum_m"]) for r in rows)
-    sq = sum(float(r["ate_outside_sum_sq_m2"]) for r in rows)
-    n_o = sum(int(r["ate_ordinary_n"]) for r in rows)
-    s_o = sum(float(r["ate_ordinary_sum_m"]) for r in rows)
-    ordinary = s_o / n_o if n_o else None
-    return {"mean_m": s / n, "rmse_m": math.sqrt(sq / n), "frames": n, "ordinary_mean_m": ordinary}
-
-
-def _false_block(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    km = sum(float(r["km"]) for r in rows)
-    count = sum(int(r["false_declarations"]) for r in rows)
-    return {
-        "km": km,
-        "false_declarations": count,
-        "per_km": count / km if km else None,
-        "per_km_upper_95": rate_upper_bound(count, km),
-        "by_region": {
-            "ordinary": sum(int(r["false_ordinary"]) for r in rows),
-            "featureless": sum(int(r["false_featureless"]) for r in rows),
-            "look_alike": sum(int(r["false_look_alike"]) for r in rows),
-        },
-    }
-
-
-def summarize(
-    events: list[dict[str, Any]], runs: list[dict[str, Any]], c: KidnapStudyConfig
-) -> dict[str, Any]:
-    """Per strategy: recovery (ordinary and featureless teleports), false declarations per km on the
-    kidnap-free sets, ATE outside the recovery windows (kidnap set) and on the kidnap-free sets."""
-    out: dict[str, Any] = {"criteria": {
-        "position_tolerance_m": c.position_tolerance_m, "heading_tolerance_deg": c.heading_tolerance_deg,
-        "hold_s": c.hold_s, "give_up_s": c.give_up_s,
-    }, "strategies": {}}  # fmt: skip
-    for s in c.strategies:
-        block: dict[str, Any] = {}
-        for kset in KIDNAP_SETS:
-            ev = [r for r in events if r["strategy"] == s and r["set"] == kset]
-            rows = [r for r in runs if r["strategy"] == s and r["set"] == kset]
-            if not rows:
-                continue
-            block[kset] = {
-                "sessions": len(rows),
-                "teleport": _recovery_block([r for r in ev if r["kind"] != TELEPORT_FEATURELESS]),
-                "teleport_featureless": _recovery_block([r for r in ev if r["kind"] == TELEPORT_FEATURELESS]),
-                # The ordinary teleports by the region they landed in (a look-alike place is ambiguous
-                # to the regressor for as long as the robot stays in it).
-                "teleport_by_landing_region": {
-                    name: _recovery_block(
-                        [r for r in ev if r["kind"] != TELEPORT_FEATURELESS and r["landing_region"] == name]
-                    )
-                    for name in REGION_NAMES
-                },
-                "ate_outside_recovery": _ate(rows),
-                "false_declarations": sum(int(r["false_declarations"]) for r in rows),
-            }
-        for set_name in ("free", "free-no-look-alike"):
-            rows = [r for r in runs if r["strategy"] == s and r["set"] == set_name]
-            if rows:
-                block[set_name] = {"sessions": len(rows), **_false_block(rows), "ate": _ate(rows)}
-        frames = sum(int(r["frames"]) for r in runs if r["strategy"] == s)
-        secs = sum(float(r.get("online_s") or 0.0) for r in runs if r["strategy"] == s)
-        block["frames_per_s"] = frames / secs if secs > 0 else None
-        out["strategies"][s] = block
-    return out
-
-
-def _pct(v: float | None) -> float | None:
-    return None if v is None else 100.0 * v
-
-
-def _fmt(v: Any, pattern: str = "{:.1f}") -> str:
-    return "–" if v is None else pattern.format(v)
-
-
-def markdown_table(summary: dict[str, Any]) -> str:
-    """The per-strategy tables of a summary, as Markdown: teleports (per teleport set), kidnap-free."""
-    head = (
-        "| strategy | teleport set | teleports recovered | 95 % interval | "
-        "time to recover median / p95 [s] | frames median / p95 | distance median / p95 [m] | "
-        "featureless recovered | ATE outside recovery [m]: all / ordinary areas |\n"
-        "|---|---|---|---|---|---|---|---|---|\n"
-    )
-    lines = []
-    for name, b in summary["strategies"].items():
-        for kset in KIDNAP_SETS:
-            if kset not in b:
-                continue
-            t, f = b[kset]["teleport"], b[kset]["teleport_featureless"]
-            frames, times, dist = t["frames_to_recover"], t["time_to_recover_s"], t["distance_to_recover_m"]
-            lo, hi = t["success_95"]
-            lines.append(
-                f"| {name} | {kset} | {t['recovered']}/{t['n']} ({_fmt(_pct(t['success_rate']))} %) | "
-                f"{_fmt(_pct(lo))}–{_fmt(_pct(hi))} % | {_fmt(times['median'])} / {_fmt(times['p95'])} | "
-                f"{_fmt(frames['median'], '{:.0f}')} / {_fmt(frames['p95'], '{:.0f}')} | "
-                f"{_fmt(dist['median'])} / {_fmt(dist['p95'])} | {f['recovered']}/{f['n']} | "
-                f"{_fmt(b[kset]['ate_outside_recovery']['mean_m'], '{:.2f}')} / "
-                f"{_fmt(b[kset]['ate_outside_recovery']['ordinary_mean_m'], '{:.2f}')} |"
-            )
-    free_head = (
-        "\n| strategy | kidnap-free set | km | false declarations | per km (95 % upper bound) | "
-        "in look-alike / featureless / ordinary areas | ATE mean [m]: all / ordinary areas |\n"
-        "|---|---|---|---|---|---|---|\n"
-    )
-    free_lines = []
-    for name, b in summary["strategies"].items():
-        for fset in ("free-no-look-alike", "free"):
-            if fset not in b:
-                continue
-            x = b[fset]
-            r = x["by_region"]
-            free_lines.append(
-                f"| {name} | {fset} | {x['km']:.1f} | {x['false_declarations']} | "
-                f"{_fmt(x['per_km'], '{:.3f}')} (≤ {_fmt(x['per_km_upper_95'], '{:.3f}')}) | "
-                f"{r['look_alike']} / {r['featureless']} / {r['ordinary']} | "
-                f"{_fmt(x['ate']['mean_m'], '{:.2f}')} / {_fmt(x['ate']['ordinary_mean_m'], '{:.2f}')} |"
-            )
-    return head + "\n".join(lines) + "\n" + free_head + "\n".join(free_lines) + "\n"
+        bar = tqdm(total=total, initial=initial, unit="session", desc="kidnap study")
+    failed: list[StudyRows] = []
+    try:
+        for result in executor.map_unordered(job, todo):
+            if result.failure is not None:
+                logger.warning(
+                    "kidnap study: %s %s failed: %s", result.task.set, result.task.date, result.failure
+                )
+                failed.append(result)
+            for row in result.events:
+                events_t.append(row)
+            for row in result.runs:
+                runs_t.append(row)
+            if bar is not None:
+                bar.update(1)
+    except KeyboardInterrupt:
+        executor.terminate()  # the workers ignore SIGINT: stop them instead of awaiting their tasks
+        raise
+    finally:
+        executor.close()
+        events_t.close()
+        runs_t.close()
+        if bar is not None:
+            bar.close()
+    return failed

@@ -1,11 +1,14 @@
-"""The Ray executor: the same sweep tasks on a local Ray instance or an existing cluster.
+"""The Ray executor: the same jobs (:class:`~relocalize.experiments.executors.Job`) on a local Ray instance
+or an existing cluster.
 
 This is the only module of the project that imports Ray, and it does so lazily (Ray is the optional
 extra ``relocalize[distributed]``). Without ``address`` the executor starts a local Ray instance with
 ``num_cpus = workers`` and shuts it down when the sweep ends; with ``address`` (``auto`` or
 ``ray://host:port``) it joins an existing cluster and leaves it running. Every task asks for one CPU and
-runs with one BLAS/OpenMP thread, as in the local executor; Ray reuses worker processes, so a run
-function's per-process caches (the loaded session) are reused across runs.
+runs with one BLAS/OpenMP thread, as in the local executor; Ray reuses worker processes, so a task
+function's per-process caches (the loaded session) are reused across tasks. This module depends on
+:mod:`relocalize.experiments.executors`, never the other way: the factory that picks an executor by name
+(:func:`relocalize.experiments.runner.make_executor`) sits above both.
 """
 
 from __future__ import annotations
@@ -15,11 +18,14 @@ import logging
 import os
 import sys
 from collections.abc import Iterable, Iterator
-from typing import Any
+from typing import Any, TypeVar
 
 from relocalize.errors import ConfigError, RelocalizeError
-from relocalize.experiments.runner import SINGLE_THREAD_ENV, execute_task, failed_row
-from relocalize.experiments.sweep import RunFunction, RunTask
+from relocalize.experiments.executors import WORKER_DIED, Job, execute
+from relocalize.experiments.threads import SINGLE_THREAD_ENV
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 logger = logging.getLogger(__name__)
 
@@ -54,7 +60,7 @@ class RayExecutor:
         self.address = address
         self._in_flight = workers * in_flight_per_worker
         self._started_here = False
-        self._pending: dict[Any, RunTask] = {}
+        self._pending: dict[Any, Any] = {}
 
     def _init(self) -> None:
         ray = self.ray
@@ -83,29 +89,30 @@ class RayExecutor:
         self._started_here = True
         logger.info("ray: %s", ray.cluster_resources())
 
-    def map_unordered(self, run_fn: RunFunction, tasks: Iterable[RunTask]) -> Iterator[dict[str, str]]:
+    def map_unordered(self, job: Job[T, R], tasks: Iterable[T]) -> Iterator[R]:
         self._init()
         ray = self.ray
-        remote = ray.remote(num_cpus=1, max_retries=1)(execute_task)
-        fn_ref = ray.put(run_fn)
+        remote = ray.remote(num_cpus=1, max_retries=1)(execute)
+        job_ref = ray.put(job)
         it = iter(tasks)
-        pending: dict[Any, RunTask] = {}
+        pending: dict[Any, T] = {}
         self._pending = pending
         exhausted = False
         try:
             while True:
                 while not exhausted and len(pending) < self._in_flight:
-                    task = next(it, None)
-                    if task is None:
+                    try:
+                        task = next(it)
+                    except StopIteration:
                         exhausted = True
                         break
-                    pending[remote.remote(fn_ref, task)] = task
+                    pending[remote.remote(job_ref, task)] = task
                 if not pending:
                     return
                 ready, _ = ray.wait(list(pending), num_returns=1)
                 for ref in ready:
                     task = pending.pop(ref)
-                    yield self._result(ref, task)
+                    yield self._result(ref, job, task)
         except KeyboardInterrupt:
             self._cancel(pending)  # Ctrl-C: stop the runs in flight (a resumed sweep runs them again)
             raise
@@ -115,10 +122,10 @@ class RayExecutor:
             with contextlib.suppress(Exception):  # a task that already finished cannot be cancelled
                 self.ray.cancel(ref, force=True)
 
-    def _result(self, ref: Any, task: RunTask) -> dict[str, str]:
+    def _result(self, ref: Any, job: Job[T, R], task: T) -> R:
         ray = self.ray
         try:
-            row: dict[str, str] = ray.get(ref)
+            row: R = ray.get(ref)
             return row
         except ray.exceptions.RayTaskError as e:
             cause = getattr(e, "cause", None)
@@ -126,7 +133,7 @@ class RayExecutor:
                 raise KeyboardInterrupt from None
             raise
         except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError):
-            return failed_row(task, "the worker process died during this run (crash or out of memory)")
+            return job.failed(task, WORKER_DIED)
 
     def terminate(self) -> None:
         """Stop now (after a Ctrl-C): cancel the runs in flight, then close."""

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from relocalize.cli import main
-from relocalize.experiments.kidnap import rate_upper_bound, success_interval
+from relocalize.experiments.kidnap_summary import rate_upper_bound, success_interval
 
 TINY = [
     "kidnap_sessions=1",

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from relocalize.experiments.runner import RESULTS_NAME, SerialExecutor, read_results, run_sweep
+from relocalize.experiments.executors import SerialExecutor
+from relocalize.experiments.runner import RESULTS_NAME, read_results, run_sweep
 from relocalize.experiments.sweep import expand, parse_spec
 from relocalize.geometry import compose, expmap, wrap_angle
 from relocalize.io.nclt import write_session
@@ -77,19 +78,17 @@ def test_sweep_through_the_replay_scores_every_run(root: Path, tmp_path: Path) -
     out = tmp_path / "out"
     s = run_sweep(spec, out, executor=SerialExecutor())
     assert (s.ran, s.failed) == (4, 0)
-    rows = {
-        (float(r["prior_offset_m"]), float(r["prior_heading_offset_deg"])): r
-        for r in read_results(out / RESULTS_NAME)
-    }
+    rows = {(r["prior_offset_m"], r["prior_heading_offset_deg"]): r for r in read_results(out / RESULTS_NAME)}
     good = rows[(0.0, 0.0)]
-    assert good["status"] == "ok" and int(good["frames"]) == 150
-    assert good["converged"] == "true" and float(good["convergence_time_s"]) < 1.0
+    assert good["status"] == "ok" and good["frames"] == 150
+    assert good["converged"] is True
+    assert isinstance(good["convergence_time_s"], float) and good["convergence_time_s"] < 1.0
     # Measurements are 2 m σ per axis: fused with odometry, the smoothed error is well below that.
-    assert float(good["smoothed_ate_rmse_m"]) < 2.0
-    assert float(good["online_ate_rmse_m"]) < 3.0
+    assert isinstance(good["smoothed_ate_rmse_m"], float) and good["smoothed_ate_rmse_m"] < 2.0
+    assert isinstance(good["online_ate_rmse_m"], float) and good["online_ate_rmse_m"] < 3.0
     for r in rows.values():
         assert r["status"] == "ok", r["failure"]
-        assert math.isfinite(float(r["final_error_m"]))
+        assert isinstance(r["final_error_m"], float) and math.isfinite(r["final_error_m"])
     # Only the chosen run wrote files.
     assert sorted(p.name for p in (out / "runs").iterdir()) == [perfect.run_id]
     assert (out / "runs" / perfect.run_id / "estimates.csv").exists()

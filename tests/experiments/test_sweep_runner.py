@@ -17,16 +17,16 @@ import numpy as np
 import pytest
 
 from relocalize.errors import ConfigError, DataError, InputFormatError
+from relocalize.experiments.executors import LocalExecutor, SerialExecutor
+from relocalize.experiments.results import Cell
 from relocalize.experiments.runner import (
     RESULTS_NAME,
     SPEC_NAME,
-    LocalExecutor,
-    SerialExecutor,
-    error_metrics,
     make_executor,
     read_results,
     run_sweep,
 )
+from relocalize.experiments.scoring import error_metrics
 from relocalize.experiments.sweep import RunTask, SweepSpec, parse_spec
 from relocalize.types import Estimates, PoseSeries
 
@@ -71,11 +71,11 @@ def make_spec(tmp_path: Path, axes: Mapping[str, Any], **sweep: Any) -> SweepSpe
     return parse_spec(doc, base_dir=tmp_path, config_cls=FakeReplayConfig)
 
 
-def rows(out: Path) -> list[dict[str, str]]:
+def rows(out: Path) -> list[dict[str, Cell]]:
     return list(read_results(out / RESULTS_NAME))
 
 
-def by_id(rs: list[dict[str, str]]) -> dict[str, dict[str, str]]:
+def by_id(rs: list[dict[str, Cell]]) -> dict[Cell, dict[str, Cell]]:
     ids = [r["run_id"] for r in rs]
     assert len(ids) == len(set(ids)), "a run is recorded twice"
     return {r["run_id"]: r for r in rs}
@@ -93,9 +93,10 @@ def test_serial_sweep_writes_one_row_per_run_and_the_spec(tmp_path: Path) -> Non
     assert len(by_id(rs)) == 12
     header = (out / RESULTS_NAME).read_text().splitlines()[0].split(",")
     assert header[:5] == ["run_id", "session", "prior_offset_m", "prior_bearing_deg", "seed"]
-    r = next(r for r in rs if r["prior_offset_m"] == "1000.0" and r["seed"] == "1")
-    assert r["status"] == "ok" and float(r["online_ate_rmse_m"]) == pytest.approx(11.0)
-    assert r["converged"] == "false" and r["convergence_time_s"] == ""
+    r = next(r for r in rs if r["prior_offset_m"] == 1000.0 and r["seed"] == 1)
+    assert r["status"] == "ok" and r["online_ate_rmse_m"] == pytest.approx(11.0)
+    assert r["converged"] is False and r["convergence_time_s"] is None
+    assert r["frames"] == 10 and r["session"] is None and r["failure"] is None
     assert (out / SPEC_NAME).exists()
     assert sorted(p.name for p in out.iterdir()) == [RESULTS_NAME, SPEC_NAME]
 
@@ -108,7 +109,7 @@ def test_failed_run_is_recorded_not_fatal(tmp_path: Path) -> None:
     bad = [r for r in rows(out) if r["status"] == "failed"]
     assert len(bad) == 1 and bad[0]["strategy"] == "broken"
     assert bad[0]["failure"] == "the broken strategy cannot run"
-    assert bad[0]["online_ate_rmse_m"] == ""
+    assert bad[0]["online_ate_rmse_m"] is None
 
 
 def test_existing_results_need_resume_and_the_same_spec(tmp_path: Path) -> None:
@@ -193,7 +194,8 @@ def test_resume_after_the_process_is_killed(tmp_path: Path) -> None:
             sys.path.insert(0, {str(HERE)!r})
             from test_sweep_runner import make_spec, AXES, slow_run, FakeReplayConfig
             from pathlib import Path
-            from relocalize.experiments.runner import run_sweep, SerialExecutor
+            from relocalize.experiments.runner import run_sweep
+            from relocalize.experiments.executors import SerialExecutor
             tmp = Path({str(tmp_path)!r})
             spec = make_spec(tmp, {{**AXES, "strategy": ["a", "b", "c", "d", "e"]}})
             run_sweep(spec, tmp / "out", executor=SerialExecutor(), run_fn=slow_run,
@@ -239,7 +241,7 @@ def test_a_worker_that_dies_fails_only_its_own_run(tmp_path: Path) -> None:
     assert (s.ran, s.failed) == (5, 1)
     r = by_id(rows(out))
     dead = [x for x in r.values() if x["status"] == "failed"]
-    assert [x["seed"] for x in dead] == ["13"] and "worker process died" in dead[0]["failure"]
+    assert [x["seed"] for x in dead] == [13] and "worker process died" in str(dead[0]["failure"])
 
 
 @pytest.mark.ray
@@ -332,14 +334,14 @@ def test_workers_ignore_sigint(tmp_path: Path) -> None:
         run_fn=sigint_state_run,
         config_cls=FakeReplayConfig,
     )
-    assert [r["frames"] for r in rows(tmp_path / "out")] == ["1", "1"]
+    assert [r["frames"] for r in rows(tmp_path / "out")] == [1, 1]
 
 
 def test_ctrl_c_stops_the_workers_without_waiting_for_their_runs(tmp_path: Path) -> None:
     spec = make_spec(tmp_path, {"seed": [0, 1, 2, 3]})
     out = tmp_path / "out"
 
-    def interrupt(row: Mapping[str, str]) -> None:
+    def interrupt(row: Mapping[str, Cell]) -> None:
         raise KeyboardInterrupt  # Ctrl-C while the runner records the first row
 
     t0 = time.monotonic()
@@ -353,7 +355,7 @@ def test_ctrl_c_stops_the_workers_without_waiting_for_their_runs(tmp_path: Path)
             on_row=interrupt,
         )
     assert time.monotonic() - t0 < 45  # the sleeping runs (60 s) were stopped, not awaited
-    assert [r["seed"] for r in rows(out)] == ["0"]
+    assert [r["seed"] for r in rows(out)] == [0]
 
 
 def test_a_header_cut_before_its_end_is_written_again(tmp_path: Path) -> None:
