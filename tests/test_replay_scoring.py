@@ -14,8 +14,10 @@ import pytest
 from relocalize import report
 from relocalize.cli import main
 from relocalize.errors import ConfigError, DataError, MissingInputError
+from relocalize.experiments.scoring import error_metrics, replay_run
+from relocalize.experiments.sweep import RunTask
 from relocalize.io.csvfiles import write_measurements
-from relocalize.io.nclt import write_session
+from relocalize.io.nclt import read_session, write_session
 from relocalize.replay import ReplayConfig, replay, write_outputs
 from relocalize.types import Measurements, PoseSeries, Session
 from tests.replay_sessions import small_session
@@ -186,3 +188,43 @@ def test_report_errors_follow_the_gap_rule_the_replay_recorded() -> None:
     assert report.groundtruth_max_gap_us({}) == 1_000_000
     wide = report.errors_against(gt, utime, pose, max_gap_us=report.groundtruth_max_gap_us(recorded))
     assert len(wide.utime) == utime.size and wide.in_groundtruth_gap == 0
+
+
+def test_metrics_report_and_sweep_row_give_the_same_ate_across_a_groundtruth_gap(tmp_path: Path) -> None:
+    session, meas = small_session(frames=120)
+    root = tmp_path / "nclt"
+    write_session(root, _with_hole(session, *HOLE_S))
+    write_measurements(tmp_path / "meas.csv", meas)
+    # The replay as the CLI runs it (metrics.json, then report.md from the files) ...
+    on_disk = read_session(root)
+    res = replay(on_disk, meas, ReplayConfig(outputs=FAST_OUTPUTS))
+    write_outputs(res, tmp_path / "replay")
+    metrics = json.loads((tmp_path / "replay" / "metrics.json").read_text())
+    text = report.write_report(tmp_path / "replay").read_text()
+    # ... and as a sweep scores it (one result row).
+    task = RunTask("r0", 0, str(root), None, str(tmp_path / "meas.csv"), (), {})
+    row = replay_run(task)
+    folder = report.read_replay_folder(tmp_path / "replay")
+    gt, est, smoothed = folder.groundtruth, folder.estimates, folder.smoothed
+    assert gt is not None and est is not None and smoothed is not None
+    gap_us = report.groundtruth_max_gap_us(folder.metrics)
+    drawn = {  # what the report's figures draw, computed from the files
+        "online": report.errors_against(gt, est.utime, est.pose, max_gap_us=gap_us),
+        "smoothed": report.errors_against(gt, smoothed.utime, smoothed.pose, max_gap_us=gap_us),
+    }
+    table = {ln.split("|")[1].strip(): ln for ln in text.splitlines() if ln.startswith("| ATE translation ")}
+    for k, series in enumerate(("online", "smoothed")):
+        ate = metrics["trajectories"][series]["ate"]["translation_m"]
+        assert ate["n"] == 90, series  # the 30 frames in the 15 s hole are not scored
+        for stat in ("rmse", "mean", "median", "max", "std"):
+            assert row[f"{series}_ate_{stat}_m"] == ate[stat], (series, stat)  # the same error, exactly
+        for stat, name in (("rmse", "RMSE"), ("mean", "mean"), ("max", "max")):
+            cells = [c.strip() for c in table[f"ATE translation {name} [m]"].strip("|").split("|")]
+            assert cells[1 + k] == f"{ate[stat]:.3f}", (series, stat)
+        e = drawn[series].position_error
+        assert e.size == 90 and drawn[series].in_groundtruth_gap == 30
+        assert np.sqrt(np.mean(e**2)) == pytest.approx(ate["rmse"], rel=1e-12)
+        assert e.max() == pytest.approx(ate["max"], rel=1e-12)
+    # Scored across the hole, the sweep's row once differed from metrics.json.
+    full = error_metrics(res.online, on_disk.groundtruth, max_gap_us=None)
+    assert full["online_ate_rmse_m"] != metrics["trajectories"]["online"]["ate"]["translation_m"]["rmse"]
