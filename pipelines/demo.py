@@ -64,7 +64,7 @@ from relocalize.backend import DEFAULT_STRATEGY
 from relocalize.config import from_dict, resolve, to_dict
 from relocalize.describe import describe
 from relocalize.errors import RelocalizeError
-from relocalize.evaluation import recovery_after_events
+from relocalize.evaluation import frame_errors, recovery_after_events
 from relocalize.experiments.results import Cell, number
 from relocalize.experiments.runner import RESULTS_NAME, SPEC_NAME, make_executor, read_results, run_sweep
 from relocalize.experiments.sweep import parse_spec
@@ -79,7 +79,7 @@ from relocalize.report import write_report
 from relocalize.synth import make_session, make_world
 from relocalize.synth.config import SynthConfig
 from relocalize.synth.session import write_synthetic_root
-from relocalize.types import Measurements, Session, interpolate_poses
+from relocalize.types import Measurements, Session
 
 logger = logging.getLogger("demo")
 
@@ -377,10 +377,10 @@ def _kidnap_figure(session: Session, results: dict[str, ReplayResult], path: Pat
     t0 = int(session.groundtruth.utime[0])
     for ax, (strategy, result) in zip(axes, results.items(), strict=True):
         online = result.online
-        v = online.valid
-        err = np.linalg.norm(
-            online.pose[v, :2] - interpolate_poses(session.groundtruth, online.utime[v])[:, :2], axis=1
-        )
+        gap_us = round(result.config.max_groundtruth_gap_s * 1e6)  # the replay's gap rule
+        errors = frame_errors(session.groundtruth, online.utime, online.pose, max_gap_us=gap_us)
+        v = errors.scored
+        err = errors.position_m[v]
         declared = online.utime[np.array([st == "kidnap" for st in online.status], dtype=bool)]
         plot_kidnap_recovery(
             ax,
