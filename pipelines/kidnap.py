@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from relocalize.config import resolve
+from relocalize.evaluation import frame_errors
 from relocalize.experiments.kidnap import (
     EVENT_SCHEMA,
     EVENTS_CSV,
@@ -51,7 +52,6 @@ from relocalize.provenance import describe_machine, machine_line, write_run_reco
 from relocalize.replay import replay
 from relocalize.synth import simulate_measurements
 from relocalize.synth.kidnap import TELEPORT_FEATURELESS
-from relocalize.types import interpolate_poses
 
 logger = logging.getLogger("kidnap")
 
@@ -101,9 +101,10 @@ def figure_example(out: Path, c: KidnapStudyConfig) -> Path | None:
     t0 = int(measurements.utime[0])
     for ax, name in zip(axes, names, strict=True):
         online = replay(session, measurements, dataclasses.replace(c.replay, strategy=name)).online
-        v = online.valid
-        truth = interpolate_poses(session.groundtruth, online.utime[v])
-        err = np.linalg.norm(online.pose[v, :2] - truth[:, :2], axis=1)
+        gap_us = round(c.replay.max_groundtruth_gap_s * 1e6)  # the replay's gap rule
+        errors = frame_errors(session.groundtruth, online.utime, online.pose, max_gap_us=gap_us)
+        v = errors.scored
+        err = errors.position_m[v]
         declared = online.utime[np.array([st == "kidnap" for st in online.status])]
         events_s = seconds_since(session.events.utime, t0)
         plot_kidnap_recovery(
