@@ -6,7 +6,7 @@ The chain, top to bottom (each a library call or a few lines around one):
    files are found by name under ``root``, whatever the download's layout);
 2. ``choose_area``: the whole route, a box ``xmin,xmax,ymin,ymax`` (m, NED), or ``overlap``: the part of
    the test route within ``overlap_radius_m`` of every training route (PoseNet++ trained and tested on the
-   overlapping part of its four training routes);
+   overlapping part of its four training routes; ``relocalize.evaluation.posenet_overlap``);
 3. ``training_frames``: Cam5 frames with interpolated ground truth inside the area, thinned by
    ``frame_stride`` and ``max_frames_per_session``; validation sessions, or a held-out block split;
 4. ``train_heads``: one checkpoint per uncertainty head (``fixed`` and ``mc-dropout`` share one training);
@@ -44,10 +44,10 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from relocalize.config import from_dict, resolve, to_dict
 from relocalize.errors import ConfigError, DataError, RelocalizeError
+from relocalize.evaluation import posenet_overlap
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.csvfiles import write_measurements
 from relocalize.io.nclt import NcltReadConfig, read_session
@@ -218,9 +218,8 @@ class Area:
         if self.box is not None:
             x0, x1, y0, y1 = self.box
             inside &= (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
-        for route in self.routes:
-            distance, _ = cKDTree(route).query(xy, distance_upper_bound=self.radius_m)
-            inside &= np.isfinite(distance)
+        if self.routes:
+            inside &= posenet_overlap(self.routes, xy, radius_m=self.radius_m)
         return inside
 
     def describe(self) -> str:
