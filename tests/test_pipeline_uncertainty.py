@@ -42,3 +42,10 @@ def test_uncertainty_study_on_a_tiny_root(tmp_path: Path) -> None:
         assert set(report["fused"]) == {"detect", "robust"}
     text = (out / "summary.md").read_text(encoding="utf-8")
     assert "| mixture |" in text and "likelihood: T " in text and "median: " in text
+    # the run record: the resolved flags read back, the machine described from the machine
+    from relocalize.config import resolve
+    from relocalize.provenance import machine_line, read_machine
+
+    saved = resolve(pipe.UncertaintyConfig, files=[out / "config.toml"])
+    assert (saved.root, saved.heads, saved.frame_stride) == (str(root), "mixture,heteroscedastic", 2)
+    assert summary["machine"] == machine_line(read_machine(out / "machine.json"))
