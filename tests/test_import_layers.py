@@ -1,4 +1,4 @@
-"""The import direction of DESIGN.md, and heavy dependencies kept in their one module."""
+"""The import direction of docs/architecture.md, and heavy dependencies kept in their one module."""
 
 from __future__ import annotations
 
@@ -13,6 +13,8 @@ LAYERS: dict[str, int] = {
     "geometry": 1,
     "types": 1,
     "config": 1,
+    "progress": 1,
+    "stats": 1,
     "io": 2,
     "synth": 2,
     "odometry": 2,

@@ -11,8 +11,25 @@ Typical use, one measurement frame at a time::
     result = backend.result(backend.smooth())
 """
 
-from relocalize.backend.smoother import Backend, BackendCounts, BackendResult, InitialPrior
+from typing import TYPE_CHECKING, Any
+
 from relocalize.backend.strategies import DEFAULT_STRATEGY, STRATEGIES, BackendConfig, resolve_backend
+
+if TYPE_CHECKING:
+    from relocalize.backend.smoother import Backend, BackendCounts, BackendResult, InitialPrior
+
+# The smoother (and with it gtsam) is imported on first use, so that reading the configuration and its
+# presets (the command line's help, a sweep spec) does not load gtsam.
+_SMOOTHER_NAMES = ("Backend", "BackendCounts", "BackendResult", "InitialPrior")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _SMOOTHER_NAMES:
+        from relocalize.backend import smoother
+
+        return getattr(smoother, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "DEFAULT_STRATEGY",

@@ -27,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
 
 from relocalize.geometry import compose, compose_jacobians, covariance_body_to_world, wrap_angle
+from relocalize.stats import chi2_quantile
 
 FloatArray = NDArray[np.float64]
 
@@ -107,7 +107,7 @@ def fit_alignment(
     o, oc = odo[window], odo_cov[window]
     world_T_odo = refine_alignment(align(o, meas, meas_cov), o, oc, meas, meas_cov)
     value, dof = alignment_chi2(world_T_odo, o, oc, meas, meas_cov)
-    if dof <= 0 or value > float(chi2.ppf(probability, dof)):
+    if dof <= 0 or value > chi2_quantile(probability, dof):
         return None
     covariance = alignment_covariance(world_T_odo, o, oc, meas, meas_cov)
     return Alignment(tuple(window), world_T_odo, float(value), int(dof), covariance)

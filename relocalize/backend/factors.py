@@ -23,20 +23,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from relocalize.backend import scalar
+from relocalize.backend.kernels import KERNELS
 from relocalize.errors import DataError
 from relocalize.geometry import is_psd, nearest_psd
 
 FloatArray = NDArray[np.float64]
-
-#: Default tuning constant of each kernel, on the whitened error norm (Mahalanobis distance). These are
-#: the usual 95 %-efficiency constants for a Gaussian; DCS's Φ = 1 is its authors' default.
-DEFAULT_KERNEL_THRESHOLDS: dict[str, float] = {
-    "huber": 1.345,
-    "cauchy": 2.3849,
-    "geman-mcclure": 2.9846,
-    "dcs": 1.0,
-}
-KERNELS: tuple[str, ...] = ("none", "huber", "cauchy", "geman-mcclure", "dcs")
 
 
 def _where(frame: int | None, utime: int | None) -> str:

@@ -44,11 +44,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
 
 from relocalize.backend.alignment import PendingFrame, fit_alignment, pose_covariance
 from relocalize.errors import ConfigError
 from relocalize.geometry import between, compose, inverse, wrap_angle
+from relocalize.stats import chi2_quantile
 
 FloatArray = NDArray[np.float64]
 
@@ -184,8 +184,8 @@ class KidnapDetector:
     def __init__(self, config: KidnapConfig) -> None:
         check_kidnap_config(config)
         self.config = config
-        self._disagree = {d: float(chi2.ppf(config.disagree_probability, d)) for d in (2, 3)}
-        self._consistent = float(chi2.ppf(config.consistency_probability, 3))
+        self._disagree = {d: chi2_quantile(config.disagree_probability, d) for d in (2, 3)}
+        self._consistent = chi2_quantile(config.consistency_probability, 3)
         self._hist: list[_Frame] = []
         # The track abandoned by the last provisional declaration: (frame, predicted pose, its world-axes
         # covariance, measurement count at the declaration); None outside a probation.

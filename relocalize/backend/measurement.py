@@ -16,7 +16,6 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import X
 from numpy.typing import NDArray
-from scipy.stats import chi2
 
 from relocalize.backend import scalar
 from relocalize.backend.factors import (
@@ -28,6 +27,7 @@ from relocalize.backend.factors import (
 )
 from relocalize.backend.strategies import BackendConfig
 from relocalize.errors import ConfigError
+from relocalize.stats import chi2_quantile
 
 FloatArray = NDArray[np.float64]
 
@@ -45,7 +45,7 @@ class MeasurementModel:
             raise ConfigError("MeasurementModel needs a resolved BackendConfig (see resolve_backend)")
         self.config = config
         self.kernel = make_kernel(config.kernel, config.kernel_threshold or 1.0)
-        self.gate_thresholds = {d: float(chi2.ppf(config.gate_probability, d)) for d in (2, 3)}
+        self.gate_thresholds = {d: chi2_quantile(config.gate_probability, d) for d in (2, 3)}
 
     def factor(
         self, k: int, m: FloatArray, cov: FloatArray, state_cov_world: FloatArray | None = None

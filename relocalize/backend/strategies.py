@@ -34,7 +34,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from relocalize.backend.factors import DEFAULT_KERNEL_THRESHOLDS, KERNELS
+from relocalize.backend.kernels import DEFAULT_KERNEL_THRESHOLDS, KERNELS
 from relocalize.backend.kidnap import KidnapConfig, check_kidnap_config
 from relocalize.config import check_values
 from relocalize.errors import ConfigError, quoted

@@ -23,11 +23,11 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
 
 from relocalize import geometry
 from relocalize.errors import DataError
 from relocalize.evaluation.association import DEFAULT_MAX_TIME_DIFF_US, associate
+from relocalize.stats import chi2_quantile
 from relocalize.types import FloatArray, IntArray, Measurements, PoseSeries
 
 
@@ -89,7 +89,7 @@ def chi2_mean_bounds(n: int, dof: int, confidence: float = 0.95) -> tuple[float,
     if n <= 0 or dof <= 0:
         raise DataError(f"chi² bounds need n > 0 and dof > 0, got n = {n}, dof = {dof}")
     alpha = 1.0 - confidence
-    lo, hi = chi2.ppf([alpha / 2.0, 1.0 - alpha / 2.0], n * dof) / n
+    lo, hi = chi2_quantile([alpha / 2.0, 1.0 - alpha / 2.0], n * dof) / n
     return float(lo), float(hi)
 
 
@@ -113,9 +113,9 @@ def _result(
         raise DataError(f"{statistic}: no samples")
     total = int(dof.sum())
     alpha = 1.0 - confidence
-    lo_all, hi_all = chi2.ppf([alpha / 2.0, 1.0 - alpha / 2.0], total) / n
-    lo = chi2.ppf(alpha / 2.0, dof)
-    hi = chi2.ppf(1.0 - alpha / 2.0, dof)
+    lo_all, hi_all = chi2_quantile([alpha / 2.0, 1.0 - alpha / 2.0], total) / n
+    lo = chi2_quantile(alpha / 2.0, dof)
+    hi = chi2_quantile(1.0 - alpha / 2.0, dof)
     inside = float(np.mean((values >= lo) & (values <= hi)))
     return ConsistencyResult(
         statistic,

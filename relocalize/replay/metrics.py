@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
 
 from relocalize.errors import DataError
 from relocalize.evaluation import (
@@ -34,6 +33,7 @@ from relocalize.evaluation import (
     rpe,
     rpe_errors,
 )
+from relocalize.stats import chi2_quantile
 from relocalize.types import Estimates, Measurements, PoseSeries, Session, interpolate_poses
 
 FloatArray = NDArray[np.float64]
@@ -126,7 +126,7 @@ def _chi2_summary(values: FloatArray, dof: int) -> dict[str, Any] | None:
     if v.size == 0:
         return None
     lo_p, hi_p = (1 - BOUND_PROBABILITY) / 2, (1 + BOUND_PROBABILITY) / 2
-    single = (float(chi2.ppf(lo_p, dof)), float(chi2.ppf(hi_p, dof)))
+    single = (chi2_quantile(lo_p, dof), chi2_quantile(hi_p, dof))
     return {
         "dof": dof,
         "n": int(v.size),
