@@ -867,9 +867,9 @@ def _write_images(root: Path, session: Session, progress: bool) -> None:
         folder = root / "images" / session.name / "lb3" / f"Cam{int(camera)}"
         frames: Iterable[int] = range(len(stream))
         if progress:
-            from tqdm import tqdm
+            from relocalize.progress import progress as shown
 
-            frames = tqdm(frames, desc=f"Cam{camera}", unit="frame")
+            frames = shown(frames, desc=f"Cam{camera}", unit="frame", enabled=True)
         for i in frames:
             image = np.asarray(stream.load(i))
             if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:

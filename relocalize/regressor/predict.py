@@ -38,20 +38,28 @@ def _network_batches(
     device: torch.device,
     batch_size: int,
 ) -> Iterator[torch.Tensor]:
-    """Frames already resized → the network's normalised, centre-cropped input, ``batch_size`` at a time."""
+    """Frames already resized → the network's normalised, centre-cropped input, ``batch_size`` at a time
+    (with progress on stderr under the command line's progress scope, relocalize.progress)."""
+    from relocalize.progress import progress_bar
+
     crop = (input_config.crop_height, input_config.crop_width)
     mean_c = model.image_mean.to(device)
     std_c = model.image_std.to(device)
-    for start in range(0, images.shape[0], batch_size):
-        batch = torch.from_numpy(images[start : start + batch_size]).to(device)
-        yield to_network_input(
-            batch,
-            mean_c,
-            std_c,
-            crop,
-            per_image=input_config.per_image_normalisation,
-            local_contrast_px=input_config.local_contrast_px,
-        )
+    bar = progress_bar(total=int(images.shape[0]), desc="network", unit="image", leave=False)
+    try:
+        for start in range(0, images.shape[0], batch_size):
+            batch = torch.from_numpy(images[start : start + batch_size]).to(device)
+            yield to_network_input(
+                batch,
+                mean_c,
+                std_c,
+                crop,
+                per_image=input_config.per_image_normalisation,
+                local_contrast_px=input_config.local_contrast_px,
+            )
+            bar.update(int(batch.shape[0]))
+    finally:
+        bar.close()
 
 
 def predict_resized(

@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 import torch
 from numpy.typing import NDArray
-from tqdm import tqdm
 
 from relocalize.errors import DataError, ModelError
+from relocalize.progress import progress_bar
 from relocalize.regressor.calibrate import pose_errors, resolve_statistic
 from relocalize.regressor.calibrate_model import fit_predictor_calibration
 from relocalize.regressor.checkpoint import (
@@ -262,8 +262,10 @@ def _train_epoch(
     model.train()
     total, count = 0.0, 0
     batches = range(0, n, t.batch_size)
-    bar = tqdm(batches, desc=f"epoch {epoch + 1}/{t.epochs}", leave=False, disable=not progress or None)
-    for start in bar:
+    bar = progress_bar(total=len(batches), desc=f"epoch {epoch + 1}/{t.epochs}", unit="batch", leave=False,
+                       enabled=progress)  # fmt: skip
+    for start in batches:
+        bar.update(1)
         idx = np.sort(order[start : start + t.batch_size])
         if idx.size < 2:
             continue
@@ -294,7 +296,8 @@ def _train_epoch(
         scaler.update()
         total += float(loss.detach()) * idx.size
         count += idx.size
-        bar.set_postfix(loss=f"{total / max(count, 1):.4f}")
+        bar.set_postfix_str(f"loss={total / max(count, 1):.4f}")
+    bar.close()
     return total / max(count, 1)
 
 

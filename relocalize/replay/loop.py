@@ -200,9 +200,9 @@ def _frames(session: Session, measurements: Measurements, config: ReplayConfig) 
 
 def _progress(items: Iterable[int], total: int, enabled: bool) -> Iterator[int]:
     if enabled and total >= PROGRESS_MIN_FRAMES:
-        from tqdm import tqdm
+        from relocalize.progress import progress
 
-        yield from tqdm(items, total=total, unit="frame", desc="replay")
+        yield from progress(items, total=total, unit="frame", desc="replay", enabled=True)
     else:
         yield from items
 
