@@ -227,9 +227,9 @@ def test_ctrl_c_while_the_commands_load_is_one_line(root: Path, tmp_path: Path) 
     ready = """
         import relocalize.cli as cli
         real = cli.build_parser
-        def build_parser():
+        def build_parser(*args, **kwargs):
             print("ready", flush=True)
-            return real()  # imports every subcommand: the SIGINT lands here
+            return real(*args, **kwargs)  # imports the subcommand: the SIGINT lands here
         cli.build_parser = build_parser
     """
     done = run_until(["info", str(root)], ready, tmp_path)

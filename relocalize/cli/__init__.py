@@ -1,7 +1,8 @@
 """The ``relocalize`` command line: one module per subcommand, registered below.
 
 Each subcommand module defines ``register(subparsers)``, which adds its parser and sets
-``func=<callable(args) -> int>``. Errors of the project's hierarchy become one line on stderr and
+``func=<callable(args) -> int>``; it is imported only when its command is named (start-up stays short:
+docs/cli.md). Errors of the project's hierarchy become one line on stderr and
 exit code 2; logging is configured here, never in the library.
 """
 
@@ -11,49 +12,106 @@ import argparse
 import importlib
 import logging
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 from relocalize import __version__
+from relocalize.cli.common import CommandParser, progress_wanted
 from relocalize.errors import RelocalizeError
+from relocalize.progress import showing_progress
 
-# Subcommand modules, in the order `relocalize --help` lists them.
-SUBCOMMANDS: tuple[str, ...] = (
-    "relocalize.cli.info",
-    "relocalize.cli.convert",
-    "relocalize.cli.replay",
-    "relocalize.cli.import_predictions",
-    "relocalize.cli.report",
-    "relocalize.cli.compare",
-    "relocalize.cli.sweep",
-    "relocalize.cli.kidnap",
-    "relocalize.cli.train",
-    "relocalize.cli.predict",
-    "relocalize.cli.evaluate_regressor",
-    "relocalize.cli.ensemble",
-    "relocalize.cli.calibrate",
-    "relocalize.cli.synth",
-    "relocalize.cli.evaluate",
+# The subcommands, in the order `relocalize --help` lists them: (name, module, one-line summary). Only the
+# module of the command named on the command line is imported (`relocalize --help` imports none of them);
+# each module's `register` gives its parser the same summary (tests/test_cli_help.py checks).
+COMMANDS: tuple[tuple[str, str, str], ...] = (
+    ("info", "relocalize.cli.info", "print what a log holds"),
+    ("convert", "relocalize.cli.convert", "convert a log to MCAP (project JSON + Foxglove schemas)"),
+    (
+        "replay",
+        "relocalize.cli.replay",
+        "replay a log through the back end (online + smoothed estimates, metrics, report)",
+    ),
+    (
+        "import-predictions",
+        "relocalize.cli.import_predictions",
+        "turn a predictions CSV (utime,x,y[,theta]) or an hloc pose file into a measurements file with a "
+        "fixed σ",
+    ),
+    ("report", "relocalize.cli.report", "write report.md and PNG figures from a replay's output folder"),
+    (
+        "compare",
+        "relocalize.cli.compare",
+        "compare several replay runs: one table (ATE/RPE, NEES, counts) and overlaid figures",
+    ),
+    (
+        "sweep",
+        "relocalize.cli.sweep",
+        "run a sweep of replays (prior offsets, sigmas, strategies, ...) into one result table",
+    ),
+    (
+        "kidnap",
+        "relocalize.cli.kidnap",
+        "kidnapped-robot experiment: teleports, recovery and false declarations per strategy",
+    ),
+    ("train", "relocalize.cli.train", "train the pose regressor"),
+    ("predict", "relocalize.cli.predict", "predict measurements from a session's images"),
+    (
+        "evaluate-regressor",
+        "relocalize.cli.evaluate_regressor",
+        "evaluate a trained regressor against ground truth",
+    ),
+    ("ensemble", "relocalize.cli.ensemble", "combine trained checkpoints into one calibrated ensemble"),
+    (
+        "calibrate",
+        "relocalize.cli.calibrate",
+        "fit a trained model's (or ensemble's) calibration anew on held-out sessions",
+    ),
+    ("synth", "relocalize.cli.synth", "write synthetic NCLT-style sessions"),
+    (
+        "evaluate",
+        "relocalize.cli.evaluate",
+        "ATE / RPE of a TUM or KITTI trajectory against a reference (evo's definitions)",
+    ),
 )
+# The modules alone, in the same order.
+SUBCOMMANDS: tuple[str, ...] = tuple(module for _, module, _ in COMMANDS)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentParser:
+    """The ``relocalize`` parser; ``commands`` names the subcommands whose modules are imported and
+    registered in full (None: all of them), the others are listed by name and summary only."""
     parser = argparse.ArgumentParser(
         prog="relocalize",
         description="Learned relocalization fused with odometry in a factor graph.",
+        epilog="relocalize COMMAND --help prints a command's options (docs/cli.md).",
     )
     parser.add_argument("--version", action="version", version=f"relocalize {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandParser)
     sub.required = True
-    for name in SUBCOMMANDS:
-        importlib.import_module(name).register(sub)
+    for name, module, summary in COMMANDS:
+        if commands is None or name in commands:
+            importlib.import_module(module).register(sub)
+        else:
+            sub.add_parser(name, help=summary, add_help=False)
     return parser
 
 
+def named_command(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` names: its first word that is not an option (the global options take no
+    value), None when there is none or it is no command."""
+    for word in argv:
+        if not word.startswith("-"):
+            return word if word in {name for name, _, _ in COMMANDS} else None
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    name = named_command(argv)
     try:
-        parser = build_parser()  # imports every subcommand (a second or so): Ctrl-C may land here
+        # Imports the named command's module only (a second at most): Ctrl-C may land here.
+        parser = build_parser(commands=() if name is None else (name,))
         args = parser.parse_args(argv)
     except KeyboardInterrupt:
         print("relocalize: interrupted", file=sys.stderr)
@@ -61,7 +119,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args))
+        with showing_progress(progress_wanted(args)):
+            return int(args.func(args))
     except RelocalizeError as e:
         print(f"relocalize {args.command}: error: {one_line(str(e))}", file=sys.stderr)
         return 2

@@ -8,7 +8,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from relocalize.cli.train import _dates, add_data_arguments
+from relocalize.cli.common import dates, root_from_args
+from relocalize.cli.train import add_data_arguments
 
 
 def add_calibration_arguments(parser: argparse.ArgumentParser, default_from: str) -> None:
@@ -16,7 +17,11 @@ def add_calibration_arguments(parser: argparse.ArgumentParser, default_from: str
     from relocalize.regressor.calibrate import CALIBRATION_CHOICES
 
     add_data_arguments(parser)
-    parser.add_argument("--val-sessions", metavar="D1,...", help="calibration session dates (NCLT layout)")
+    parser.add_argument(
+        "--val-sessions",
+        metavar="D1,...",
+        help="calibration session dates, YYYY-MM-DD (required for an NCLT-layout ROOT; default: none)",
+    )
     parser.add_argument(
         "--split", choices=("train", "test"), default="test",
         help="Cambridge / 7-Scenes split to calibrate on (default test)",
@@ -36,12 +41,13 @@ def calibration_data(args: argparse.Namespace, model: str, command: str) -> Any:
     from relocalize.regressor.device import set_threads
 
     set_threads(args.threads)
-    sessions = _dates(args.val_sessions)
+    sessions = dates(args.val_sessions)
+    root = root_from_args(args, command)
     if args.dataset == "nclt" and not sessions:
-        raise ConfigError(f"{command}: --val-sessions D1,... is required for an NCLT-layout --data root")
+        raise ConfigError(f"{command}: --val-sessions D1,... is required for an NCLT-layout ROOT")
     inp = read_config(model).input
     return open_dataset(
-        args.dataset, args.data, sessions, split=args.split, camera=inp.camera,
+        args.dataset, root, sessions, split=args.split, camera=inp.camera,
         frame_stride=args.frame_stride or inp.frame_stride, max_frames=args.max_frames,
     )  # fmt: skip
 

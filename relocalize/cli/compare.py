@@ -11,7 +11,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from relocalize.compare import FIGURE_DPI, write_comparison
+from relocalize.cli.common import add_progress_argument
+
+# relocalize.compare.FIGURE_DPI, here without importing matplotlib for --help (a test checks they agree).
+FIGURE_DPI = 110
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -39,11 +42,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar="N",
         help=f"resolution of the figures in dots per inch (default: {FIGURE_DPI})",
     )
+    add_progress_argument(parser, shows_progress=False)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Write the comparison and print the path of compare.md."""
+    from relocalize.compare import write_comparison
+
     labels = None if args.labels is None else [s.strip() for s in args.labels.split(",")]
     print(write_comparison(args.runs, args.out, labels=labels, dpi=args.dpi))
     return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from relocalize.cli.common import DeprecatedAlias, add_progress_argument
 from relocalize.cli.info import add_source_arguments, open_from_args
 from relocalize.errors import ConfigError
 
@@ -32,7 +33,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "text); the project's own channels are JSON either way",
     )
     parser.add_argument("--no-images", action="store_true", help="leave camera frames out")
-    parser.add_argument("--progress", action="store_true", help="show a progress bar")
+    add_progress_argument(parser)
+    parser.add_argument(
+        "--progress",
+        action=DeprecatedAlias,
+        nargs=0,
+        new="nothing (progress is shown unless --no-progress)",
+        help="deprecated, no effect: progress is shown by default",
+    )
     parser.set_defaults(func=run)
 
 
@@ -43,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     if out.resolve() == Path(args.source).resolve():
         raise ConfigError(f"{out}: the output would overwrite the source")
     session = open_from_args(args)
-    from relocalize.io.mcap_io import write_mcap
+    from relocalize.io.mcap_write import write_mcap
 
     write_mcap(
         out,
@@ -51,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         image_format=args.image_format,
         include_images=not args.no_images,
         foxglove_encoding=args.foxglove_encoding,
-        progress=args.progress,
+        progress=None,  # shown unless --no-progress or -q (the command line's progress scope)
     )
     print(out)
     return 0

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import TYPE_CHECKING
 
+from relocalize.cli.common import add_progress_argument
 from relocalize.errors import ConfigError
-from relocalize.evaluation import EvaluationConfig, MetricResult, TrajectoryEvaluation, evaluate_trajectory
-from relocalize.io.atomic import write_text_atomic
-from relocalize.io.kitti import PoseFormat, detect_format, read_pose_file
-from relocalize.types import PoseSeries
+
+if TYPE_CHECKING:  # imported when the command runs, not for its --help
+    from relocalize.evaluation import EvaluationConfig, MetricResult, TrajectoryEvaluation
+    from relocalize.io.kitti import PoseFormat
+    from relocalize.types import PoseSeries
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -43,7 +46,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar="S",
         help="KITTI without --times: pose i is at i × S seconds (default: none)",
     )
-    parser.add_argument("--align", choices=("none", "se2"), default="none", help="alignment before the APE")
+    parser.add_argument(
+        "--align", choices=("none", "se2"), default="none", help="alignment before the APE (default none)"
+    )
     parser.add_argument(
         "--rpe-delta",
         action="append",
@@ -55,16 +60,27 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--all-pairs", action="store_true", help="RPE over overlapping pairs (evo --all_pairs)"
     )
     parser.add_argument(
-        "--t-max-diff", type=float, default=0.01, metavar="S", help="association tolerance in seconds (0.01)"
+        "--t-max-diff",
+        type=float,
+        default=0.01,
+        metavar="S",
+        help="association tolerance in seconds (default 0.01 s)",
     )
     parser.add_argument(
-        "--t-offset", type=float, default=0.0, metavar="S", help="seconds added to the estimate's stamps"
+        "--t-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="seconds added to the estimate's stamps (default 0 s)",
     )
-    parser.add_argument("--json", metavar="OUT", help="also write the results as JSON to OUT")
+    parser.add_argument("--json", metavar="OUT", help="also write the results as JSON to OUT (default: none)")
+    add_progress_argument(parser, shows_progress=False)
     parser.set_defaults(func=run)
 
 
 def _config(args: argparse.Namespace) -> EvaluationConfig:
+    from relocalize.evaluation import EvaluationConfig
+
     if args.t_max_diff < 0:
         raise ConfigError(f"--t-max-diff must be ≥ 0, got {args.t_max_diff}")
     return EvaluationConfig(
@@ -103,6 +119,8 @@ def format_table(result: TrajectoryEvaluation) -> str:
 
 def read_inputs(args: argparse.Namespace) -> tuple[PoseSeries, PoseSeries]:
     """The estimate and reference the arguments name; --times / --period must serve a KITTI input."""
+    from relocalize.io.kitti import detect_format, read_pose_file
+
     formats: list[PoseFormat] = [
         args.format if args.format != "auto" else detect_format(p) for p in (args.estimate, args.reference)
     ]
@@ -116,6 +134,9 @@ def read_inputs(args: argparse.Namespace) -> tuple[PoseSeries, PoseSeries]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from relocalize.evaluation import evaluate_trajectory
+    from relocalize.io.atomic import write_text_atomic
+
     config = _config(args)
     est, ref = read_inputs(args)
     result = evaluate_trajectory(est, ref, config)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from relocalize.cli.common import root_from_args
 from relocalize.cli.train import add_data_arguments
 
 
@@ -17,19 +18,26 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "of uncertainty with error, and time per image.",
     )
     add_data_arguments(parser)
-    parser.add_argument("--session", metavar="DATE", help="the test session (NCLT layout)")
+    parser.add_argument(
+        "--session",
+        metavar="DATE",
+        help="the test session, YYYY-MM-DD (required for an NCLT-layout ROOT; default: none)",
+    )
     parser.add_argument(
         "--split",
         choices=("train", "test"),
         default="test",
         help="Cambridge / 7-Scenes split to evaluate (default test)",
     )
-    parser.add_argument("--model", required=True, metavar="CKPT")
-    parser.add_argument("--json", metavar="OUT", help="also write the full report as JSON")
-    parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument("--model", required=True, metavar="CKPT", help="the checkpoint (or ensemble)")
+    parser.add_argument("--json", metavar="OUT", help="also write the full report as JSON (default: none)")
+    parser.add_argument(
+        "--batch-size", type=int, default=64, metavar="N", help="images per forward pass (default 64)"
+    )
     parser.add_argument(
         "--mixture-mode-radius", type=float, default=None, metavar="M",
-        help="mixture models: evaluate with this model.mixture_mode_radius_m (0: the most probable anchor)",
+        help="mixture models: evaluate with this model.mixture_mode_radius_m, in m (0: the most probable "
+        "anchor; default: the model's)",
     )  # fmt: skip
     parser.set_defaults(func=run)
 
@@ -44,11 +52,11 @@ def run(args: argparse.Namespace) -> int:
 
     set_threads(args.threads)
     if args.dataset == "nclt" and not args.session:
-        raise ConfigError("evaluate-regressor: --session DATE is required for an NCLT-layout --data root")
+        raise ConfigError("evaluate-regressor: --session DATE is required for an NCLT-layout ROOT")
     inp = read_config(args.model).input
     data = open_dataset(
         args.dataset,
-        args.data,
+        root_from_args(args, "evaluate-regressor"),
         [args.session] if args.session else [],
         split=args.split,
         camera=inp.camera,

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from relocalize.cli.common import add_progress_argument
 from relocalize.config import check_sigma
 from relocalize.errors import ConfigError
 from relocalize.io import hloc
@@ -39,9 +40,15 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="utime,x,y[,theta] rows (world frame), or an hloc pose file (name qw qx qy qz tx ty tz)",
     )
     parser.add_argument("--position-sigma", type=float, required=True, metavar="M", help="σ of x and y (m)")
-    parser.add_argument("--heading-sigma", type=float, metavar="RAD", help="σ of θ (rad), if the file has θ")
+    parser.add_argument(
+        "--heading-sigma",
+        type=float,
+        metavar="RAD",
+        help="σ of θ (rad); required when the file has θ (default: none, position-only)",
+    )
     parser.add_argument("--out", required=True, metavar="FILE", help="the measurements CSV to write")
     add_pose_file_arguments(parser)
+    add_progress_argument(parser, shows_progress=False)
     parser.set_defaults(func=run)
 
 

@@ -13,17 +13,7 @@ import argparse
 import logging
 import sys
 
-from relocalize.config import resolve
-from relocalize.experiments.kidnap import (
-    CONFIG_TOML,
-    EVENTS_CSV,
-    RUNS_CSV,
-    SUMMARY_JSON,
-    KidnapStudyConfig,
-    markdown_table,
-    run_study,
-)
-from relocalize.io.atomic import check_output_dir
+from relocalize.cli.common import add_progress_argument
 
 logger = logging.getLogger(__name__)
 
@@ -36,22 +26,44 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         description=__doc__.split("\n\n")[1] if __doc__ else None,
     )
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--config", metavar="FILE", action="append", default=[], help="TOML config file(s)")
     parser.add_argument(
-        "--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides", help="override a key"
+        "--config", metavar="FILE", action="append", default=[], help="TOML config file(s) (default: none)"
     )
-    parser.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes")
-    parser.add_argument("--strategies", metavar="LIST", help="comma-separated strategies to compare")
+    parser.add_argument(
+        "--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
+        help="override a key of KidnapStudyConfig, repeatable (default: none)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--workers", type=int, default=None, metavar="N",
+        help="worker processes (default: the config's workers, 2)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--strategies", metavar="LIST",
+        help="comma-separated strategies to compare (default: the config's strategies, "
+        "none,kernel,gate,robust,detect)",
+    )  # fmt: skip
     parser.add_argument(
         "--resume",
         action="store_true",
         help="continue the study in DIR (same config, any --workers): keep its sessions, run the rest",
     )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_argument(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from relocalize.config import resolve
+    from relocalize.experiments.kidnap import (
+        CONFIG_TOML,
+        EVENTS_CSV,
+        RUNS_CSV,
+        SUMMARY_JSON,
+        KidnapStudyConfig,
+        markdown_table,
+        run_study,
+    )
+    from relocalize.io.atomic import check_output_dir
+
     overrides = list(args.overrides)
     if args.workers is not None:
         overrides.insert(0, f"workers={int(args.workers)}")

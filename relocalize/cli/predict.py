@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from relocalize.cli.common import add_progress_argument
+
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = subparsers.add_parser(
@@ -16,14 +18,26 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "source", metavar="SOURCE", help="an NCLT-layout root folder, a .mcap file or a rosbag2 bag folder"
     )
-    parser.add_argument("--session", metavar="DATE", help="the session, when SOURCE holds several")
+    parser.add_argument(
+        "--session", metavar="DATE", help="the session, when SOURCE holds several (default: its only one)"
+    )
     parser.add_argument("--model", required=True, metavar="CKPT", help="a checkpoint of `relocalize train`")
     parser.add_argument("--out", required=True, metavar="FILE", help="the measurements CSV to write")
     parser.add_argument("--camera", type=int, default=None, help="camera index (default: the model's)")
-    parser.add_argument("--batch-size", type=int, default=128)
-    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    parser.add_argument("--threads", type=int, default=None, metavar="N", help="CPU threads for torch")
+    parser.add_argument(
+        "--batch-size", type=int, default=128, metavar="N", help="images per forward pass (default 128)"
+    )
+    parser.add_argument(
+        "--device",
+        choices=("auto", "cpu", "cuda"),
+        default="auto",
+        help="where to run (default auto: CUDA when available)",
+    )
+    parser.add_argument(
+        "--threads", type=int, default=None, metavar="N", help="CPU threads for torch (default: torch's)"
+    )
     parser.add_argument("--uncalibrated", action="store_true", help="write the raw, uncalibrated covariances")
+    add_progress_argument(parser)
     parser.set_defaults(func=run)
 
 

@@ -4,8 +4,10 @@ Measurements come from ``--measurements FILE`` (a measurements CSV), ``--model C
 on the session's images, cached in ``CKPT.cache/``), or else the session's own
 (``measurements_<date>.csv`` beside an NCLT log, or the MCAP measurement topic). The flags ``--prior``,
 ``--prior-offset``, ``--prior-sigmas``, ``--strategy`` and ``--outputs`` are shorthands for config keys;
-the order of precedence is defaults ← ``--config`` files ← these flags ← ``--set key=value``. Write
-negative values with ``=``, e.g. ``--prior-offset=-5,0,0``.
+the order of precedence is defaults ← ``--config`` files ← these flags ← ``--set key=value``. Units:
+metres and radians (``--prior-offset DX,DY,DTHETA`` is m, m, rad, while a sweep's prior_bearing_deg and
+prior_heading_offset_deg axes are in degrees). Write negative values with ``=``, e.g.
+``--prior-offset=-5,0,0``.
 """
 
 from __future__ import annotations
@@ -14,17 +16,15 @@ import argparse
 import contextlib
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from relocalize.backend.strategies import DEFAULT_STRATEGY, STRATEGIES
+from relocalize.cli.common import add_progress_argument
 from relocalize.cli.info import add_source_arguments, open_from_args
-from relocalize.config import resolve
-from relocalize.errors import MissingInputError
-from relocalize.io.atomic import check_output_dir, removing_new_files_on_error
-from relocalize.io.csvfiles import read_measurements
-from relocalize.replay import OUTPUTS, ReplayConfig, replay, write_outputs
-from relocalize.replay.config import parse_prior_mode, parse_triple
-from relocalize.replay.outputs import output_file_names
-from relocalize.types import Measurements, Session
+from relocalize.replay.config import OUTPUTS, ReplayConfig, parse_prior_mode, parse_triple
+
+if TYPE_CHECKING:  # the back end and the readers are imported when the replay runs, not for --help
+    from relocalize.types import Measurements, Session
 
 logger = logging.getLogger(__name__)
 
@@ -41,10 +41,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add_source_arguments(parser)
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     src = parser.add_mutually_exclusive_group()
-    src.add_argument("--measurements", metavar="FILE", help="a measurements CSV (covariance in world axes)")
+    src.add_argument(
+        "--measurements", metavar="FILE",
+        help="a measurements CSV (covariance in world axes) (default: the session's own measurements)",
+    )  # fmt: skip
     src.add_argument(
         "--model", metavar="CKPT",
-        help="a regressor checkpoint, run on the session's images (cached in CKPT.cache/)",
+        help="a regressor checkpoint, run on the session's images (cached in CKPT.cache/) (default: none)",
     )  # fmt: skip
     parser.add_argument(
         "--no-model-cache", action="store_true",
@@ -53,23 +56,30 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "--prior", metavar="MODE", help="first (default) | truth | none | X,Y,THETA (m, m, rad, world frame)"
     )
-    parser.add_argument("--prior-offset", metavar="DX,DY,DTHETA", help="added to the prior in world axes")
     parser.add_argument(
-        "--prior-sigmas", metavar="SX,SY,STHETA", help="prior standard deviations (m, m, rad)"
-    )
+        "--prior-offset", metavar="DX,DY,DTHETA",
+        help="added to the prior in world axes, in m, m, rad (not degrees) (default: 0,0,0)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--prior-sigmas", metavar="SX,SY,STHETA",
+        help="prior standard deviations in m, m, rad (default: the prior mode's, prior.sigmas)",
+    )  # fmt: skip
     parser.add_argument(
         "--strategy",
         metavar="NAME",
         help=f"outlier-handling preset: {' | '.join(STRATEGIES)} (default: {DEFAULT_STRATEGY})",
     )
-    parser.add_argument("--config", metavar="FILE", action="append", default=[], help="TOML config file(s)")
     parser.add_argument(
-        "--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides", help="override a key"
+        "--config", metavar="FILE", action="append", default=[], help="TOML config file(s) (default: none)"
     )
+    parser.add_argument(
+        "--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
+        help="override a key of ReplayConfig, repeatable (default: none)",
+    )  # fmt: skip
     parser.add_argument(
         "--outputs", metavar="LIST", help=f"comma-separated subset of {','.join(OUTPUTS)} (default: all)"
     )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -96,6 +106,8 @@ def flag_overrides(args: argparse.Namespace) -> list[str]:
 def load_measurements(args: argparse.Namespace, session: Session, config: ReplayConfig) -> Measurements:
     """The measurements the flags name (file, model or the session's own)."""
     if args.measurements is not None:
+        from relocalize.io.csvfiles import read_measurements
+
         sigmas = config.measurements.fallback_sigmas
         fallback = (
             None
@@ -113,6 +125,8 @@ def load_measurements(args: argparse.Namespace, session: Session, config: Replay
             return predict_session(session, args.model)
         return cached_predict_session(session, args.model)
     if session.measurements is None:
+        from relocalize.errors import MissingInputError
+
         raise MissingInputError(
             f"{args.source}: the session has no measurements; give --measurements FILE or --model CKPT"
         )
@@ -120,6 +134,11 @@ def load_measurements(args: argparse.Namespace, session: Session, config: Replay
 
 
 def run(args: argparse.Namespace) -> int:
+    from relocalize.config import resolve
+    from relocalize.io.atomic import check_output_dir, removing_new_files_on_error
+    from relocalize.replay import replay, write_outputs
+    from relocalize.replay.outputs import output_file_names
+
     config = resolve(ReplayConfig, files=args.config, overrides=[*flag_overrides(args), *args.overrides])
     config = config.resolved()
     # Checked before anything is read or written: a bad --out fails in a second, leaving nothing.

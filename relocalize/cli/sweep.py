@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from relocalize.cli.common import add_progress_argument
 from relocalize.errors import RelocalizeError
 from relocalize.experiments.runner import (
     RESULTS_NAME,
@@ -48,10 +49,13 @@ def register(subparsers: Any) -> None:
         help="worker processes / Ray CPUs (default: the number of CPUs)",
     )
     p.add_argument(
-        "--address", default=None, metavar="ADDR", help="join this Ray cluster (with --executor ray)"
+        "--address",
+        default=None,
+        metavar="ADDR",
+        help="join this Ray cluster (with --executor ray; default: start a local Ray)",
     )
     p.add_argument("--resume", action="store_true", help="continue the sweep in DIR, skipping finished runs")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_argument(p)
     p.set_defaults(func=run)
 
 

@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 import logging
 
-from relocalize.config import resolve
-from relocalize.io.atomic import check_output_dir
-from relocalize.synth.config import SynthConfig
+from relocalize.cli.common import DeprecatedAlias, add_progress_argument, dates, deprecated
+from relocalize.errors import ConfigError
 
 logger = logging.getLogger(__name__)
 
@@ -22,30 +21,79 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "Deterministic by --seed.",
     )
     parser.add_argument("root", metavar="ROOT", help="output folder")
-    parser.add_argument(
-        "--sessions", type=int, default=None, metavar="N", help="number of sessions (default 4)"
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument(
+        "--sessions",
+        metavar="D1,D2,...",
+        help="the session dates, YYYY-MM-DD (default: the first --count NCLT dates)",
+    )
+    which.add_argument(
+        "--count",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the number of sessions: the first N NCLT dates (default 4)",
+    )
+    which.add_argument(
+        "--dates",
+        dest="sessions",
+        action=DeprecatedAlias,
+        new="--sessions D1,D2,...",
+        metavar="D1,D2,...",
+        help="deprecated spelling of --sessions D1,D2,... (default: none)",
     )
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="world and session seed (default 0)")
-    parser.add_argument("--dates", metavar="D1,D2,...", help="explicit session dates YYYY-MM-DD")
-    parser.add_argument("--config", action="append", default=[], metavar="FILE", help="TOML config file")
+    parser.add_argument(
+        "--config", action="append", default=[], metavar="FILE", help="TOML config file(s) (default: none)"
+    )
     parser.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="KEY=VALUE",
         dest="overrides",
-        help="override a config key, e.g. camera.width_px=128",
+        help="override a config key, e.g. camera.width_px=128, repeatable (default: none)",
     )
-    parser.add_argument("--kidnaps", type=int, default=None, metavar="K", help="teleports per session")
-    parser.add_argument("--duration-s", type=float, default=None, metavar="T", help="session length, seconds")
+    parser.add_argument(
+        "--kidnaps",
+        type=int,
+        default=None,
+        metavar="K",
+        help="teleports per session (default: the config's kidnap.count, 0)",
+    )
+    parser.add_argument(
+        "--duration-s",
+        type=float,
+        default=None,
+        metavar="T",
+        help="session length in seconds (default: the config's route.duration_s, 900 s)",
+    )
     parser.add_argument("--mcap", action="store_true", help="also write ROOT/<date>.mcap per session")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_argument(parser)
     parser.set_defaults(func=run)
 
 
+def sessions_from_args(args: argparse.Namespace) -> int | list[str] | None:
+    """The sessions --sessions / --count name: a list of dates, a count, or None (the default count).
+    ``--sessions N`` (a number, its meaning before --count) is the deprecated spelling of ``--count N``."""
+    if args.sessions is not None and args.sessions.strip().isdigit():
+        deprecated(f"--sessions {args.sessions.strip()} (a count)", f"--count {args.sessions.strip()}")
+        return int(args.sessions)
+    if args.sessions is not None:
+        names = dates(args.sessions)
+        if not names:
+            raise ConfigError(f"--sessions: expected dates D1,D2,... (YYYY-MM-DD), found {args.sessions!r}")
+        return names
+    return None if args.count is None else int(args.count)
+
+
 def run(args: argparse.Namespace) -> int:
+    from relocalize.config import resolve
+    from relocalize.io.atomic import check_output_dir
+    from relocalize.synth.config import SynthConfig
     from relocalize.synth.session import write_synthetic_root
 
+    sessions = sessions_from_args(args)
     overrides = list(args.overrides)
     if args.kidnaps is not None:
         overrides.append(f"kidnap.count={int(args.kidnaps)}")
@@ -53,10 +101,7 @@ def run(args: argparse.Namespace) -> int:
         overrides.append(f"route.duration_s={float(args.duration_s)}")
     config = resolve(SynthConfig, files=args.config, overrides=overrides)
     check_output_dir(args.root, files=("synthetic.toml",), flag="ROOT")
-    sessions: int | list[str] | None = args.sessions
-    if args.dates:
-        sessions = [d.strip() for d in args.dates.split(",") if d.strip()]
-    dates = write_synthetic_root(
+    written = write_synthetic_root(
         args.root,
         config,
         sessions,
@@ -64,5 +109,5 @@ def run(args: argparse.Namespace) -> int:
         progress=not (args.no_progress or args.quiet),
         mcap=args.mcap,
     )
-    print(f"wrote {len(dates)} synthetic sessions under {args.root}: {', '.join(dates)}")
+    print(f"wrote {len(written)} synthetic sessions under {args.root}: {', '.join(written)}")
     return 0

@@ -6,17 +6,15 @@ import argparse
 import logging
 from pathlib import Path
 
+from relocalize.cli.common import add_progress_argument, add_root_argument, dates, root_from_args
+
 logger = logging.getLogger(__name__)
 
 
 def add_data_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--data``, ``--dataset`` and the frame selection shared by train and evaluate-regressor."""
-    parser.add_argument(
-        "--data",
-        required=True,
-        metavar="ROOT",
-        help="an NCLT-layout root (real or synthetic), or one Cambridge / 7-Scenes scene",
-    )
+    """ROOT (``--data ROOT``: deprecated), ``--dataset``, the frame selection, the device and
+    ``--no-progress``, shared by train, evaluate-regressor, calibrate and ensemble."""
+    add_root_argument(parser, "an NCLT-layout root (real or synthetic), or one Cambridge / 7-Scenes scene")
     parser.add_argument(
         "--dataset",
         choices=("nclt", "cambridge", "7scenes"),
@@ -31,7 +29,11 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
         help="use every K-th frame (default: the config's input.frame_stride)",
     )
     parser.add_argument(
-        "--max-frames", type=int, default=None, metavar="N", help="at most N frames per session"
+        "--max-frames",
+        type=int,
+        default=None,
+        metavar="N",
+        help="at most N frames per session (default: all, or the config's input.max_frames)",
     )
     parser.add_argument(
         "--device",
@@ -39,11 +41,13 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="where to run (default auto: CUDA when available)",
     )
-    parser.add_argument("--threads", type=int, default=None, metavar="N", help="CPU threads for torch")
+    parser.add_argument(
+        "--threads", type=int, default=None, metavar="N", help="CPU threads for torch (default: torch's)"
+    )
+    add_progress_argument(parser)
 
 
-def _dates(text: str | None) -> list[str]:
-    return [d.strip() for d in text.split(",") if d.strip()] if text else []
+_dates = dates  # the name calibrate.py imports
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -55,30 +59,56 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "the training frames) and write a checkpoint (rewritten after every epoch).",
     )
     add_data_arguments(parser)
-    parser.add_argument("--sessions", metavar="D1,D2", help="training session dates (NCLT layout)")
-    parser.add_argument("--val-sessions", metavar="D3,...", help="validation session dates (NCLT layout)")
     parser.add_argument(
-        "--head", choices=("fixed", "mc-dropout", "svgp", "heteroscedastic", "mixture"), default=None
+        "--sessions",
+        metavar="D1,D2",
+        help="training session dates, YYYY-MM-DD (required for an NCLT-layout ROOT; default: none)",
+    )
+    parser.add_argument(
+        "--val-sessions",
+        metavar="D3,...",
+        help="validation session dates (NCLT layout; default: none, a held-out part of the training frames)",
+    )
+    parser.add_argument(
+        "--head",
+        choices=("fixed", "mc-dropout", "svgp", "heteroscedastic", "mixture"),
+        default=None,
+        help="the uncertainty head (default: the config's model.head, fixed)",
     )
     parser.add_argument(
         "--backbone",
         default=None,
         choices=("small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet"),
+        help="the image backbone; the torchvision ones need the vision extra (default: the config's "
+        "model.backbone, small)",
     )
     parser.add_argument("--out", required=True, metavar="CKPT", help="the checkpoint to write")
-    parser.add_argument("--config", action="append", default=[], metavar="FILE", help="TOML config file(s)")
+    parser.add_argument(
+        "--config", action="append", default=[], metavar="FILE", help="TOML config file(s) (default: none)"
+    )
     parser.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="KEY=VALUE",
         dest="overrides",
-        help="override a config key, e.g. train.epochs=20",
+        help="override a config key, e.g. train.epochs=20, repeatable (default: none)",
     )
-    parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--epochs", type=int, default=None)
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        metavar="S",
+        help="training seed (default: the config's train.seed, 0)",
+    )
+    parser.add_argument(
+        "--epochs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="epochs (default: the config's train.epochs, 30)",
+    )
     parser.add_argument("--resume", action="store_true", help="continue the run stored in --out")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
 
@@ -112,15 +142,16 @@ def run(args: argparse.Namespace) -> int:
     config = resolve(RegressorConfig, files=args.config, overrides=[*args.overrides, *flag_overrides(args)])
     set_threads(args.threads)
     inp = config.input
+    root = root_from_args(args, "train")
     sessions, val_sessions = _dates(args.sessions), _dates(args.val_sessions)
     if args.dataset == "nclt" and not sessions:
-        raise ConfigError("train: --sessions D1,D2 is required for an NCLT-layout --data root")
+        raise ConfigError("train: --sessions D1,D2 is required for an NCLT-layout ROOT")
     max_frames = args.max_frames or inp.max_frames
 
     def data(dates: list[str]) -> PoseImageSet:
         return open_dataset(
             args.dataset,
-            args.data,
+            root,
             dates,
             split="train",
             camera=inp.camera,
