@@ -16,9 +16,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from relocalize.errors import DataError, InputFormatError, MissingInputError
+from relocalize.evaluation.overlap import covered_by_training
 from relocalize.io.nclt import NcltReadConfig, read_session
 from relocalize.types import FloatArray, IntArray, Session, interpolate_poses
 
@@ -183,25 +183,9 @@ def from_session(
     )
 
 
-def covered_by(
-    reference: FloatArray, query: FloatArray, radius_m: float = 5.0, heading_deg: float = 30.0
-) -> NDArray[np.bool_]:
-    """(M,) True where a ``query`` pose (M, 3) has a ``reference`` pose (N, 3) within ``radius_m`` and
-    ``heading_deg`` — the frames of a test session whose place and view the training sessions saw.
-
-    PoseNet++ evaluated on the part of the test route that overlapped the training routes: an appearance
-    regressor cannot localize where it never was, and its errors there measure coverage, not learning.
-    """
-    if reference.shape[0] == 0 or query.shape[0] == 0:
-        return np.zeros(query.shape[0], dtype=bool)
-    tree = cKDTree(reference[:, :2])
-    limit = np.radians(heading_deg)
-    out = np.zeros(query.shape[0], dtype=bool)
-    for i, near in enumerate(tree.query_ball_point(query[:, :2], radius_m)):
-        if near:
-            dh = np.abs(np.angle(np.exp(1j * (reference[near, 2] - query[i, 2]))))
-            out[i] = bool((dh <= limit).any())
-    return out
+#: The frames of a test session whose place and view the training sessions saw (a training frame within
+#: 5 m and 30°): :func:`relocalize.evaluation.covered_by_training`, under the name callers here know.
+covered_by = covered_by_training
 
 
 # ------------------------------------------------------------------------------------- 6-DoF datasets
