@@ -157,7 +157,7 @@ class _McapContent:
         if not self._tried:
             self._tried = True
             if self.path.is_file():
-                from relocalize.io.mcap_io import read_mcap
+                from relocalize.io.mcap_read import read_mcap
 
                 try:
                     self._session = read_mcap(self.path)

@@ -84,13 +84,13 @@ def test_every_subcommand_has_help(command: str, capsys: pytest.CaptureFixture[s
 
 
 def test_convert_writes_an_mcap_that_reads_back(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    mcap_io = pytest.importorskip("relocalize.io.mcap_io")
+    mcap_read = pytest.importorskip("relocalize.io.mcap_read")
     s = _session()
     write_session(tmp_path / "log", s)
     out = tmp_path / "log.mcap"
     assert main(["convert", str(tmp_path / "log"), str(out), "--image-format", "png"]) == 0
     assert capsys.readouterr().out.strip() == str(out)
-    r = mcap_io.read_mcap(out)
+    r = mcap_read.read_mcap(out)
     assert r.name == DATE and r.world_frame == "NED"
     odo = r.primary_odometry()
     np.testing.assert_array_equal(odo.utime, s.odometry["odometry_100hz"].utime)
@@ -99,4 +99,4 @@ def test_convert_writes_an_mcap_that_reads_back(tmp_path: Path, capsys: pytest.C
     assert main(["info", str(out)]) == 0
     assert "world frame: NED" in capsys.readouterr().out
     assert main(["convert", str(tmp_path / "log"), str(tmp_path / "n.mcap"), "--no-images"]) == 0
-    assert not mcap_io.read_mcap(tmp_path / "n.mcap").images
+    assert not mcap_read.read_mcap(tmp_path / "n.mcap").images

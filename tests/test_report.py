@@ -317,7 +317,7 @@ def test_replay_metrics_schema_gives_the_error_table_consistency_and_noise(tmp_p
 
 def test_measurements_come_from_replay_mcap_when_no_csv_lies_beside_it(tmp_path: Path) -> None:
     from relocalize.io.csvfiles import read_measurements
-    from relocalize.io.mcap_io import write_mcap
+    from relocalize.io.mcap_write import write_mcap
     from relocalize.types import Events, Odometry, Session
 
     run = tmp_path / "run"

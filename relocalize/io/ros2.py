@@ -28,7 +28,7 @@ import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,10 +43,8 @@ from relocalize.geometry import (
     nearest_psd,
     yaw_from_quaternion,
 )
+from relocalize.io.mcap_scan import McapReadConfig, McapScan, decode_image, scan_mcap
 from relocalize.types import ImageStream, Measurements, Odometry, PoseSeries, Session
-
-if TYPE_CHECKING:
-    from relocalize.io.mcap_io import McapReadConfig, McapScan
 
 logger = logging.getLogger(__name__)
 
@@ -378,8 +376,6 @@ def _cdr_stamp(data: bytes) -> int:
 
 def image_array(msg: Any, schema: str, where: str) -> NDArray[np.uint8]:
     """An upright RGB (H, W, 3) uint8 frame from a decoded Image or CompressedImage message."""
-    from relocalize.io.mcap_io import decode_image
-
     if schema == COMPRESSED_IMAGE:
         return decode_image(bytes(msg.data), where)
     enc = str(msg.encoding).lower()
@@ -470,8 +466,6 @@ def _expect(scan: McapScan, topic: str, types: Sequence[str], role: str) -> None
 
 def topic_times(path: str | Path, topic: str) -> tuple[IntArray, IntArray]:
     """Header stamps (µs) and MCAP log times (ns) of every message of a ROS 2 topic, in file order."""
-    from relocalize.io.mcap_io import scan_mcap
-
     scan = scan_mcap(path)
     ids = scan.topics().get(topic)
     if not ids:

@@ -24,7 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from relocalize.errors import InputFormatError, MissingInputError
-from relocalize.io.mcap_io import IMAGE_SCHEMAS, ChannelData, McapReadConfig, McapScan
+from relocalize.io.mcap_scan import IMAGE_SCHEMAS, ChannelData, McapReadConfig, McapScan, require_topics
+from relocalize.io.ros2 import read_ros2_session
 from relocalize.types import Session
 
 logger = logging.getLogger(__name__)
@@ -101,7 +102,7 @@ class BagScan(McapScan):
             self._open = (os.getpid(), _open_reader(self.folder))
         return self._open[1]
 
-    def _reread(self, channel_id: int, locator: tuple[int, int, int], i: int) -> bytes:
+    def reread(self, channel_id: int, locator: tuple[int, int, int], i: int) -> bytes:
         stamp_ns, nth, _ = locator
         topic = self.channels[channel_id].topic
         try:
@@ -229,14 +230,6 @@ def scan_bag(path: str | Path, config: McapReadConfig = McapReadConfig()) -> tup
     return scan, notes
 
 
-def _check_requested(scan: BagScan, topics: Sequence[str | None]) -> None:
-    have = scan.topic_schemas()
-    for t in topics:
-        if t is not None and t not in have:
-            listing = ", ".join(f"{k} ({v})" for k, v in have.items())
-            raise MissingInputError(f"{scan.path}: no messages on topic {t}; topics with messages: {listing}")
-
-
 def read_bag(
     path: str | Path,
     *,
@@ -246,12 +239,12 @@ def read_bag(
     image_topics: Sequence[str] | None = None,
     config: McapReadConfig = McapReadConfig(),  # noqa: B008 - a frozen dataclass
 ) -> Session:
-    """Read a rosbag2 bag as :func:`relocalize.io.mcap_io.read_mcap` reads a ROS 2 MCAP log.
+    """Read a rosbag2 bag as :func:`relocalize.io.mcap_read.read_mcap` reads a ROS 2 MCAP log.
 
     Args:
         path: the bag folder, its ``metadata.yaml`` or one of its ``.db3`` files.
         odometry_topic, measurement_topic, groundtruth_topic, image_topics: as for ``read_mcap``.
-        config: reading policies (:class:`~relocalize.io.mcap_io.McapReadConfig`; ``damaged_file`` says
+        config: reading policies (:class:`~relocalize.io.mcap_scan.McapReadConfig`; ``damaged_file`` says
             whether a message count other than ``metadata.yaml``'s is refused or noted).
 
     Returns:
@@ -261,11 +254,9 @@ def read_bag(
         MissingInputError: the bag, its metadata.yaml or a requested topic is absent.
         InputFormatError: a damaged bag, a message that does not decode, a topic of the wrong type.
     """
-    from relocalize.io import ros2
-
     scan, notes = scan_bag(path, config)
-    _check_requested(scan, [odometry_topic, measurement_topic, groundtruth_topic, *(image_topics or [])])
-    session = ros2.read_ros2_session(
+    require_topics(scan, [odometry_topic, measurement_topic, groundtruth_topic, *(image_topics or [])])
+    session = read_ros2_session(
         scan,
         odometry_topic=odometry_topic,
         measurement_topic=measurement_topic,

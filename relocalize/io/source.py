@@ -4,15 +4,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from relocalize.errors import ConfigError, InputFormatError, MissingInputError
+from relocalize.io.mcap_read import read_mcap
+from relocalize.io.mcap_scan import McapReadConfig
 from relocalize.io.nclt import NcltReadConfig, read_session
-from relocalize.io.rosbag2 import bag_folder
+from relocalize.io.rosbag2 import bag_folder, read_bag
 from relocalize.types import Session
-
-if TYPE_CHECKING:
-    from relocalize.io.mcap_io import McapReadConfig
 
 
 def source_kind(path: str | Path) -> str:
@@ -84,11 +82,7 @@ def open_source(
         raise ConfigError(
             f"{path}: a session date applies to NCLT folders; an MCAP file or a bag holds one session"
         )
-    from relocalize.io.mcap_io import McapReadConfig, read_mcap
-
-    reader = read_mcap
-    if kind == "rosbag2":
-        from relocalize.io.rosbag2 import read_bag as reader
+    reader = read_bag if kind == "rosbag2" else read_mcap
     return reader(
         path,
         odometry_topic=odometry_topic,

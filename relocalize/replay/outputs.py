@@ -104,7 +104,7 @@ def write_outputs(
         write_text_atomic(out / METRICS_JSON, json.dumps(result.metrics, indent=2, sort_keys=False) + "\n")
         written.append(out / METRICS_JSON)
     if "mcap" in chosen:
-        from relocalize.io.mcap_io import write_mcap
+        from relocalize.io.mcap_write import write_mcap
 
         session = dataclasses.replace(
             result.session, measurements=result.measurements, events=with_declared_kidnaps(result)

@@ -485,7 +485,7 @@ def write_synthetic_root(
         logger.info("synthetic session %s: %s", date, "; ".join(session.notes[1:3]))
         write_session(base, session, progress=progress)
         if mcap:
-            from relocalize.io.mcap_io import write_mcap
+            from relocalize.io.mcap_write import write_mcap
 
             write_mcap(base / f"{date}.mcap", session, progress=progress)
     return list(dates)

@@ -17,7 +17,7 @@ import pytest
 
 from relocalize.evaluation import recovery_after_events
 from relocalize.io.csvfiles import read_estimates
-from relocalize.io.mcap_io import read_mcap
+from relocalize.io.mcap_read import read_mcap
 from relocalize.replay import PriorConfig, ReplayConfig, replay, write_outputs
 from relocalize.synth import KidnapConfig, SynthConfig, make_session, make_world, white_regressor
 from relocalize.types import Session, interpolate_poses

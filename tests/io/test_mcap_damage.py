@@ -13,8 +13,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from relocalize.errors import InputFormatError, MissingInputError, RelocalizeError
-from relocalize.io import mcap_io
-from relocalize.io.mcap_io import McapReadConfig, read_mcap, write_mcap
+from relocalize.io import mcap_write
+from relocalize.io.mcap_format import PROJECT_SCHEMAS, SESSION_METADATA
+from relocalize.io.mcap_read import read_mcap
+from relocalize.io.mcap_scan import McapReadConfig
+from relocalize.io.mcap_write import write_mcap
 from relocalize.types import Odometry, PoseSeries, Session
 
 N = 3000
@@ -41,7 +44,7 @@ def good_file(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     with pytest.MonkeyPatch.context() as mp:
         # Chunks of 256 KiB (the writer's are 1 MiB): several in this small file, so that a cut or a
         # flipped byte lands among them.
-        mp.setattr(mcap_io, "CHUNK_BYTES", 256 * 1024)
+        mp.setattr(mcap_write, "CHUNK_BYTES", 256 * 1024)
         write_mcap(path, _session())
     return path.read_bytes()
 
@@ -63,7 +66,7 @@ def test_truncated_tail_is_salvaged(
     tmp_path: Path, good_file: bytes, fraction: float, caplog: pytest.LogCaptureFixture
 ) -> None:
     path = _write(tmp_path, "cut.mcap", good_file[: int(len(good_file) * fraction)])
-    with caplog.at_level(logging.WARNING, logger="relocalize.io.mcap_io"):
+    with caplog.at_level(logging.WARNING, logger="relocalize.io.mcap_scan"):
         s = read_mcap(path)
     odo = s.primary_odometry()
     assert 0 < len(odo) < N
@@ -143,8 +146,6 @@ def test_unknown_schema_on_requested_topic(tmp_path: Path) -> None:
 
 def test_malformed_project_message_names_topic_and_record(tmp_path: Path) -> None:
     from mcap.writer import Writer
-
-    from relocalize.io.mcap_io import PROJECT_SCHEMAS, SESSION_METADATA
 
     path = tmp_path / "bad_json.mcap"
     with path.open("wb") as f:

@@ -10,7 +10,7 @@ import pytest
 from _pipelines import load_pipeline
 from test_mcap_foxglove import _angle_error, _compose, _enu, _messages, _transforms, _viewer_pose
 
-from relocalize.io.mcap_io import read_mcap_results
+from relocalize.io.mcap_read import read_mcap_results
 
 #: replay.mcap of the demo's replay step (default config, seed 0, 480 s), written by the code before the
 #: Foxglove channels became protobuf (JSON with base64 PNG frames, 256 KiB chunks): 55,212,641 bytes.

@@ -15,7 +15,11 @@ from test_mcap_roundtrip import make_results, make_session
 
 from relocalize.errors import DataError, InputFormatError
 from relocalize.io import foxglove as fg
-from relocalize.io.mcap_io import SESSION_METADATA, decode_image, encode_image, read_mcap, write_mcap
+from relocalize.io.mcap_display import PATH_MAX_POSES, path_indices, period_rows
+from relocalize.io.mcap_format import SESSION_METADATA
+from relocalize.io.mcap_read import read_mcap
+from relocalize.io.mcap_scan import decode_image
+from relocalize.io.mcap_write import encode_image, write_mcap
 from relocalize.types import ImageStream, Odometry, PoseSeries, Session
 
 FloatArray = NDArray[np.float64]
@@ -344,8 +348,6 @@ def test_display_positions_are_rounded_to_a_millimetre_power_of_two() -> None:
 
 
 def test_path_decimation_keeps_successive_paths_alike() -> None:
-    from relocalize.io.mcap_io import PATH_MAX_POSES, path_indices, period_rows
-
     for n in (0, 1, 498, 499, 500, 997, 998, 999, 47_998):
         idx = path_indices(n)
         assert idx[0] == 0 and idx[-1] == n and idx.size <= PATH_MAX_POSES and np.all(np.diff(idx) > 0), n

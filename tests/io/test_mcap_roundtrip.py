@@ -14,13 +14,10 @@ from numpy.typing import NDArray
 
 from relocalize.errors import DataError
 from relocalize.io import foxglove as fg
-from relocalize.io.mcap_io import (
-    DISPLAY_PERIOD_US,
-    SESSION_METADATA,
-    read_mcap,
-    read_mcap_results,
-    write_mcap,
-)
+from relocalize.io.mcap_display import DISPLAY_PERIOD_US
+from relocalize.io.mcap_format import SESSION_METADATA
+from relocalize.io.mcap_read import read_mcap, read_mcap_results
+from relocalize.io.mcap_write import write_mcap
 from relocalize.types import Estimates, Events, ImageStream, Measurements, Odometry, PoseSeries, Session
 
 T0 = 1_326_044_265_000_000  # an NCLT-like epoch in µs

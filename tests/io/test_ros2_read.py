@@ -21,7 +21,9 @@ from relocalize.geometry import (
     is_psd,
     quaternion_from_yaw,
 )
-from relocalize.io.mcap_io import McapReadConfig, read_mcap
+from relocalize.io.mcap_read import read_mcap
+from relocalize.io.mcap_scan import McapReadConfig
+from relocalize.io.mcap_write import encode_image
 from relocalize.io.ros2 import ZERO_ODOMETRY_NOTE, per_step_covariance, topic_times
 from relocalize.types import interpolate_poses
 
@@ -236,8 +238,6 @@ def _write_log(path: Path, *, second_odometry: bool = False, raw: bool = False) 
                 "data": np.ascontiguousarray(data).tobytes(),
             }
             w.write_message("/cam/raw", img, msg, log_time=10**18 + i)
-        from relocalize.io.mcap_io import encode_image
-
         png = encode_image(rgb, "png")
         msg = {"header": {"stamp": _stamp(int(utime[3])), "frame_id": "cam"}, "format": "png", "data": png}
         w.write_message("/cam/compressed", cimg, msg, log_time=10**18)

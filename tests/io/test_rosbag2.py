@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from relocalize.cli import main
 from relocalize.errors import InputFormatError, MissingInputError
-from relocalize.io.mcap_io import read_mcap
+from relocalize.io.mcap_read import read_mcap
 from relocalize.io.rosbag2 import bag_folder, read_bag
 from relocalize.io.source import open_source, source_kind
 from relocalize.io.tum import read_tum

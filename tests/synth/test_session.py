@@ -126,7 +126,7 @@ def test_cli_writes_a_root(tmp_path: Path) -> None:
 
 
 def test_mcap_copy_reads_back(tmp_path: Path) -> None:
-    from relocalize.io.mcap_io import read_mcap
+    from relocalize.io.mcap_read import read_mcap
 
     cfg = small_config(duration_s=4.0)
     write_synthetic_root(tmp_path, cfg, ["2012-02-04"], seed=1, mcap=True)
