@@ -7,7 +7,8 @@ outside tolerance comes only after it). It must happen within ``give_up_s`` of t
 next event; otherwise the event is "gave up" (give_up_s passed) or "interrupted" (the next event or the end
 of the log came first). Time to recover is t_r − t_event; distance to recover is the ground-truth path
 length travelled in that time. Estimate rows without an estimate (NaN) count as not within tolerance;
-rows outside the ground truth's coverage are not judged.
+rows outside the ground truth's coverage (its span, and with ``max_gap_us`` its gaps) are not judged. The
+errors are :func:`relocalize.evaluation.frame_errors`'.
 
 False alarms (:func:`kidnap_detections`) are onsets of the ``kidnap`` status that no event explains.
 """
@@ -19,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from relocalize import geometry
 from relocalize.errors import DataError
+from relocalize.evaluation.errors import frame_errors
 from relocalize.types import Estimates, FloatArray, IntArray, PoseSeries, interpolate_poses
 
 
@@ -103,19 +104,18 @@ def _path_length(truth: PoseSeries, start: int, end: int) -> float:
 
 
 def _within(
-    est_pose: FloatArray, utime: IntArray, truth: PoseSeries, pos_tol: float, head_tol_rad: float
+    est_pose: FloatArray,
+    utime: IntArray,
+    truth: PoseSeries,
+    pos_tol: float,
+    head_tol_rad: float,
+    max_gap_us: int | None,
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """(good, judged) per estimate row."""
-    judged = (utime >= truth.utime[0]) & (utime <= truth.utime[-1])
-    good = np.zeros(utime.shape, dtype=bool)
-    if np.any(judged):
-        true = interpolate_poses(truth, utime[judged])
-        p = est_pose[judged]
-        with np.errstate(invalid="ignore"):
-            dist = np.hypot(p[:, 0] - true[:, 0], p[:, 1] - true[:, 1])
-            head = np.abs(geometry.wrap_angle(p[:, 2] - true[:, 2]))
-            good[judged] = (dist <= pos_tol) & (head <= head_tol_rad)  # NaN rows compare False
-    return good, judged
+    errors = frame_errors(truth, utime, est_pose, max_gap_us=max_gap_us)
+    with np.errstate(invalid="ignore"):  # NaN (no estimate, no heading) compares False
+        good = (errors.position_m <= pos_tol) & (errors.heading_rad <= head_tol_rad)
+    return good, errors.coverage.covered
 
 
 def _first_recovery(t: IntArray, good: NDArray[np.bool_], hold_us: int, latest_start: int) -> int | None:
@@ -145,6 +145,7 @@ def recovery_after_events(
     heading_tolerance_deg: float = 10.0,
     hold_s: float = 10.0,
     give_up_s: float = 120.0,
+    max_gap_us: int | None = None,
 ) -> RecoveryResult:
     """Recovery after each event (see the module docstring for the exact criteria).
 
@@ -156,6 +157,8 @@ def recovery_after_events(
         heading_tolerance_deg: heading difference that counts as found again.
         hold_s: how long the estimate must stay within tolerance.
         give_up_s: the time after which an event counts as not recovered.
+        max_gap_us: the gap rule: rows in a ground-truth gap longer than this (µs) are not judged
+            (None: every row inside the ground truth's span is).
     """
     events = np.asarray(event_utime, dtype=np.int64).reshape(-1)
     if events.size > 1 and np.any(np.diff(events) < 0):
@@ -163,7 +166,9 @@ def recovery_after_events(
     if len(truth) == 0:
         raise DataError("recovery: the ground truth is empty")
     t, pose = estimates.utime, estimates.pose
-    good, judged = _within(pose, t, truth, position_tolerance_m, np.radians(heading_tolerance_deg))
+    good, judged = _within(
+        pose, t, truth, position_tolerance_m, np.radians(heading_tolerance_deg), max_gap_us
+    )
     hold_us, give_up_us = round(hold_s * 1e6), round(give_up_s * 1e6)
     out = []
     for k, te in enumerate(events.tolist()):

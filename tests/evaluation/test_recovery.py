@@ -109,3 +109,14 @@ def test_long_session_with_noisy_estimates() -> None:
     assert event.recovered and event.recovery_utime is not None
     assert event.recovery_utime > bad_after.max() - 10 * S  # no bad frame within its 10 s hold
     assert not np.any((bad_after >= event.recovery_utime) & (bad_after <= event.recovery_utime + 10 * S))
+
+
+def test_rows_in_a_groundtruth_gap_are_judged_only_without_a_gap_rule() -> None:
+    full = _truth(300)
+    track = _track(full, [(100, 130, FAR)])  # back on the truth at 130 s, inside the hole below
+    keep = (full.utime <= 110 * S) | (full.utime >= 140 * S)
+    holed = PoseSeries(full.utime[keep], full.pose[keep], name="truth")
+    events = np.array([100 * S])
+    assert recovery_after_events(track, holed, events).events[0].recovery_utime == 130 * S
+    ruled = recovery_after_events(track, holed, events, max_gap_us=S).events[0]
+    assert ruled.recovered and ruled.recovery_utime == 140 * S  # the first judged row after the hole
