@@ -4,7 +4,7 @@ This is the only module of the library that imports matplotlib. Nothing here tou
 no ``pyplot``, no style sheets, no ``rcParams``. Figures are plain :class:`matplotlib.figure.Figure`
 objects on the Agg canvas (:func:`new_figure`), and :func:`save_png` writes one atomically.
 
-Plan views follow the log's world frame (DESIGN.md "Conventions"): for a NED log (x north, y east) east
+Plan views follow the log's world frame (docs/conventions.md): for a NED log (x north, y east) east
 is drawn on the horizontal axis and north on the vertical one, so the map looks like a map; for an ENU
 log x (east) is horizontal and y (north) vertical. Covariances are (x, y, θ)-ordered, in world axes.
 Times on the horizontal axis of time plots are seconds since a reference utime (µs).

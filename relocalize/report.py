@@ -1,6 +1,6 @@
 """The replay report: ``report.md`` and its PNG figures, written from a replay's output folder.
 
-:func:`write_report` reads only files (the outputs of DESIGN.md "Contracts": ``estimates.csv``,
+:func:`write_report` reads only files (the outputs of docs/architecture.md: ``estimates.csv``,
 ``trajectory_online.tum``, ``trajectory_smoothed.tum``, ``groundtruth.tum`` when ground truth exists,
 ``metrics.json``, ``config.toml``, and, when present, a measurements CSV, an events CSV and
 ``trajectory_odometry.tum``), so a report can be made again later from any result folder. Without ground

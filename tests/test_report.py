@@ -1,4 +1,4 @@
-"""The replay report, from a folder written here in the documented formats (DESIGN.md "Contracts")."""
+"""The replay report, from a folder written here in the documented formats (docs/architecture.md)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The project's own CSV files: measurements, estimates, events, and relocalizer prediction files.
 
-Schemas (DESIGN.md "Contracts"; docs/formats.md):
+Schemas (docs/architecture.md; docs/formats.md):
 
 - measurements: ``utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt`` — pose in the world frame (m, rad), covariance
   in **world axes** as the upper triangle of the (x, y, θ) 3×3 (m², m·rad, rad²). ``theta, cxt, cyt, ctt``

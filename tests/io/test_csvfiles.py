@@ -1,4 +1,4 @@
-"""The project's CSV files (DESIGN.md "Contracts"; docs/formats.md): exact round trips, clear errors."""
+"""The project's CSV files (docs/architecture.md; docs/formats.md): exact round trips, clear errors."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""NCLT reader and writer (spec/formats.md §1; DESIGN.md "Contracts")."""
+"""NCLT reader and writer (spec/formats.md §1; docs/architecture.md)."""
 
 from __future__ import annotations
 
@@ -109,7 +109,7 @@ def test_upper_triangle_index_map_is_the_spec_table() -> None:
 
 
 def test_round_trip_is_exact(tmp_path: Path) -> None:
-    """DESIGN.md "Contracts": what write_session writes, read_session reads back exactly."""
+    """docs/architecture.md: what write_session writes, read_session reads back exactly."""
     s = make_session()
     write_session(tmp_path, s)
     assert (tmp_path / f"groundtruth_{DATE}.csv").is_file()
