@@ -156,6 +156,105 @@ class Odometry:
         return int(self.utime.shape[0])
 
 
+#: Largest number of modes one measurement may carry (a max-mixture factor evaluates every mode).
+MAX_MEASUREMENT_MODES = 8
+
+
+@dataclass(frozen=True, eq=False)
+class MeasurementModes:
+    """The weighted Gaussian modes of multimodal measurements (``measurement_modes_<date>.csv``).
+
+    A measurement whose image fits several places carries K ≤ :data:`MAX_MEASUREMENT_MODES` modes, each
+    a full Gaussian in world axes with a weight; the probability the modes leave (1 − Σ weights) is the
+    null component (the image fits no place the model knows). A measurement without modes is its own
+    single mode of weight 1. Rows are grouped by measurement: ``row`` is non-decreasing and ``mode``
+    counts 0, 1, … within each measurement, most probable first.
+
+    Attributes:
+        row: (M,) int64 index of the measurement (row of the owning :class:`Measurements`) each mode
+            belongs to, non-decreasing.
+        mode: (M,) int64 mode index within its measurement, 0 … K − 1 in order.
+        weight: (M,) float64 in (0, 1]; each measurement's weights sum to at most 1 (+1e-9).
+        pose: (M, 3) the mode's world_T_body (x, y, θ); θ NaN for a position-only mode.
+        covariance: (M, 3, 3) in **world axes**, as :class:`Measurements`.
+    """
+
+    row: IntArray
+    mode: IntArray
+    weight: FloatArray
+    pose: FloatArray
+    covariance: FloatArray
+    name: str = "measurement modes"
+
+    def __post_init__(self) -> None:
+        for key in ("row", "mode"):
+            object.__setattr__(self, key, _as_int(getattr(self, key)))
+        for key in ("weight", "pose", "covariance"):
+            object.__setattr__(self, key, _as_float(getattr(self, key)))
+        m = self.row.shape[0]
+        if self.row.ndim != 1 or self.mode.shape != (m,) or self.weight.shape != (m,):
+            raise DataError(f"{self.name}: row, mode and weight must be 1-D arrays of one length")
+        _check_rows(self.name, "pose", self.pose, m, (3,))
+        _check_rows(self.name, "covariance", self.covariance, m, (3, 3))
+        if m == 0:
+            return
+        if np.any(np.diff(self.row) < 0) or self.row[0] < 0:
+            raise DataError(f"{self.name}: rows must be grouped by measurement (non-decreasing, ≥ 0)")
+        starts = np.r_[True, self.row[1:] != self.row[:-1]]
+        expected = np.arange(m) - np.maximum.accumulate(np.where(starts, np.arange(m), 0))
+        bad = np.flatnonzero(self.mode != expected)
+        if bad.size:
+            i = int(bad[0])
+            raise DataError(
+                f"{self.name}: row {i}: mode {int(self.mode[i])} of measurement {int(self.row[i])}, "
+                f"expected mode {int(expected[i])} (modes count 0, 1, … within a measurement)"
+            )
+        if int(expected.max()) >= MAX_MEASUREMENT_MODES:
+            raise DataError(f"{self.name}: a measurement has more than {MAX_MEASUREMENT_MODES} modes")
+        bad = np.flatnonzero(~(np.isfinite(self.weight) & (self.weight > 0) & (self.weight <= 1)))
+        if bad.size:
+            raise DataError(f"{self.name}: row {int(bad[0])}: weight must be in (0, 1]")
+        totals = np.bincount(self.row, weights=self.weight)
+        over = np.flatnonzero(totals > 1 + 1e-9)
+        if over.size:
+            raise DataError(
+                f"{self.name}: the weights of measurement {int(over[0])} sum to "
+                f"{float(totals[over[0]]):.6g} > 1"
+            )
+        row = _first_nonfinite(self.pose[:, :2])
+        if row is not None:
+            raise DataError(f"{self.name}: position of row {row} is not finite")
+        row = _first_nonfinite(self.covariance[:, :2, :2])
+        if row is not None:
+            raise DataError(f"{self.name}: position covariance of row {row} is not finite")
+
+    def __len__(self) -> int:
+        return int(self.row.shape[0])
+
+    def count(self, n_measurements: int) -> IntArray:
+        """(n_measurements,) number of modes of each measurement (0 where it carries none)."""
+        return np.bincount(self.row, minlength=n_measurements).astype(np.int64)
+
+    def of(self, row: int) -> slice:
+        """The slice of this table holding measurement ``row``'s modes (empty when it has none)."""
+        lo, hi = np.searchsorted(self.row, [row, row + 1])
+        return slice(int(lo), int(hi))
+
+    def take(self, rows: IntArray) -> MeasurementModes:
+        """The modes of the measurements ``rows`` (increasing), renumbered 0 … len(rows) − 1."""
+        rows = np.asarray(rows, dtype=np.int64)
+        keep = np.isin(self.row, rows)
+        new_row = np.searchsorted(rows, self.row[keep])
+        return MeasurementModes(
+            new_row,
+            self.mode[keep],
+            self.weight[keep],
+            self.pose[keep],
+            self.covariance[keep],
+            name=self.name,
+        )
+
+
 @dataclass(frozen=True, eq=False)
 class Measurements:
     """Absolute pose measurements (a regressor's outputs, GPS-like fixes).
@@ -165,12 +264,16 @@ class Measurements:
         pose: (N, 3) measured world_T_body (x, y, θ); θ is NaN for a **position-only** measurement.
         covariance: (N, 3, 3) in **world axes**; for a position-only row the θ row and column are NaN
             and only the 2×2 position block is meaningful.
+        modes: the measurements' weighted Gaussian modes (:class:`MeasurementModes`), or None when every
+            measurement is the single Gaussian above. ``pose`` / ``covariance`` stay the moment-matched
+            single Gaussian for readers that want one.
     """
 
     utime: IntArray
     pose: FloatArray
     covariance: FloatArray
     name: str = "measurements"
+    modes: MeasurementModes | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "utime", _as_int(self.utime))
@@ -180,6 +283,10 @@ class Measurements:
         n = self.utime.shape[0]
         _check_rows(self.name, "pose", self.pose, n, (3,))
         _check_rows(self.name, "covariance", self.covariance, n, (3, 3))
+        if self.modes is not None and len(self.modes) and int(self.modes.row[-1]) >= n:
+            raise DataError(
+                f"{self.name}: a mode belongs to measurement {int(self.modes.row[-1])}; there are {n}"
+            )
         if n == 0:
             return
         bad = _first_nonfinite(self.pose[:, :2])
@@ -222,7 +329,15 @@ class Measurements:
         return int(self.utime.shape[0])
 
     def slice(self, index: slice | NDArray[np.bool_] | IntArray) -> Measurements:
-        return Measurements(self.utime[index], self.pose[index], self.covariance[index], name=self.name)
+        modes = None
+        if self.modes is not None:
+            rows = np.arange(len(self))[index]
+            if np.any(np.diff(rows) <= 0):
+                raise DataError(f"{self.name}: a slice of multimodal measurements must keep their order")
+            modes = self.modes.take(rows)
+        return Measurements(
+            self.utime[index], self.pose[index], self.covariance[index], name=self.name, modes=modes
+        )
 
 
 @dataclass(frozen=True, eq=False)

@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 
 from relocalize.errors import DataError
-from relocalize.types import Estimates, Measurements, Odometry, PoseSeries, interpolate_poses
+from relocalize.types import (
+    Estimates,
+    MeasurementModes,
+    Measurements,
+    Odometry,
+    PoseSeries,
+    interpolate_poses,
+)
 
 
 def test_pose_series_rejects_non_monotonic_time() -> None:
@@ -51,3 +58,54 @@ def test_interpolate_poses_refuses_extrapolation_and_gaps() -> None:
         interpolate_poses(s, np.array([1001]))
     with pytest.raises(DataError, match="gap"):
         interpolate_poses(s, np.array([500]), max_gap_us=100)
+
+
+def _modes(rows: list[int], modes: list[int], weights: list[float]) -> MeasurementModes:
+    m = len(rows)
+    pose = np.column_stack([np.arange(m, dtype=float), np.zeros(m), np.zeros(m)])
+    return MeasurementModes(
+        np.array(rows), np.array(modes), np.array(weights), pose, np.tile(np.eye(3), (m, 1, 1))
+    )
+
+
+def test_measurement_modes_group_count_and_slice_with_their_measurements() -> None:
+    modes = _modes([0, 0, 2, 2, 2], [0, 1, 0, 1, 2], [0.6, 0.3, 0.5, 0.25, 0.25])
+    n = 3
+    meas = Measurements(
+        np.arange(n, dtype=np.int64) * 100, np.zeros((n, 3)), np.tile(np.eye(3), (n, 1, 1)), modes=modes
+    )
+    assert meas.modes is not None
+    assert meas.modes.count(n).tolist() == [2, 0, 3]
+    assert meas.modes.of(2) == slice(2, 5) and meas.modes.of(1) == slice(2, 2)
+    tail = meas.slice(slice(1, 3))
+    assert tail.modes is not None
+    assert tail.modes.row.tolist() == [1, 1, 1]
+    assert tail.modes.pose[:, 0].tolist() == [2.0, 3.0, 4.0]
+    assert Measurements(meas.utime, meas.pose, meas.covariance).modes is None
+
+
+@pytest.mark.parametrize(
+    ("rows", "modes", "weights", "message"),
+    [
+        ([1, 0], [0, 0], [0.5, 0.5], "grouped by measurement"),
+        ([0, 0], [0, 2], [0.5, 0.5], "expected mode 1"),
+        ([0, 0], [0, 1], [0.7, 0.6], "sum to 1.3"),
+        ([0], [0], [0.0], "weight must be in"),
+        ([0] * 9, list(range(9)), [0.1] * 9, "more than 8 modes"),
+    ],
+)
+def test_measurement_modes_refuse_a_malformed_table(
+    rows: list[int], modes: list[int], weights: list[float], message: str
+) -> None:
+    with pytest.raises(DataError, match=message):
+        _modes(rows, modes, weights)
+
+
+def test_a_mode_of_a_measurement_that_does_not_exist_is_refused() -> None:
+    with pytest.raises(DataError, match="belongs to measurement 3; there are 2"):
+        Measurements(
+            np.array([0, 1], dtype=np.int64),
+            np.zeros((2, 3)),
+            np.tile(np.eye(3), (2, 1, 1)),
+            modes=_modes([3], [0], [1.0]),
+        )
