@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+
 from relocalize.errors import ConfigError, InputFormatError
 from relocalize.io.atomic import write_text_atomic
 
@@ -61,6 +63,8 @@ def to_cell(value: Any) -> str:
     Raises:
         TypeError: a value that is none of None, bool, int, float, str, or a list or tuple of them.
     """
+    if isinstance(value, np.generic):  # a numpy scalar (np.float64 is a float whose repr names numpy)
+        value = value.item()
     if value is None:
         return ""
     if isinstance(value, bool):
@@ -71,8 +75,6 @@ def to_cell(value: Any) -> str:
         return str(value)
     if isinstance(value, (list, tuple)):
         return ";".join(to_cell(v) for v in value)
-    if hasattr(value, "item"):  # a numpy scalar
-        return to_cell(value.item())
     raise TypeError(f"cannot write {value!r} to a result table")
 
 
@@ -85,7 +87,7 @@ def typed(value: Any, tp: type[Any], column: str) -> Cell:
     Raises:
         ConfigError: a value that does not fit the column, naming it.
     """
-    if hasattr(value, "item") and not isinstance(value, (list, tuple)):
+    if isinstance(value, np.generic):
         value = value.item()  # a numpy scalar
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return None
