@@ -5,7 +5,8 @@ Schemas (docs/architecture.md; docs/formats.md):
 - measurements: ``utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt`` — pose in the world frame (m, rad), covariance
   in **world axes** as the upper triangle of the (x, y, θ) 3×3 (m², m·rad, rad²). ``theta, cxt, cyt, ctt``
   are empty for a position-only measurement; a row with all its covariance fields empty takes a configured
-  fallback covariance (counted and reported).
+  fallback covariance (counted and reported). Multimodal measurements carry their modes in a file beside
+  it (``measurement_modes_<date>.csv``, :mod:`relocalize.io.measurement_modes`).
 - estimates: ``utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt,status`` — the online estimate and its marginal
   covariance in world axes; pose and covariance fields empty where no estimate exists.
 - events: ``utime,kind,x_from,y_from,theta_from,x_to,y_to,theta_to``.
@@ -27,6 +28,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from relocalize.errors import ConfigError, DataError, InputFormatError
 from relocalize.io.atomic import atomic_write
+from relocalize.io.measurement_modes import (
+    measurement_modes_path,
+    read_measurement_modes,
+    write_measurement_modes,
+)
 from relocalize.io.textio import (
     float_column,
     format_float,
@@ -91,12 +97,14 @@ class MeasurementsFile:
         fallback_rows: how many rows had empty covariance fields and took the fallback covariance.
         position_only_rows: how many rows have no heading.
         notes: one line per decision taken, for ``Session.notes`` and reports.
+        modes_path: the modes file read into ``measurements.modes``, or None (none there, or ignored).
     """
 
     measurements: Measurements
     fallback_rows: int
     position_only_rows: int
     notes: tuple[str, ...]
+    modes_path: Path | None = None
 
 
 def _parse_floats(
@@ -162,13 +170,17 @@ def _check_positive_definite(
     )
 
 
-def read_measurements(path: str | Path, *, fallback_covariance: ArrayLike | None = None) -> MeasurementsFile:
-    """Read a measurements CSV (``utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt``).
+def read_measurements(
+    path: str | Path, *, fallback_covariance: ArrayLike | None = None, read_modes: bool = True
+) -> MeasurementsFile:
+    """Read a measurements CSV (``utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt``) and, when there is one
+    beside it (:func:`~relocalize.io.measurement_modes.measurement_modes_path`), its modes file.
 
     Args:
         path: the file.
         fallback_covariance: (3, 3) world-axes covariance (m², rad²) for rows whose covariance fields are
             all empty; a position-only row takes its 2×2 position block. None: such rows are errors.
+        read_modes: False: leave a modes file unread (``measurements.modes`` None, a note says so).
 
     Returns:
         The measurements with the count of rows that took the fallback.
@@ -179,7 +191,8 @@ def read_measurements(path: str | Path, *, fallback_covariance: ArrayLike | None
             values, x or y beyond ±MAX_MEASUREMENT_COORDINATE_M (1e8 m), times not strictly increasing,
             a partly filled covariance or pose, heading covariance on a position-only row, a covariance
             that is not PSD or has an eigenvalue below MIN_MEASUREMENT_VARIANCE (1e-12: zero, −0.0,
-            1e-300), or empty covariance fields without a fallback.
+            1e-300), or empty covariance fields without a fallback; in the modes file, as
+            :func:`~relocalize.io.measurement_modes.read_measurement_modes` says.
         ConfigError: a fallback covariance that is not positive definite in the same sense.
     """
     p = Path(path)
@@ -227,7 +240,18 @@ def read_measurements(path: str | Path, *, fallback_covariance: ArrayLike | None
         notes.append(
             f"{p.name}: {fallback_rows} rows had an empty covariance and took the fallback covariance"
         )
-    return MeasurementsFile(meas, fallback_rows, int((~has_heading).sum()), tuple(notes))
+    modes_file, read_from = measurement_modes_path(p), None
+    if modes_file.is_file() and not read_modes:
+        notes.append(f"{p.name}: the modes file {modes_file.name} was not read (asked to ignore it)")
+    elif modes_file.is_file():
+        modes = read_measurement_modes(modes_file, meas)
+        meas = Measurements(utime, pose, cov, name=p.name, modes=modes)
+        multi = int((modes.count(n) > 1).sum())
+        notes.append(
+            f"{p.name}: {len(modes)} modes from {modes_file.name}, {multi} measurements with several"
+        )
+        read_from = modes_file
+    return MeasurementsFile(meas, fallback_rows, int((~has_heading).sum()), tuple(notes), read_from)
 
 
 def _fallback(covariance: ArrayLike) -> FloatArray:
@@ -254,7 +278,15 @@ def _row_text(values: FloatArray) -> list[str]:
 
 def write_measurements(path: str | Path, measurements: Measurements) -> None:
     """Write ``measurements`` as a measurements CSV (atomic); position-only rows leave theta, cxt, cyt
-    and ctt empty. Reads back exactly with :func:`read_measurements`."""
+    and ctt empty. Their modes, when not None, go to the modes file beside it (atomic, written first);
+    without modes a modes file left there by an earlier write is removed, so that it is not read back
+    as these measurements'. Reads back exactly with :func:`read_measurements`."""
+    modes_path = measurement_modes_path(path)
+    if measurements.modes is not None:
+        write_measurement_modes(modes_path, measurements)
+    elif modes_path.is_file():
+        log.info("removing %s: the measurements written to %s carry no modes", modes_path, path)
+        modes_path.unlink()
     triu = _triu_from_covariance(measurements.covariance)
     with atomic_write(path) as f:
         f.write(",".join(MEASUREMENTS_HEADER) + "\n")
