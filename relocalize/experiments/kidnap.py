@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from relocalize.config import dumps_toml, to_dict
 from relocalize.errors import ConfigError, InputFormatError
-from relocalize.evaluation import kidnap_detections, recovery_after_events
+from relocalize.evaluation import frame_errors, kidnap_detections, recovery_after_events
 from relocalize.experiments.executors import Executor, Job, LocalExecutor, SerialExecutor
 from relocalize.experiments.kidnap_summary import KIDNAP_SETS, summarize
 from relocalize.experiments.kidnap_summary import markdown_table as markdown_table  # for the pipelines
@@ -296,9 +296,10 @@ def evaluate_run(
     windows = recovery_windows(
         online, [(e.event_utime, e.recovery_utime) for e in rec.events], round(c.give_up_s * 1e6)
     )
-    judged = online.valid & ~windows & (online.utime >= truth.utime[0]) & (online.utime <= truth.utime[-1])
-    true_xy = interpolate_poses(truth, online.utime[judged])[:, :2]
-    err = np.linalg.norm(online.pose[judged, :2] - true_xy, axis=1)
+    gap_us = round(c.replay.max_groundtruth_gap_s * 1e6)  # the replay's gap rule
+    errors = frame_errors(truth, online.utime, online.pose, max_gap_us=gap_us)
+    judged = online.valid & ~windows & errors.scored
+    true_xy, err = errors.truth[judged, :2], errors.position_m[judged]
     ordinary = world.region_labels(true_xy) == REGION_NAMES.index("ordinary")
     run_row = {
         "strategy": strategy, "set": task.set, "session": task.date, "frames": len(online),
