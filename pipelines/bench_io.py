@@ -31,14 +31,8 @@ import numpy as np
 from relocalize.config import from_dict, resolve, to_dict
 from relocalize.geometry import wrap_angle
 from relocalize.io.atomic import write_text_atomic
-from relocalize.io.nclt import (
-    ODOMETRY_100HZ,
-    ODOMETRY_COV_100HZ,
-    TRIU6_COLS,
-    TRIU6_ROWS,
-    read_odometry_100hz,
-    write_session,
-)
+from relocalize.io.nclt import read_odometry_100hz, write_session
+from relocalize.io.nclt_layout import ODOMETRY_100HZ, ODOMETRY_COV_100HZ, TRIU6_COLS, TRIU6_ROWS
 from relocalize.provenance import write_run_record
 from relocalize.types import Odometry, Session
 

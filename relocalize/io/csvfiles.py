@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from relocalize.errors import ConfigError, DataError, InputFormatError
+from relocalize.geometry import is_psd
 from relocalize.io.atomic import atomic_write
 from relocalize.io.measurement_modes import (
     measurement_modes_path,
@@ -258,8 +259,6 @@ def _fallback(covariance: ArrayLike) -> FloatArray:
     fb = np.asarray(covariance, dtype=np.float64)
     if fb.shape != (3, 3) or not np.all(np.isfinite(fb)):
         raise ConfigError(f"fallback covariance must be a finite 3×3 matrix, got shape {fb.shape}")
-    from relocalize.geometry import is_psd
-
     if not bool(is_psd(fb)):
         raise ConfigError("fallback covariance must be symmetric positive semi-definite")
     for block, what in ((fb[:2, :2], "position block"), (fb, "3×3")):

@@ -1,76 +1,57 @@
-"""NCLT logs: the reader (files found by name under a root) and the writer (the project's layout).
+"""NCLT logs read into a :class:`~relocalize.types.Session`: files found by name under a root, in any of the
+downloaders' layouts (:mod:`relocalize.io.nclt_layout`), and the writer of the project's layout beside it
+(:func:`write_session`, from :mod:`relocalize.io.nclt_write`).
 
-File formats are those of spec/formats.md §1.4, documented in docs/formats.md: headerless comma CSV,
+File formats are those of docs/formats.md §1 (NCLT's own description, made exact): headerless comma CSV,
 column 0 ``utime`` (int64 µs), 6-DoF rows ``x, y, z, roll, pitch, yaw`` (m, rad, NED / FRD,
 R = Rz(yaw)·Ry(pitch)·Rx(roll)), covariances as the 21-entry row-major upper triangle of a 6×6 in the
 order (x, y, z, roll, pitch, yaw). Everything is reduced to planar (x, y, θ) with θ the azimuth of the
-body x axis, in the log's own NED world frame.
-
-The odometry covariance of ``odometry_cov_100hz.csv`` may be cumulative (the covariance of the integrated
-pose) or per step; :func:`detect_cumulative` decides from the whole session, and a cumulative one is
-turned into per-step noise by :func:`step_noise_from_cumulative`, never used raw.
+body x axis, in the log's own NED world frame (:mod:`relocalize.io.nclt_planar`, which also turns a
+cumulative odometry covariance into per-step noise).
 """
 
 from __future__ import annotations
 
 import logging
-import os
-import re
-from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from relocalize.errors import ConfigError, DataError, InputFormatError, MissingInputError
-from relocalize.geometry import between, nearest_psd, symmetrize, wrap_angle, yaw_from_rpy
-from relocalize.io.atomic import atomic_write, write_bytes_atomic
-from relocalize.io.csvfiles import read_events, read_measurements, write_events, write_measurements
-from relocalize.io.textio import (
-    parse_numeric_file,
-    psd_mask,
-    require_finite,
-    require_psd,
-    utime_column,
+from relocalize.errors import InputFormatError, MissingInputError
+from relocalize.io.csvfiles import read_events, read_measurements
+from relocalize.io.nclt_layout import (
+    COV_COLUMNS,
+    IMAGE_NAME,
+    ODOMETRY_100HZ,
+    ODOMETRY_COV_100HZ,
+    ODOMETRY_COV_REL,
+    ODOMETRY_REL,
+    POSE_COLUMNS,
+    FoundFiles,
+    choose_session,
+    find_files,
+    one_path,
 )
+from relocalize.io.nclt_planar import (
+    detect_cumulative,
+    floor_covariances,
+    planar_from_triu,
+    planar_heading,
+    planar_increments,
+    step_noise_from_cumulative,
+)
+from relocalize.io.nclt_write import write_session
+from relocalize.io.textio import parse_numeric_file, require_finite, require_psd, utime_column
 from relocalize.types import ImageStream, Measurements, Odometry, PoseSeries, Session
 
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-POSE_COLUMNS: tuple[str, ...] = ("utime", "x", "y", "z", "roll", "pitch", "yaw")
-_AXES6 = ("x", "y", "z", "r", "p", "h")
-COV_COLUMNS: tuple[str, ...] = (
-    "utime",
-    *(f"c{_AXES6[i]}{_AXES6[j]}" for i in range(6) for j in range(i, 6)),
-)
-
-# spec/formats.md §1.4: CSV column 1 + 6i − i(i−1)/2 + (j − i) holds entry (i, j), i ≤ j, of the 6×6.
-TRIU6_ROWS = np.array([i for i in range(6) for j in range(i, 6)])
-TRIU6_COLS = np.array([j for i in range(6) for j in range(i, 6)])
-_PLANAR = np.array([0, 1, 5])  # x, y, yaw of (x, y, z, roll, pitch, yaw)
-# Variances the writer gives z, roll and pitch so that the written 6×6 is positive definite (m², rad²).
-TINY_VARIANCE = 1e-12
-
-ODOMETRY_100HZ = "odometry_mu_100hz.csv"
-ODOMETRY_COV_100HZ = "odometry_cov_100hz.csv"
-ODOMETRY_REL = "odometry_mu.csv"
-ODOMETRY_COV_REL = "odometry_cov.csv"
-_ODOMETRY_FILES = (ODOMETRY_100HZ, ODOMETRY_COV_100HZ, ODOMETRY_REL, ODOMETRY_COV_REL)
-_NAMED = {
-    "groundtruth": re.compile(r"groundtruth_(.+)\.csv"),
-    "cov": re.compile(r"cov_(.+)\.csv"),
-    "measurements": re.compile(r"measurements_(.+)\.csv"),
-    "events": re.compile(r"events_(.+)\.csv"),
-}
-_DATE = re.compile(r"\d{4}-\d{2}-\d{2}")
-_CAMERA_DIR = re.compile(r"Cam(\d)")
-_IMAGE_NAME = re.compile(r"(\d{1,18})\.tiff?")
-_SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
 @dataclass(frozen=True)
@@ -106,100 +87,7 @@ class NcltReadConfig:
 
 
 # --------------------------------------------------------------------------------------------------
-# Finding files by name
-
-
-@dataclass
-class _Found:
-    """Files under a root, by session name (None: a file whose folder names no session)."""
-
-    named: dict[str, dict[str, list[Path]]] = field(default_factory=dict)
-    odometry: dict[str | None, dict[str, list[Path]]] = field(default_factory=dict)
-    cameras: dict[str | None, dict[int, list[tuple[Path, list[str]]]]] = field(default_factory=dict)
-
-    def sessions(self) -> set[str]:
-        out: set[str] = set()
-        for by_session in self.named.values():
-            out |= set(by_session)
-        out |= {s for s in self.odometry if s is not None}
-        out |= {s for s in self.cameras if s is not None}
-        return out
-
-
-def _session_of_folder(folder: Path, suffix: str, container: str) -> str | None:
-    """The session a folder holds: its name (less ``suffix``) if date-shaped or inside ``container``."""
-    name = folder.name.removesuffix(suffix)
-    if _DATE.fullmatch(name) or folder.parent.name == container:
-        return name
-    return None
-
-
-def _scan(root: Path) -> _Found:
-    found = _Found()
-    for dirpath, dirnames, filenames in os.walk(root):
-        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
-        here = Path(dirpath)
-        cam = _CAMERA_DIR.fullmatch(here.name)
-        if cam is not None and here.parent.name == "lb3":
-            session = _session_of_folder(here.parent.parent, "_lb3", "images")
-            images = sorted(f for f in filenames if not f.startswith("."))
-            found.cameras.setdefault(session, {}).setdefault(int(cam.group(1)), []).append((here, images))
-            continue
-        for name in filenames:
-            if name in _ODOMETRY_FILES:
-                session = _session_of_folder(here, "_sen", "sensor_data")
-                found.odometry.setdefault(session, {}).setdefault(name, []).append(here / name)
-                continue
-            for kind, pattern in _NAMED.items():
-                m = pattern.fullmatch(name)
-                if m is not None:
-                    found.named.setdefault(kind, {}).setdefault(m.group(1), []).append(here / name)
-                    break
-    return found
-
-
-def _one(paths: list[Path] | None, what: str) -> Path | None:
-    if not paths:
-        return None
-    if len(paths) > 1:
-        others = ", ".join(str(p) for p in paths[1:])
-        raise InputFormatError(paths[0], f"{what} found more than once (also {others}); keep one copy")
-    return paths[0]
-
-
-def _choose_session(root: Path, found: _Found, date: str | None) -> str:
-    sessions = sorted(found.sessions())
-    unassigned = None in found.odometry or None in found.cameras
-    if date is not None:
-        if date not in sessions and not unassigned:
-            have = ", ".join(sessions) if sessions else "none"
-            raise MissingInputError(f"{root}: no files of session {date} (sessions found: {have})")
-        return date
-    if len(sessions) == 1:
-        return sessions[0]
-    if not sessions:
-        if unassigned:
-            raise MissingInputError(
-                f"{root}: NCLT files found, but no file or folder names the session; give the session date"
-            )
-        raise MissingInputError(
-            f"{root}: no NCLT session found (looked for groundtruth_<date>.csv, "
-            f"sensor_data/<date>/{ODOMETRY_100HZ}, {ODOMETRY_REL}, images/<date>/lb3/Cam<k>)"
-        )
-    raise MissingInputError(
-        f"{root}: several sessions found ({', '.join(sessions)}); choose one (--session DATE)"
-    )
-
-
-# --------------------------------------------------------------------------------------------------
-# Parsing helpers
-
-
-def _planar_heading(roll: FloatArray, pitch: FloatArray, yaw: FloatArray) -> FloatArray:
-    """θ = azimuth of the body x axis (geometry.yaw_from_rpy); ``yaw`` itself, bit for bit, where it
-    already lies in (−π, π] and |pitch| < π/2 (the same value, without rounding)."""
-    exact = (yaw > -np.pi) & (yaw <= np.pi) & (np.abs(pitch) < np.pi / 2)
-    return np.where(exact, yaw, yaw_from_rpy(roll, pitch, yaw))
+# Ground truth
 
 
 def _read_pose_rows(path: Path, what: str) -> tuple[IntArray, FloatArray]:
@@ -208,29 +96,6 @@ def _read_pose_rows(path: Path, what: str) -> tuple[IntArray, FloatArray]:
     utime = utime_column(path, table[:, 0])
     require_finite(path, table, POSE_COLUMNS)
     return utime, table[:, 1:]
-
-
-def six_by_six(triu: FloatArray) -> FloatArray:
-    """(N, 21) NCLT upper triangles (spec/formats.md §1.4) → (N, 6, 6) symmetric matrices."""
-    out = np.empty((triu.shape[0], 6, 6))
-    out[:, TRIU6_ROWS, TRIU6_COLS] = triu
-    out[:, TRIU6_COLS, TRIU6_ROWS] = triu
-    return out
-
-
-def planar_block(cov6: FloatArray) -> FloatArray:
-    """(N, 6, 6) in (x, y, z, roll, pitch, yaw) → (N, 3, 3) in (x, y, yaw)."""
-    return cov6[:, _PLANAR][:, :, _PLANAR]
-
-
-def planar_from_triu(triu: FloatArray) -> FloatArray:
-    """(N, 21) NCLT upper triangles → (N, 3, 3) planar (x, y, yaw) blocks, without the full 6×6."""
-    slot = {(int(i), int(j)): k for k, (i, j) in enumerate(zip(TRIU6_ROWS, TRIU6_COLS, strict=True))}
-    out = np.empty((triu.shape[0], 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            out[:, a, b] = out[:, b, a] = triu[:, slot[(int(_PLANAR[a]), int(_PLANAR[b]))]]
-    return out
 
 
 def _read_cov_rows(path: Path, what: str) -> tuple[IntArray, FloatArray]:
@@ -244,7 +109,7 @@ def _read_cov_rows(path: Path, what: str) -> tuple[IntArray, FloatArray]:
 def read_groundtruth(path: str | Path, *, name: str = "groundtruth") -> tuple[PoseSeries, int]:
     """``groundtruth_<date>.csv`` as planar poses in NED.
 
-    Rows holding NaN in any pose column are dropped (spec/formats.md §1.4: NCLT files start with some);
+    Rows holding NaN in any pose column are dropped (docs/formats.md §1.3: NCLT files start with some);
     ±inf is an error.
 
     Returns:
@@ -266,7 +131,7 @@ def read_groundtruth(path: str | Path, *, name: str = "groundtruth") -> tuple[Po
             f"column {POSE_COLUMNS[j]}: expected a finite number or NaN, found {float(kept[i, j])}",
             line=int(lines[i]),
         )
-    theta = _planar_heading(kept[:, 4], kept[:, 5], kept[:, 6])
+    theta = planar_heading(kept[:, 4], kept[:, 5], kept[:, 6])
     pose = np.stack([kept[:, 1], kept[:, 2], theta], axis=1)
     return PoseSeries(utime[keep], pose, name=name), int(nan_rows.sum())
 
@@ -281,133 +146,6 @@ def read_groundtruth_covariance(path: str | Path, psd_tolerance: float = 1e-9) -
         p, planar, lines=np.arange(1, len(utime) + 1), what="planar (x, y, yaw) covariance", tol=psd_tolerance
     )
     return utime, planar
-
-
-# --------------------------------------------------------------------------------------------------
-# Odometry covariance: detection and differencing
-
-
-@dataclass(frozen=True)
-class CumulativeEvidence:
-    """What :func:`detect_cumulative` measured on a session's planar covariances.
-
-    Attributes:
-        cumulative: the decision.
-        nondecreasing_fraction: fraction of steps whose log-determinant does not decrease.
-        rank_correlation: Spearman correlation of the log-determinant with time (NaN when constant).
-        rows_used: rows with a positive-definite planar covariance that entered the statistics.
-    """
-
-    cumulative: bool
-    nondecreasing_fraction: float
-    rank_correlation: float
-    rows_used: int
-
-
-def detect_cumulative(
-    covariance: FloatArray, *, min_nondecreasing: float = 0.9, min_rank_correlation: float = 0.9
-) -> CumulativeEvidence:
-    """Whether a stream of (N, 3, 3) planar covariances is cumulative (that of an integrated pose).
-
-    A cumulative covariance obeys Σₖ = FₖΣₖ₋₁Fₖᵀ + Qₖ with det Fₖ = 1 (the SE(2) propagation Jacobian),
-    so log det Σₖ never decreases; a per-step one goes up and down with the motion. Cumulative ⇔ the
-    fraction of non-decreasing steps ≥ ``min_nondecreasing`` and the Spearman correlation of
-    log det Σ with time ≥ ``min_rank_correlation``. Rows that are not positive definite are ignored.
-    """
-    sign, logdet = np.linalg.slogdet(covariance)
-    usable = logdet[(sign > 0) & np.isfinite(logdet)]
-    if usable.size < 3:
-        return CumulativeEvidence(False, float("nan"), float("nan"), int(usable.size))
-    frac = float(np.mean(np.diff(usable) >= 0.0))
-    rho = _rank_correlation_with_index(usable)
-    cumulative = bool(frac >= min_nondecreasing and np.isfinite(rho) and rho >= min_rank_correlation)
-    return CumulativeEvidence(cumulative, frac, rho, int(usable.size))
-
-
-def _average_ranks(x: FloatArray) -> FloatArray:
-    """Ranks 0..N−1 of ``x``, ties given their average rank (as Spearman's correlation needs)."""
-    order = np.argsort(x, kind="stable")
-    xs = x[order]
-    starts = np.flatnonzero(np.r_[True, xs[1:] != xs[:-1]])
-    counts = np.diff(np.r_[starts, xs.size])
-    ranks = np.empty(x.size)
-    ranks[order] = np.repeat(starts + (counts - 1) / 2.0, counts)
-    return ranks
-
-
-def _rank_correlation_with_index(x: FloatArray) -> float:
-    """Spearman's ρ between ``x`` (N,) and its index (time order); NaN when ``x`` is constant."""
-    r = _average_ranks(x)
-    t = np.arange(x.size, dtype=np.float64)
-    r -= r.mean()
-    t -= t.mean()
-    denom = float(np.sqrt(np.dot(r, r) * np.dot(t, t)))
-    return float(np.dot(r, t) / denom) if denom > 0 else float("nan")
-
-
-def propagation_jacobian(pose: FloatArray) -> FloatArray:
-    """(N−1, 3, 3) Jacobians Fₖ of pose k with respect to pose k−1 for a covariance on the odometry
-    frame's (x, y, θ) axes: Fₖ = [[1, 0, −Δy], [0, 1, Δx], [0, 0, 1]] with (Δx, Δy) = tₖ − tₖ₋₁ in
-    that frame (a heading error of pose k−1 swings the step's translation)."""
-    d = np.diff(pose[:, :2], axis=0)
-    f = np.broadcast_to(np.eye(3), (d.shape[0], 3, 3)).copy()
-    f[:, 0, 2] = -d[:, 1]
-    f[:, 1, 2] = d[:, 0]
-    return f
-
-
-def _floor_matrix(floor_m2: float, floor_rad2: float) -> FloatArray:
-    return np.sqrt(np.array([floor_m2, floor_m2, floor_rad2]))
-
-
-def floor_covariances(
-    covariance: FloatArray, floor_m2: float, floor_rad2: float
-) -> tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_]]:
-    """Project (N, 3, 3) matrices to the nearest PSD and floor them.
-
-    The matrix is scaled to S = D⁻¹ΣD⁻¹ with D = diag(√floor_m2, √floor_m2, √floor_rad2), its eigenvalues
-    are raised to at least 1 (geometry.nearest_psd), and it is scaled back, so Σ ⪰ diag(floors) in the
-    scaled sense. Rows that already satisfy it are returned bit for bit.
-
-    Returns:
-        (covariance, not_psd (N,) rows that had a negative eigenvalue, changed (N,) rows modified).
-    """
-    if not (floor_m2 > 0 and floor_rad2 > 0 and np.isfinite(floor_m2) and np.isfinite(floor_rad2)):
-        raise ConfigError(f"variance floors must be positive, got {floor_m2!r} m², {floor_rad2!r} rad²")
-    d = _floor_matrix(floor_m2, floor_rad2)
-    sym = symmetrize(covariance) / np.outer(d, d)
-    changed = ~psd_mask(sym - np.eye(3))
-    not_psd = changed.copy()
-    not_psd[changed] = ~psd_mask(sym[changed])
-    out = covariance.copy()
-    if np.any(changed):
-        fixed = nearest_psd(sym[changed], floor=1.0)
-        out[changed] = fixed * d[:, None] * d[None, :]
-    return out, np.asarray(not_psd), np.asarray(changed)
-
-
-def step_noise_from_cumulative(pose: FloatArray, cumulative: FloatArray) -> FloatArray:
-    """Per-step noise from a cumulative covariance, on each step's end-pose body axes (raw, unprojected).
-
-    Assumes the cumulative covariance Σₖ of the integrated pose is on the odometry frame's (x, y, θ)
-    axes and was propagated as Σₖ = FₖΣₖ₋₁Fₖᵀ + Qₖ (:func:`propagation_jacobian`). Then
-    Qₖ = Σₖ − FₖΣₖ₋₁Fₖᵀ is the step noise in those axes, and A(θₖ) Qₖ A(θₖ)ᵀ with A = diag(R(θₖ)ᵀ, 1)
-    puts it on the end pose's body axes (a GTSAM BetweenFactor<Pose2>'s tangent space).
-
-    Args:
-        pose: (N, 3) odom_T_body.
-        cumulative: (N, 3, 3).
-
-    Returns:
-        (N, 3, 3); row 0 is zero (no step ends there).
-    """
-    from relocalize.geometry import covariance_world_to_body
-
-    f = propagation_jacobian(pose)
-    q = cumulative[1:] - np.einsum("nij,njk,nlk->nil", f, cumulative[:-1], f)
-    out = np.zeros_like(cumulative)
-    out[1:] = covariance_world_to_body(q, pose[1:, 2])
-    return out
 
 
 # --------------------------------------------------------------------------------------------------
@@ -456,7 +194,7 @@ def read_odometry_100hz(
     """
     mu = Path(mu_path)
     utime, rows = _read_pose_rows(mu, "odometry file")
-    pose = np.stack([rows[:, 0], rows[:, 1], _planar_heading(rows[:, 3], rows[:, 4], rows[:, 5])], axis=1)
+    pose = np.stack([rows[:, 0], rows[:, 1], planar_heading(rows[:, 3], rows[:, 4], rows[:, 5])], axis=1)
     notes: list[str] = []
     label = ODOMETRY_COV_100HZ
     if cov_path is None:
@@ -496,63 +234,6 @@ def read_odometry_100hz(
     step = _floor_steps(step, slice(1, None), config, label, notes)
     step[0] = 0.0
     return Odometry(utime, pose, "absolute", step, decided, name="odometry_100hz"), tuple(notes)
-
-
-def _rotation_rpy(rpy: FloatArray) -> FloatArray:
-    """(N, 3, 3) R = Rz(yaw)·Ry(pitch)·Rx(roll) from (N, 3) (roll, pitch, yaw)."""
-    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
-    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
-    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
-    r = np.empty((rpy.shape[0], 3, 3))
-    r[:, 0, 0] = cy * cp
-    r[:, 0, 1] = cy * sp * sr - sy * cr
-    r[:, 0, 2] = cy * sp * cr + sy * sr
-    r[:, 1, 0] = sy * cp
-    r[:, 1, 1] = sy * sp * sr + cy * cr
-    r[:, 1, 2] = sy * sp * cr - cy * sr
-    r[:, 2, 0] = -sp
-    r[:, 2, 1] = cp * sr
-    r[:, 2, 2] = cp * cr
-    return r
-
-
-def compose_se3_increments(rows: FloatArray) -> FloatArray:
-    """Prefix products T_k = ΔT_0·ΔT_1·…·ΔT_k of (N, 6) body-frame increments (x, y, z, r, p, y).
-
-    Vectorised as a parallel prefix scan (log₂N batched matrix products), not a Python loop.
-
-    Returns:
-        (N, 4, 4) poses relative to the frame before row 0.
-    """
-    n = rows.shape[0]
-    t = np.zeros((n, 4, 4))
-    t[:, :3, :3] = _rotation_rpy(rows[:, 3:6])
-    t[:, :3, 3] = rows[:, :3]
-    t[:, 3, 3] = 1.0
-    shift = 1
-    while shift < n:
-        t[shift:] = np.matmul(t[:-shift], t[shift:])
-        shift *= 2
-    return t
-
-
-def planar_increments(rows: FloatArray) -> FloatArray:
-    """(N, 3) planar increments prev_T_curr of (N, 6) relative 6-DoF rows (``odometry_mu.csv``).
-
-    The rows are composed in SE(3), each integrated pose is projected to the plane (x, y, azimuth of the
-    body x axis) and consecutive planar poses are differenced in SE(2): never a sum of rows. When every
-    row has roll = pitch = 0 the SE(3) composition is planar and the rows' (x, y, yaw) are the exact
-    answer, used as they are.
-    """
-    if not np.any(rows[:, 3:5]):
-        return np.stack([rows[:, 0], rows[:, 1], _planar_heading(rows[:, 3], rows[:, 4], rows[:, 5])], axis=1)
-    t = compose_se3_increments(rows)
-    planar = np.stack([t[:, 0, 3], t[:, 1, 3], np.arctan2(t[:, 1, 0], t[:, 0, 0])], axis=1)
-    out = np.empty_like(planar)
-    out[0] = planar[0]
-    out[1:] = between(planar[:-1], planar[1:])
-    out[:, 2] = wrap_angle(out[:, 2])
-    return out
 
 
 def read_odometry_relative(
@@ -621,7 +302,7 @@ def image_stream(folder: Path, filenames: Iterable[str], camera: int) -> tuple[I
     pairs: list[tuple[int, str]] = []
     skipped = 0
     for name in filenames:
-        m = _IMAGE_NAME.fullmatch(name)
+        m = IMAGE_NAME.fullmatch(name)
         if m is None:
             skipped += 1
         else:
@@ -640,7 +321,7 @@ def image_stream(folder: Path, filenames: Iterable[str], camera: int) -> tuple[I
 
 
 def _read_images(
-    found: _Found, session: str, config: NcltReadConfig, notes: list[str]
+    found: FoundFiles, session: str, config: NcltReadConfig, notes: list[str]
 ) -> dict[int, ImageStream]:
     cams = dict(found.cameras.get(session, {}))
     if not cams and None in found.cameras:
@@ -676,10 +357,10 @@ def _read_images(
 # The reader
 
 
-def _odometry_path(found: _Found, session: str, name: str, notes: list[str]) -> Path | None:
-    path = _one(found.odometry.get(session, {}).get(name), name)
+def _odometry_path(found: FoundFiles, session: str, name: str, notes: list[str]) -> Path | None:
+    path = one_path(found.odometry.get(session, {}).get(name), name)
     if path is None and None in found.odometry:
-        path = _one(found.odometry[None].get(name), name)
+        path = one_path(found.odometry[None].get(name), name)
         if path is not None:
             notes.append(
                 f"{name} found at {path.parent}, a folder not named after the session; used for {session}"
@@ -725,8 +406,8 @@ def read_session(
     base = Path(root)
     if not base.is_dir():
         raise MissingInputError(f"{base}: not a folder (expected the root of an NCLT log)")
-    found = _scan(base)
-    session = _choose_session(base, found, date)
+    found = find_files(base)
+    session = choose_session(base, found, date)
     notes: list[str] = []
     odometry: dict[str, Odometry] = {}
     mu100 = _odometry_path(found, session, ODOMETRY_100HZ, notes)
@@ -745,20 +426,20 @@ def read_session(
             f"named {session} or {session}_sen)"
         )
     groundtruth = None
-    gt_path = _one(found.named.get("groundtruth", {}).get(session), f"groundtruth_{session}.csv")
+    gt_path = one_path(found.named.get("groundtruth", {}).get(session), f"groundtruth_{session}.csv")
     if gt_path is not None:
         groundtruth, dropped = read_groundtruth(gt_path)
         notes.extend(_gt_notes(groundtruth, dropped, config))
     else:
         notes.append(f"groundtruth_{session}.csv missing: no evaluation against ground truth")
     node_utime = node_cov = None
-    cov_path = _one(found.named.get("cov", {}).get(session), f"cov_{session}.csv")
+    cov_path = one_path(found.named.get("cov", {}).get(session), f"cov_{session}.csv")
     if cov_path is not None:
         node_utime, node_cov = read_groundtruth_covariance(cov_path, config.psd_tolerance)
         notes.append(f"cov_{session}.csv: {node_utime.size} ground-truth graph nodes")
     measurements = _read_measurements(found, session, config, notes)
     events = None
-    ev_path = _one(found.named.get("events", {}).get(session), f"events_{session}.csv")
+    ev_path = one_path(found.named.get("events", {}).get(session), f"events_{session}.csv")
     if ev_path is not None:
         events = read_events(ev_path)
         notes.append(f"events_{session}.csv: {len(events)} events")
@@ -780,9 +461,9 @@ def read_session(
 
 
 def _read_measurements(
-    found: _Found, session: str, config: NcltReadConfig, notes: list[str]
+    found: FoundFiles, session: str, config: NcltReadConfig, notes: list[str]
 ) -> Measurements | None:
-    path = _one(found.named.get("measurements", {}).get(session), f"measurements_{session}.csv")
+    path = one_path(found.named.get("measurements", {}).get(session), f"measurements_{session}.csv")
     if path is None:
         return None
     fallback = None
@@ -793,153 +474,12 @@ def _read_measurements(
     return result.measurements
 
 
-# --------------------------------------------------------------------------------------------------
-# The writer
-
-
-def _six_dof_lines(utime: IntArray, pose: FloatArray) -> Iterable[str]:
-    """Rows ``utime,x,y,0.0,0.0,0.0,θ`` (repr floats: they read back exactly)."""
-    for k in range(utime.shape[0]):
-        x, y, theta = float(pose[k, 0]), float(pose[k, 1]), float(pose[k, 2])
-        yield f"{int(utime[k])},{x!r},{y!r},0.0,0.0,0.0,{theta!r}\n"
-
-
-def _cov_lines(utime: IntArray, planar: FloatArray | None) -> Iterable[str]:
-    """Rows ``utime`` + the 21 upper-triangle entries of the 6×6 holding ``planar`` (x, y, yaw) and
-    :data:`TINY_VARIANCE` for z, roll and pitch; all zero when ``planar`` is None."""
-    tiny = "0.0" if planar is None else repr(TINY_VARIANCE)
-    slot_of = {(int(i), int(j)): k for k, (i, j) in enumerate(zip(TRIU6_ROWS, TRIU6_COLS, strict=True))}
-    template = ["0.0"] * 21
-    for i in (2, 3, 4):
-        template[slot_of[(i, i)]] = tiny
-    slots = [(a, b, slot_of[(int(_PLANAR[a]), int(_PLANAR[b]))]) for a in range(3) for b in range(a, 3)]
-    for k in range(utime.shape[0]):
-        fields = list(template)
-        if planar is not None:
-            for a, b, s in slots:
-                fields[s] = repr(float(planar[k, a, b]))
-        yield f"{int(utime[k])}," + ",".join(fields) + "\n"
-
-
-def _write_lines(path: Path, lines: Iterable[str]) -> None:
-    with atomic_write(path) as f:
-        chunk: list[str] = []
-        for line in lines:
-            chunk.append(line)
-            if len(chunk) >= 8192:
-                f.write("".join(chunk))
-                chunk.clear()
-        f.write("".join(chunk))
-
-
-def _require_finite_covariance(name: str, covariance: FloatArray) -> None:
-    bad = np.flatnonzero(~np.isfinite(covariance).all(axis=(1, 2)))
-    if bad.size:
-        raise DataError(f"{name}: covariance of row {int(bad[0])} is not finite; it cannot be written")
-
-
-def _write_odometry(folder: Path, odometry: Mapping[str, Odometry]) -> None:
-    by_kind: dict[str, Odometry] = {}
-    for name, stream in odometry.items():
-        if stream.kind in by_kind:
-            raise DataError(
-                f"odometry streams {by_kind[stream.kind].name!r} and {name!r} are both {stream.kind}; "
-                "the NCLT layout holds one of each kind"
-            )
-        by_kind[stream.kind] = stream
-    for kind, stream in by_kind.items():
-        mu_name, cov_name = (
-            (ODOMETRY_100HZ, ODOMETRY_COV_100HZ) if kind == "absolute" else (ODOMETRY_REL, ODOMETRY_COV_REL)
-        )
-        if stream.step_covariance is not None:
-            _require_finite_covariance(stream.name, stream.step_covariance)
-        _write_lines(folder / mu_name, _six_dof_lines(stream.utime, stream.pose))
-        if stream.step_covariance is not None:
-            _write_lines(folder / cov_name, _cov_lines(stream.utime, stream.step_covariance))
-        elif stream.covariance_source == "zero":
-            _write_lines(folder / cov_name, _cov_lines(stream.utime, None))
-
-
-def _write_images(root: Path, session: Session, progress: bool) -> None:
-    import cv2
-
-    for camera, stream in sorted(session.images.items()):
-        folder = root / "images" / session.name / "lb3" / f"Cam{int(camera)}"
-        frames: Iterable[int] = range(len(stream))
-        if progress:
-            from relocalize.progress import progress as shown
-
-            frames = shown(frames, desc=f"Cam{camera}", unit="frame", enabled=True)
-        for i in frames:
-            image = np.asarray(stream.load(i))
-            if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
-                raise DataError(
-                    f"images (camera {camera}): frame {i} must be an (H, W, 3) uint8 array, "
-                    f"got {image.dtype} {image.shape}"
-                )
-            stored = cv2.rotate(cv2.cvtColor(image, cv2.COLOR_RGB2BGR), cv2.ROTATE_90_COUNTERCLOCKWISE)
-            ok, encoded = cv2.imencode(".tiff", stored)
-            if not ok:
-                raise DataError(f"images (camera {camera}): frame {i} could not be encoded as TIFF")
-            write_bytes_atomic(folder / f"{int(stream.utime[i])}.tiff", encoded.tobytes())
-
-
-def write_session(root: str | Path, session: Session, *, progress: bool = False) -> None:
-    """Write ``session`` in the project's NCLT layout (DESIGN.md "Contracts") under ``root``.
-
-    Writes ``groundtruth_<name>.csv``, ``cov_<name>.csv`` (ground-truth nodes), ``sensor_data/<name>/``
-    odometry files (an absolute stream as ``odometry_mu_100hz.csv`` + ``odometry_cov_100hz.csv``, a
-    relative one as ``odometry_mu.csv`` + ``odometry_cov.csv``; per-step covariances as 6×6 upper
-    triangles), ``images/<name>/lb3/Cam<k>/<utime>.tiff`` (stored rotated 90° counter-clockwise from
-    upright, as NCLT stores them), ``measurements_<name>.csv`` and ``events_<name>.csv``, each only when
-    the session has it. Planar poses become 6-DoF rows with z = roll = pitch = 0. Every file is written
-    atomically; ``read_session`` reads the result back exactly.
-
-    Args:
-        root: output folder (created).
-        session: at least one odometry stream; images are rendered through their loaders.
-        progress: show a tqdm progress bar while writing images.
-
-    Raises:
-        DataError: no odometry, two streams of the same kind, an unsafe session name, or a frame that
-            is not an (H, W, 3) uint8 array.
-    """
-    base = Path(root)
-    name = session.name
-    if _SAFE_NAME.fullmatch(name) is None or name.endswith(("_sen", "_lb3")):
-        raise DataError(f"session name {name!r} cannot be a file name (letters, digits and _.- only)")
-    if not session.odometry:
-        raise DataError(f"session {name}: no odometry stream to write")
-    _write_odometry(base / "sensor_data" / name, session.odometry)
-    if session.groundtruth is not None:
-        _write_lines(
-            base / f"groundtruth_{name}.csv",
-            _six_dof_lines(session.groundtruth.utime, session.groundtruth.pose),
-        )
-    if session.groundtruth_node_utimes is not None:
-        node_utime = np.asarray(session.groundtruth_node_utimes, dtype=np.int64)
-        node_cov = session.groundtruth_node_covariance
-        if node_cov is None or np.shape(node_cov) != (node_utime.size, 3, 3):
-            raise DataError(f"session {name}: groundtruth_node_covariance must be ({node_utime.size}, 3, 3)")
-        node_cov = np.asarray(node_cov, dtype=np.float64)
-        _require_finite_covariance("groundtruth_node_covariance", node_cov)
-        _write_lines(base / f"cov_{name}.csv", _cov_lines(node_utime, node_cov))
-    if session.measurements is not None:
-        write_measurements(base / f"measurements_{name}.csv", session.measurements)
-    if session.events is not None:
-        write_events(base / f"events_{name}.csv", session.events)
-    _write_images(base, session, progress)
-    log.info("wrote session %s under %s", name, base)
-
-
 __all__ = [
     "NcltReadConfig",
-    "detect_cumulative",
     "read_groundtruth",
     "read_groundtruth_covariance",
     "read_odometry_100hz",
     "read_odometry_relative",
     "read_session",
-    "step_noise_from_cumulative",
     "write_session",
 ]

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from relocalize.errors import InputFormatError, MissingInputError, quoted
+from relocalize.geometry import is_psd
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -350,8 +351,6 @@ def require_psd(
         lines: (N,) 1-based line number of each row.
         tol: relative tolerance on symmetry and on the smallest eigenvalue.
     """
-    from relocalize.geometry import is_psd
-
     if covariance.shape[0] == 0:
         return
     c3 = covariance

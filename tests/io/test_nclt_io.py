@@ -1,4 +1,4 @@
-"""NCLT reader and writer (spec/formats.md §1; docs/architecture.md)."""
+"""NCLT reader and writer (docs/formats.md §1; docs/architecture.md)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from relocalize import geometry as g
 from relocalize.errors import DataError, InputFormatError, MissingInputError
-from relocalize.io import nclt
+from relocalize.io import nclt, nclt_layout, nclt_planar
 from relocalize.io.nclt import NcltReadConfig, read_session, write_session
 from relocalize.types import Events, ImageStream, Measurements, Odometry, PoseSeries, Session
 
@@ -103,9 +103,9 @@ def test_upper_triangle_index_map_is_the_spec_table() -> None:
         [5, 10, 14, 17, 19, 20],
         [6, 11, 15, 18, 20, 21],
     ]
-    m = nclt.six_by_six(np.arange(1, 22, dtype=float)[None])[0]
+    m = nclt_planar.six_by_six(np.arange(1, 22, dtype=float)[None])[0]
     np.testing.assert_array_equal(m, np.array(table, dtype=float))
-    assert nclt.COV_COLUMNS[18] == "crh"  # the (roll, yaw) entry one third-party parser gets wrong
+    assert nclt_layout.COV_COLUMNS[18] == "crh"  # the (roll, yaw) entry one third-party parser gets wrong
 
 
 def test_round_trip_is_exact(tmp_path: Path) -> None:
@@ -224,7 +224,7 @@ def test_groundtruth_nan_rows_are_dropped_and_counted(tmp_path: Path) -> None:
 def test_planar_heading_of_tilted_rows_is_the_azimuth_of_body_x() -> None:
     """formats.md §1.3: R = Rz·Ry·Rx; θ = azimuth of the body x axis (yaw for |pitch| < π/2)."""
     rpy = np.array([[0.3, -0.2, 3.1], [0.0, 0.0, -np.pi], [0.1, 2.0, 0.5]])
-    theta = nclt._planar_heading(rpy[:, 0], rpy[:, 1], rpy[:, 2])
+    theta = nclt_planar.planar_heading(rpy[:, 0], rpy[:, 1], rpy[:, 2])
     r = Rotation.from_euler("xyz", rpy).as_matrix()
     np.testing.assert_allclose(theta, np.arctan2(r[:, 1, 0], r[:, 0, 0]), atol=1e-12)
     assert theta[0] == 3.1
@@ -278,7 +278,7 @@ def _cumulative_fixture(n: int = 300) -> tuple[np.ndarray, np.ndarray, np.ndarra
     q_end[0] = 0.0
     cum = np.zeros((n, 3, 3))
     cum[0] = np.diag([1e-6, 1e-6, 1e-8])
-    f = nclt.propagation_jacobian(pose)
+    f = nclt_planar.propagation_jacobian(pose)
     q_world = g.covariance_body_to_world(q_end, pose[:, 2])
     for k in range(1, n):
         cum[k] = f[k - 1] @ cum[k - 1] @ f[k - 1].T + q_world[k]
@@ -291,14 +291,14 @@ def test_rank_correlation_is_spearmans() -> None:
     rng = np.random.default_rng(5)
     for x in (rng.normal(size=40), np.round(rng.normal(size=60), 1) + 0.01 * np.arange(60)):
         expected = spearmanr(np.arange(x.size), x).statistic
-        assert nclt._rank_correlation_with_index(x) == pytest.approx(expected, abs=1e-12)
+        assert nclt_planar.rank_correlation_with_index(x) == pytest.approx(expected, abs=1e-12)
 
 
 def test_propagation_jacobian_is_numerically_right() -> None:
     """The Fₖ the differencing assumes: ∂(pose k in odom axes)/∂(pose k−1 in odom axes), step fixed."""
     a, b = np.array([1.0, 2.0, 0.7]), np.array([1.5, 2.6, 1.1])
     step = g.between(a, b)
-    f = nclt.propagation_jacobian(np.stack([a, b]))[0]
+    f = nclt_planar.propagation_jacobian(np.stack([a, b]))[0]
     num = np.zeros((3, 3))
     for j in range(3):
         e = np.zeros(3)
@@ -428,7 +428,11 @@ def test_binary_file_is_not_text(tmp_path: Path) -> None:
 def _cov_row(t: int, diag: tuple[float, float, float] = (1e-4, 1e-4, 1e-6), xy: float = 0.0) -> str:
     full = np.diag([diag[0], diag[1], 1e-12, 1e-12, 1e-12, diag[2]])
     full[0, 1] = full[1, 0] = xy
-    return f"{t}," + ",".join(repr(float(v)) for v in full[nclt.TRIU6_ROWS, nclt.TRIU6_COLS]) + "\n"
+    return (
+        f"{t},"
+        + ",".join(repr(float(v)) for v in full[nclt_layout.TRIU6_ROWS, nclt_layout.TRIU6_COLS])
+        + "\n"
+    )
 
 
 def test_covariance_that_is_not_psd_is_an_error(tmp_path: Path) -> None:
@@ -540,7 +544,7 @@ def test_differencing_model_matches_monte_carlo() -> None:
         d[:, 2] = g.wrap_angle(d[:, 2])
         sample_cov[k] = d.T @ d / samples
     cum = np.zeros((n, 3, 3))
-    f = nclt.propagation_jacobian(nominal)
+    f = nclt_planar.propagation_jacobian(nominal)
     q_world = g.covariance_body_to_world(q, nominal[:, 2])
     for k in range(1, n):
         cum[k] = f[k - 1] @ cum[k - 1] @ f[k - 1].T + q_world[k]
@@ -550,7 +554,7 @@ def test_differencing_model_matches_monte_carlo() -> None:
         cum[1:] / scale[1:, :, None] / scale[1:, None, :],
         atol=0.06,
     )
-    np.testing.assert_allclose(nclt.step_noise_from_cumulative(nominal, cum)[1:], q[1:], atol=1e-12)
+    np.testing.assert_allclose(nclt_planar.step_noise_from_cumulative(nominal, cum)[1:], q[1:], atol=1e-12)
 
 
 def test_a_file_found_twice_is_an_error(tmp_path: Path) -> None:
