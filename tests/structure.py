@@ -10,7 +10,9 @@ outermost folder with an ``__init__.py``). Imports count wherever they are, func
   on an object imported from one (``smoother._x``, ``Backend._x``);
 - :func:`import_cycles`: cycles in the import graph among the folder's modules. ``from p import name``
   counts as an import of the submodule ``p.name`` when there is one, else of ``p`` (its ``__init__``); the
-  implicit import of a submodule's parent packages is not counted (every submodule has it).
+  implicit import of a submodule's parent packages is not counted (every submodule has it);
+- :func:`function_local_imports`: imports inside a function or class body, but for the packages allowed
+  there (optional or slow dependencies loaded only when used).
 """
 
 from __future__ import annotations
@@ -213,3 +215,25 @@ def import_cycles(package: Path) -> list[list[str]]:
         if v not in index:
             visit(v)
     return sorted(out)
+
+
+def function_local_imports(package: Path, allowed: set[str]) -> list[str]:
+    """``"module:line: name"`` for each import inside a function or class body under ``package`` whose top
+    package is not in ``allowed``; ``importlib.import_module`` calls are not looked at."""
+    out = []
+    for module in modules(package).values():
+        tree = ast.parse(module.path.read_text(encoding="utf-8"))
+        for scope in ast.walk(tree):
+            if not isinstance(scope, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                continue
+            for node in ast.walk(scope):
+                if isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom):
+                    names = ["." * node.level + (node.module or "")]
+                else:
+                    continue
+                out.extend(
+                    f"{module.name}:{node.lineno}: {n}" for n in names if n.split(".")[0] not in allowed
+                )
+    return sorted(set(out))
