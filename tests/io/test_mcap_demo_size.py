@@ -43,8 +43,9 @@ TOPICS = {
 @pytest.mark.slow
 def test_demo_replay_mcap_is_a_third_and_overlays(tmp_path: Path) -> None:
     demo = load_pipeline("demo")
-    config = demo.DemoConfig(out_dir=tmp_path, train=False)
-    demo.run(config, [s for s in demo.STEPS if s[0] in ("synthesize", "read", "replay")])
+    config = demo.DemoConfig(out=str(tmp_path), train=False)
+    session = demo.read(config, demo.synthesize(config))
+    demo.fuse(config, session, demo.simulated(session))
     path = tmp_path / "replay.mcap"
     assert path.stat().st_size <= BEFORE_BYTES / 3
     messages = _messages(path)
