@@ -15,23 +15,31 @@ Test, at every frame with a measurement:
 
 1. *disagreement*: the measurement's NIS against the predicted pose and its marginal covariance exceeds
    the χ² quantile ``disagree_probability`` with the measurement's own dimension (3 full pose, 2
-   position-only); a measurement that agrees ends the current run;
+   position-only); a measurement that agrees ends the current run. A measurement with weighted modes
+   (:class:`FrameModes`) disagrees only when **no mode** agrees: each mode's NIS against the prediction
+   exceeds the χ² quantile ``mode_agree_probability`` (the back end's gate) with the mode's dimension.
+   A look-alike run whose frames also carry the true place as a mode never starts a run; the run of a
+   multimodal measurement is fitted on its most probable mode;
 2. once the run holds ``window`` disagreeing measurements (extended backwards, for position-only ones,
    until the odometry spans ``min_travel_m``: their heading is unobservable without motion), the odometry
    chain across the run is fitted to them by a weighted SE(2) transform world_T_odo — the fit of
    :mod:`relocalize.backend.alignment`, which the back end's global initialization (``--prior none``) uses
    too — and the run is *consistent* when the fit's χ² stays below the quantile
    ``consistency_probability`` with Σ dims − 3 degrees of freedom;
-3. *look-alike check*: a consistent run whose hypothesis also explains measurements before the run that
-   the track rejected (while it was confirmed in between) is a look-alike place the regressor flickers
-   to, not a kidnap, and is refused — until the run reaches ``ambiguous_window`` measurements, longer
-   than a flicker lasts (the track may itself be the look-alike twin, after a kidnap into such a place);
+3. *look-alike check*: a consistent run whose hypothesis also explains measurements (or modes) before the
+   run that the track rejected (while it was confirmed in between) is a look-alike place the regressor
+   flickers to (a mode history that returns), not a kidnap, and is refused — until the run reaches
+   ``ambiguous_window`` measurements, longer than a flicker lasts (the track may itself be the
+   look-alike twin, after a kidnap into such a place);
 4. a consistent run that passes is a declared kidnap: :meth:`KidnapDetector.observe` returns a
    :class:`KidnapDeclaration` with the newest frame's pose from the fit and its covariance (world axes;
    times the run's length with ``run_counts_once``: the run's errors are correlated). The declaration
    is provisional for ``probation`` measurement frames: ``revert_window`` consistent measurements that
-   agree with the abandoned track (propagated by odometry) return to it (a declaration flagged
-   ``revert``, on which the back end retracts the previous one and restores that track).
+   agree with the abandoned track (propagated by odometry, its covariance with the odometry chain's) return
+   to it (a declaration flagged ``revert``, on which the back end retracts the previous one and restores
+   that track); one mode of a multimodal measurement is enough. The probation outlasts a look-alike run
+   of single-Gaussian measurements (which is causally a teleport until it ends), so that its
+   declaration is retracted when the true place comes back.
 
 The back end then cuts the odometry link into the newest frame, starts the new pose from the declaration
 and resumes fusion (:mod:`relocalize.backend.smoother`). Defaults and their false-alarm rates: docs/kidnap.md.
@@ -45,10 +53,17 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from relocalize.backend.alignment import PendingFrame, fit_alignment, pose_covariance
+from relocalize.backend.alignment import (
+    PendingFrame,
+    chain_covariance,
+    fit_alignment,
+    pose_covariance,
+    transform_jacobian,
+)
 from relocalize.errors import ConfigError
-from relocalize.geometry import between, compose, inverse, wrap_angle
+from relocalize.geometry import between, compose, covariance_body_to_world, inverse, wrap_angle
 from relocalize.stats import chi2_quantile
+from relocalize.types import MeasurementModes
 
 FloatArray = NDArray[np.float64]
 
@@ -87,6 +102,11 @@ class KidnapConfig:
         probation: measurement frames after a declaration during which the abandoned track is kept and
             the declaration is provisional: a revert within it *retracts* the declaration (the back end
             restores the abandoned track; the declaration is counted as retracted, not as a kidnap).
+            Longer than a look-alike run of single-Gaussian measurements (15–40 s) plus the 5 s in which
+            its declaration must be retracted.
+        mode_agree_probability: χ² probability (the mode's dimension) below whose quantile one mode of a
+            multimodal measurement agrees with a pose: the back end's gate (``robust``'s
+            ``gate_probability``), so that a mode the max-mixture factor may use explains the frame.
     """
 
     window: int = 5
@@ -94,12 +114,13 @@ class KidnapConfig:
     consistency_probability: float = 0.99
     min_travel_m: float = 5.0
     max_run: int = 50
-    history: int = 60
+    history: int = 250
     look_alike_check: bool = True
     revert_window: int = 1
-    probation: int = 50
+    probation: int = 250
     ambiguous_window: int = 25
     run_counts_once: bool = True
+    mode_agree_probability: float = 0.9999
 
 
 def check_kidnap_config(c: KidnapConfig) -> None:
@@ -118,7 +139,7 @@ def check_kidnap_config(c: KidnapConfig) -> None:
         )
     if not 1 <= c.probation <= c.history:
         raise ConfigError(f"backend.kidnap.probation must be in [1, history], got {c.probation}")
-    for name in ("disagree_probability", "consistency_probability"):
+    for name in ("disagree_probability", "consistency_probability", "mode_agree_probability"):
         p = getattr(c, name)
         if not 0.0 < p < 1.0:
             raise ConfigError(f"backend.kidnap.{name} must be in (0, 1), got {p}")
@@ -149,13 +170,44 @@ class KidnapDeclaration:
     revert: bool = False
 
 
+@dataclass(frozen=True)
+class FrameModes:
+    """The weighted Gaussian modes of one frame's measurement, most probable first.
+
+    Attributes:
+        pose: (K, 3) each mode's world_T_body (θ NaN: position-only).
+        covariance: (K, 3, 3) world axes.
+        weight: (K,) in (0, 1], summing to at most 1 (the rest is the null component).
+    """
+
+    pose: FloatArray
+    covariance: FloatArray
+    weight: FloatArray
+
+    @staticmethod
+    def of(modes: MeasurementModes | None, row: int) -> FrameModes | None:
+        """Measurement ``row``'s modes from a modes table (None when it carries none)."""
+        if modes is None:
+            return None
+        sl = modes.of(row)
+        if sl.start == sl.stop:
+            return None
+        return FrameModes(modes.pose[sl], modes.covariance[sl], modes.weight[sl])
+
+
 @dataclass
 class _Frame(PendingFrame):
     """One remembered frame: its inputs, whether its measurement disagreed with the track, and its pose
-    ``odo`` (3,) in the odometry chain of the remembered frames (any fixed origin)."""
+    ``odo`` (3,) in the odometry chain of the remembered frames (any fixed origin). ``measurement`` is
+    what a run's fit uses (a multimodal measurement's most probable mode); ``hypotheses`` every (pose,
+    covariance) the measurement offers (the measurement alone, or each mode), ``mode_disagreed`` which of
+    them the track rejected, ``multimodal`` whether they are modes (judged at the gate's quantile)."""
 
     disagreed: bool
     odo: FloatArray
+    hypotheses: list[tuple[FloatArray, FloatArray]]
+    mode_disagreed: list[bool]
+    multimodal: bool
 
 
 @dataclass(frozen=True)
@@ -185,6 +237,7 @@ class KidnapDetector:
         check_kidnap_config(config)
         self.config = config
         self._disagree = {d: chi2_quantile(config.disagree_probability, d) for d in (2, 3)}
+        self._mode_agree = {d: chi2_quantile(config.mode_agree_probability, d) for d in (2, 3)}
         self._consistent = chi2_quantile(config.consistency_probability, 3)
         self._hist: list[_Frame] = []
         # The track abandoned by the last provisional declaration: (frame, predicted pose, its world-axes
@@ -216,6 +269,7 @@ class KidnapDetector:
         dimension: int,
         predicted: FloatArray | None = None,
         predicted_covariance_world: FloatArray | None = None,
+        modes: FrameModes | None = None,
     ) -> KidnapDeclaration | None:
         """Add frame k; a declaration when the run it ends is a kidnap, else None.
 
@@ -229,15 +283,44 @@ class KidnapDetector:
             dimension: its dimension, 3 or 2 (0 without a measurement).
             predicted: (3,) the track's predicted pose at k (kept as the abandoned track on a declaration).
             predicted_covariance_world: (3, 3) its covariance, world axes.
+            modes: the measurement's weighted modes (None: the measurement is its only mode). Judged
+                against ``predicted`` mode by mode; without a prediction (the first frame) by ``nis``.
         """
         disagreed = (
             measurement is not None and math.isfinite(nis) and nis > self._disagree.get(dimension, math.inf)
         )
+        multimodal = measurement is not None and modes is not None and len(modes.weight) > 0
+        hypotheses: list[tuple[FloatArray, FloatArray]] = []
+        if multimodal:
+            assert modes is not None
+            hypotheses = [(modes.pose[i], modes.covariance[i]) for i in range(len(modes.weight))]
+            measurement, measurement_covariance = hypotheses[0]
+        elif measurement is not None:
+            assert measurement_covariance is not None
+            hypotheses = [(measurement, measurement_covariance)]
+        mode_disagreed = [disagreed] * len(hypotheses)
+        if multimodal and predicted is not None and predicted_covariance_world is not None:
+            mode_disagreed = [
+                not self._within(m, r, predicted, predicted_covariance_world, self._mode_agree)
+                for m, r in hypotheses
+            ]
+            disagreed = all(mode_disagreed)
         if not self._hist:
             delta, delta_covariance = None, None  # the chain starts here
         odo = np.zeros(3) if not self._hist or delta is None else compose(self._hist[-1].odo, delta)
         self._hist.append(
-            _Frame(k, delta, delta_covariance, measurement, measurement_covariance, disagreed, odo)
+            _Frame(
+                k,
+                delta,
+                delta_covariance,
+                measurement,
+                measurement_covariance,
+                disagreed,
+                odo,
+                hypotheses,
+                mode_disagreed,
+                multimodal,
+            )
         )
         if measurement is not None:
             self._measured += 1
@@ -252,8 +335,8 @@ class KidnapDetector:
         elif found is not None:
             self._shadow = None
             if predicted is not None and predicted_covariance_world is not None:
-                pose = np.asarray(predicted, dtype=np.float64)
-                self._shadow = (k, pose, predicted_covariance_world, self._measured)
+                pose = np.array(predicted, dtype=np.float64)  # a copy: the caller may reuse its array
+                self._shadow = (k, pose, np.array(predicted_covariance_world), self._measured)
         return found
 
     def _trim(self) -> None:
@@ -309,17 +392,33 @@ class KidnapDetector:
         poses = compose(fit.transform, fit.odo)
         for i, f in enumerate(self._hist):
             if f.frame >= k0 and f.measurement is not None:
-                f.disagreed = not self._agrees(f, poses[i], fit.covariance)
+                f.mode_disagreed = [not a for a in self._agreement(f, poses[i], fit.covariance)]
+                f.disagreed = all(f.mode_disagreed)
+
+    def _agreement(self, f: _Frame, pose: FloatArray, pose_covariance: FloatArray) -> list[bool]:
+        """Which of the frame's hypotheses (the measurement, or each mode) agree with a pose."""
+        quantile = self._mode_agree if f.multimodal else self._disagree
+        return [self._within(m, r, pose, pose_covariance, quantile) for m, r in f.hypotheses]
 
     def _agrees(self, f: _Frame, pose: FloatArray, pose_covariance: FloatArray) -> bool:
-        m, r = f.measurement, f.measurement_covariance
-        assert m is not None and r is not None
+        return any(self._agreement(f, pose, pose_covariance))
+
+    @staticmethod
+    def _within(
+        m: FloatArray,
+        r: FloatArray,
+        pose: FloatArray,
+        pose_covariance: FloatArray,
+        quantile: dict[int, float],
+    ) -> bool:
+        """NIS of measurement m (covariance r) against a pose (its covariance), within the quantile of
+        the measurement's dimension."""
         if math.isfinite(float(m[2])):
             nu = np.array([m[0] - pose[0], m[1] - pose[1], float(wrap_angle(m[2] - pose[2]))])
             s, dim = r + pose_covariance, 3
         else:
             nu, s, dim = m[:2] - pose[:2], r[:2, :2] + pose_covariance[:2, :2], 2
-        return float(nu @ np.linalg.solve(s, nu)) <= self._disagree[dim]
+        return float(nu @ np.linalg.solve(s, nu)) <= quantile[dim]
 
     def _declare(self, k: int, fit: _Hypothesis, *, revert: bool) -> KidnapDeclaration:
         # Its frames keep their flag (the track rejected them), so that a look-alike that comes back is
@@ -362,8 +461,13 @@ class KidnapDetector:
         k0, pose0, cov0, _ = self._shadow
         odo = np.array([f.odo for f in self._hist])
         i0 = next(i for i, f in enumerate(self._hist) if f.frame == k0)
-        now = np.asarray(compose(pose0, between(odo[i0], odo[-1])), dtype=np.float64)
-        cov = cov0 + np.diag([1.0, 1.0, 1e-2])
+        step = between(odo[i0], odo[-1])
+        now = np.asarray(compose(pose0, step), dtype=np.float64)
+        # The abandoned track's covariance carried along the odometry since (lever arm of its heading,
+        # the chain's own), plus the slack.
+        jac = transform_jacobian(pose0, step)
+        chain = covariance_body_to_world(chain_covariance(self._hist, i0)[-1], now[2])
+        cov = jac @ cov0 @ jac.T + chain + np.diag([1.0, 1.0, 1e-2])
         if not self._agrees(self._hist[-1], now, cov):
             return None
         transform = np.asarray(compose(now, inverse(odo[-1])), dtype=np.float64)
@@ -381,9 +485,13 @@ class KidnapDetector:
         return bool(d @ np.linalg.solve(s, d) <= self._consistent)
 
     def _explains_earlier(self, fit: _Hypothesis, run0: int) -> bool:
-        """Some measurement before the run, rejected by the track, agrees with the fit's hypothesis."""
+        """Some measurement (or mode) before the run, rejected by the track, agrees with the fit's
+        hypothesis."""
         poses = compose(fit.transform, fit.odo[:run0])
-        return any(
-            f.measurement is not None and f.disagreed and self._agrees(f, poses[i], fit.covariance)
-            for i, f in enumerate(self._hist[:run0])
-        )
+        for i, f in enumerate(self._hist[:run0]):
+            if f.measurement is None or not any(f.mode_disagreed):
+                continue
+            agreement = self._agreement(f, poses[i], fit.covariance)
+            if any(a and d for a, d in zip(agreement, f.mode_disagreed, strict=True)):
+                return True
+        return False

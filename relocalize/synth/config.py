@@ -173,6 +173,33 @@ class RegressorSimConfig:
     featureless_covariance_scale: float = 2.0
     """Factor on the sigmas that the regressor states in featureless areas (still over-confident)."""
     position_only: bool = False
+    look_alike_runs: bool = False
+    """Runs in which the regressor confidently reports a look-alike place far away, moving with the robot
+    (the true trajectory mapped by one rigid transform per run), with no kidnap happening — what a trained
+    regressor does (docs/synthetic.md). Off by default: existing sessions stay unchanged."""
+    look_alike_run_gap_s: float = 120.0
+    """Mean time from the end of a run to the start of the next (exponential)."""
+    look_alike_run_duration_s: tuple[float, float] = (15.0, 40.0)
+    """Range of a run's length (uniform)."""
+    look_alike_run_offset_m: tuple[float, float] = (40.0, 120.0)
+    """Range of the distance from the true position to the reported one, at every frame of a run."""
+    look_alike_run_rotation_rad: float = 3.141592653589793
+    """Largest rotation of a run's rigid transform (uniform in ±this): look-alike streets need not be
+    parallel."""
+    look_alike_run_sigma_m: float = 2.0
+    """Position σ stated for the wrong place (isotropic, world axes); its errors match it."""
+    look_alike_run_heading_sigma_rad: float = 0.05
+    look_alike_run_modes: bool = True
+    """Each frame of a run carries the true place as a secondary mode (``Measurements.modes``: mode 0 the
+    look-alike place, mode 1 the frame's ordinary measurement); False: the single-mode variant (the run's
+    frames are single Gaussians at the look-alike place)."""
+    look_alike_true_weight_beta: tuple[float, float] = (2.0, 5.0)
+    """Beta(a, b) of the secondary (true-place) mode's weight w₁, drawn per frame (mean a / (a + b));
+    clipped to [0.01, (1 − null) / 2 − 0.001] so that the wrong place stays mode 0."""
+    look_alike_null_weight: float = 0.05
+    """Weight left to the null component: w₀ = 1 − null − w₁."""
+    look_alike_event_margin_s: float = 5.0
+    """A run keeps at least this far from every teleport of the session (no kidnap during a run)."""
 
 
 @dataclass(frozen=True)
@@ -217,7 +244,14 @@ class SynthConfig:
 
 def white_regressor(config: RegressorSimConfig) -> RegressorSimConfig:
     """The same simulator with every non-white error source switched off."""
-    return replace(config, correlated=False, heavy_tails=False, aliasing=False, featureless=False)
+    return replace(
+        config,
+        correlated=False,
+        heavy_tails=False,
+        aliasing=False,
+        featureless=False,
+        look_alike_runs=False,
+    )
 
 
 def white_odometry(config: OdometryNoiseConfig) -> OdometryNoiseConfig:

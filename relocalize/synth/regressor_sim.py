@@ -13,21 +13,27 @@ At each camera frame the simulator reports a pose and a covariance in world axes
 - in look-alike areas (``aliasing``) a Markov chain makes the regressor confuse the place with its twin:
   the position jumps by the twin offset while the stated covariance stays small (over-confident);
 - in featureless areas (``featureless``) a Markov chain produces gross errors: a position anywhere within
-  ``featureless_gross_radius_m`` and a heading off by up to ``featureless_heading_error_rad``.
+  ``featureless_gross_radius_m`` and a heading off by up to ``featureless_heading_error_rad``;
+- anywhere (``look_alike_runs``, off by default) runs of tens of seconds in which the regressor
+  confidently reports a look-alike place 40–120 m away that moves with the robot (the true trajectory
+  mapped by one rigid transform per run, :func:`look_alike_runs`), with the true place as a weighted
+  secondary mode (``look_alike_run_modes``) or without it.
 
 With every switch off, the errors are white and match their stated covariance exactly.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
-from relocalize.errors import DataError
-from relocalize.geometry import covariance_body_to_world, wrap_angle
+from relocalize.errors import ConfigError, DataError
+from relocalize.geometry import compose, covariance_body_to_world, rotation_matrix, wrap_angle
 from relocalize.synth.config import RegressorSimConfig
 from relocalize.synth.world import ALIASED, FEATURELESS, World
-from relocalize.types import Measurements, Session, interpolate_poses
+from relocalize.types import MeasurementModes, Measurements, Session, interpolate_poses
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -145,11 +151,175 @@ def simulate_measurements(
         h = cfg.featureless_heading_error_rad
         pose[lost, 2] = truth[lost, 2] + alias_draws.uniform(-h, h, k)
     pose[:, 2] = wrap_angle(pose[:, 2])
+    modes = None
+    if cfg.look_alike_runs:
+        check_look_alike_config(cfg)
+        events = session.events.utime if session.events is not None else np.zeros(0, np.int64)
+        run_rng = np.random.default_rng([seed, _date_key(session.name), 9])
+        runs = look_alike_runs(run_rng, utime, truth, events, cfg)
+        pose, cov, modes = _apply_look_alike_runs(run_rng, truth, pose, cov, runs, cfg)
     if cfg.position_only:
         pose[:, 2] = np.nan
         cov[:, 2, :] = np.nan
         cov[:, :, 2] = np.nan
-    return Measurements(utime, pose, cov, name=f"measurements {session.name}")
+        if modes is not None:
+            modes.pose[:, 2] = np.nan
+            modes.covariance[:, 2, :] = np.nan
+            modes.covariance[:, :, 2] = np.nan
+    return Measurements(utime, pose, cov, name=f"measurements {session.name}", modes=modes)
+
+
+@dataclass(frozen=True)
+class LookAlikeRun:
+    """One look-alike run of the simulated regressor.
+
+    Attributes:
+        first, last: the run's first and last measurement rows (inclusive).
+        world_T_world: (3,) the rigid transform (x m, y m, φ rad) that maps the true pose of every frame
+            of the run onto the reported look-alike place: reported = world_T_world ∘ truth.
+    """
+
+    first: int
+    last: int
+    world_T_world: FloatArray  # noqa: N815 (frames in the name, docs/conventions.md)
+
+
+def check_look_alike_config(c: RegressorSimConfig) -> None:
+    """Raise :class:`ConfigError` for a look-alike run parameter out of range."""
+    lo, hi = c.look_alike_run_duration_s
+    if not 0 < lo <= hi:
+        raise ConfigError(f"regressor.look_alike_run_duration_s must be 0 < min <= max, got {lo}, {hi}")
+    lo, hi = c.look_alike_run_offset_m
+    if not 0 < lo <= hi:
+        raise ConfigError(f"regressor.look_alike_run_offset_m must be 0 < min <= max, got {lo}, {hi}")
+    a, b = c.look_alike_true_weight_beta
+    if not (a > 0 and b > 0):
+        raise ConfigError(f"regressor.look_alike_true_weight_beta must be two positive numbers, got {a}, {b}")
+    if not 0 <= c.look_alike_null_weight < 0.9:
+        raise ConfigError(
+            f"regressor.look_alike_null_weight must be in [0, 0.9), got {c.look_alike_null_weight}"
+        )
+    for key in ("look_alike_run_gap_s", "look_alike_run_sigma_m", "look_alike_run_heading_sigma_rad"):
+        if not getattr(c, key) > 0:
+            raise ConfigError(f"regressor.{key} must be > 0, got {getattr(c, key)}")
+    if not c.look_alike_run_rotation_rad >= 0 or not c.look_alike_event_margin_s >= 0:
+        raise ConfigError("regressor.look_alike_run_rotation_rad and look_alike_event_margin_s must be >= 0")
+
+
+def look_alike_runs(
+    rng: np.random.Generator,
+    utime: IntArray,
+    truth: FloatArray,
+    events_utime: IntArray,
+    config: RegressorSimConfig,
+) -> list[LookAlikeRun]:
+    """Where the look-alike runs of a session are, and the rigid transform of each.
+
+    Gaps (from one run's end to the next's start) are exponential with mean ``look_alike_run_gap_s``,
+    lengths uniform in ``look_alike_run_duration_s``; a run that would come within
+    ``look_alike_event_margin_s`` of a teleport is left out (no kidnap during a run). The transform
+    rotates by φ uniform in ±``look_alike_run_rotation_rad`` and puts the run's middle frame at a
+    distance uniform in ``look_alike_run_offset_m``, in a uniform direction; it is drawn again (up to 50
+    times, then with φ = 0, which keeps the distance constant) until every frame's reported position is
+    within the offset range of its true one.
+
+    Args:
+        rng: the runs' own generator.
+        utime: (N,) measurement times (µs); truth: (N, 3) the true poses at those times.
+        events_utime: (E,) teleport times (µs).
+        config: the simulator's config.
+    """
+    t = utime.astype(np.float64) / 1e6
+    margin = config.look_alike_event_margin_s
+    ev = events_utime.astype(np.float64) / 1e6
+    runs: list[LookAlikeRun] = []
+    start = float(t[0]) if t.size else 0.0
+    while t.size:
+        start += float(rng.exponential(config.look_alike_run_gap_s))
+        end = start + float(rng.uniform(*config.look_alike_run_duration_s))
+        if end > t[-1]:
+            break
+        first, last = int(np.searchsorted(t, start)), int(np.searchsorted(t, end, side="right")) - 1
+        transform = _run_transform(rng, truth[first : last + 1], config)
+        if last > first and not np.any((ev >= start - margin) & (ev <= end + margin)):
+            runs.append(LookAlikeRun(first, last, transform))
+        start = end
+    return runs
+
+
+def _run_transform(rng: np.random.Generator, truth: FloatArray, config: RegressorSimConfig) -> FloatArray:
+    """world_T_world (3,) of one run: every frame's reported position within the offset range."""
+    lo, hi = config.look_alike_run_offset_m
+    mid = truth[len(truth) // 2, :2]
+    for attempt in range(51):
+        phi = float(rng.uniform(-1.0, 1.0)) * config.look_alike_run_rotation_rad if attempt < 50 else 0.0
+        distance, direction = float(rng.uniform(lo, hi)), float(rng.uniform(-np.pi, np.pi))
+        shift = mid + distance * np.array([np.cos(direction), np.sin(direction)])
+        transform = np.array([*(shift - rotation_matrix(phi) @ mid), phi])
+        d = np.linalg.norm(compose(transform, truth)[:, :2] - truth[:, :2], axis=1)
+        if np.all((d >= lo) & (d <= hi)):
+            break
+    return transform
+
+
+def _apply_look_alike_runs(
+    rng: np.random.Generator,
+    truth: FloatArray,
+    pose: FloatArray,
+    cov: FloatArray,
+    runs: list[LookAlikeRun],
+    c: RegressorSimConfig,
+) -> tuple[FloatArray, FloatArray, MeasurementModes | None]:
+    """The measurements with the runs in: the look-alike place (mode 0) and, with ``look_alike_run_modes``,
+    the frame's own measurement as mode 1; the single Gaussian is then the two modes' moment match."""
+    pose, cov = pose.copy(), cov.copy()
+    wrong_cov = np.diag([c.look_alike_run_sigma_m**2] * 2 + [c.look_alike_run_heading_sigma_rad**2])
+    rows: list[IntArray] = []
+    weights: list[FloatArray] = []
+    poses: list[FloatArray] = []
+    covs: list[FloatArray] = []
+    for run in runs:
+        k = np.arange(run.first, run.last + 1)
+        err = rng.multivariate_normal(np.zeros(3), wrong_cov, size=k.size)
+        wrong = compose(run.world_T_world, truth[k]) + err
+        wrong[:, 2] = wrap_angle(wrong[:, 2])
+        if c.look_alike_run_modes:
+            null = c.look_alike_null_weight
+            w1 = np.clip(rng.beta(*c.look_alike_true_weight_beta, size=k.size), 0.01, (1 - null) / 2 - 1e-3)
+            w = np.column_stack([1.0 - null - w1, w1])
+            mode_pose = np.stack([wrong, pose[k]], axis=1)
+            mode_cov = np.stack([np.broadcast_to(wrong_cov, cov[k].shape), cov[k]], axis=1)
+            rows.append(np.repeat(k, 2))
+            weights.append(w.ravel())
+            poses.append(mode_pose.reshape(-1, 3))
+            covs.append(mode_cov.reshape(-1, 3, 3))
+            pose[k], cov[k] = moment_match(mode_pose, mode_cov, w)
+        else:
+            pose[k], cov[k] = wrong, wrong_cov
+    if not rows:
+        return pose, cov, None
+    row = np.concatenate(rows)
+    mode = np.tile([0, 1], row.size // 2)
+    return (
+        pose,
+        cov,
+        MeasurementModes(row, mode, np.concatenate(weights), np.concatenate(poses), np.concatenate(covs)),
+    )
+
+
+def moment_match(pose: FloatArray, cov: FloatArray, weight: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The single Gaussian of weighted modes: (N, K, 3) poses, (N, K, 3, 3) covariances, (N, K) weights
+    (normalised over the modes) → (N, 3) mean (circular mean of the headings) and (N, 3, 3) covariance
+    (the modes' covariances plus their spread about the mean)."""
+    w = weight / np.sum(weight, axis=1, keepdims=True)
+    mean = np.einsum("nk,nki->ni", w, pose)
+    mean[:, 2] = np.arctan2(
+        np.einsum("nk,nk->n", w, np.sin(pose[..., 2])), np.einsum("nk,nk->n", w, np.cos(pose[..., 2]))
+    )
+    d = pose - mean[:, None, :]
+    d[..., 2] = wrap_angle(d[..., 2])
+    spread = cov + np.einsum("nki,nkj->nkij", d, d)
+    return mean, np.einsum("nk,nkij->nij", w, spread)
 
 
 def _date_key(name: str) -> int:

@@ -105,3 +105,101 @@ def test_correlated_errors_and_position_only(small_world: World, session: Sessio
     m = simulate_measurements(small_world, session, RegressorSimConfig(position_only=True), 0)
     assert np.all(np.isnan(m.pose[:, 2])) and not np.any(m.has_heading)
     assert np.all(np.isnan(m.covariance[:, 2])) and np.all(np.isfinite(m.covariance[:, :2, :2]))
+
+
+def _look_alike(**keys: object) -> RegressorSimConfig:
+    """The default simulator with look-alike runs on, frequent enough for a 360 s session."""
+    return replace(RegressorSimConfig(), look_alike_runs=True, look_alike_run_gap_s=30.0, **keys)  # type: ignore[arg-type]
+
+
+def test_look_alike_runs_are_off_by_default_and_leave_other_frames_unchanged(
+    small_world: World, session: Session
+) -> None:
+    assert not RegressorSimConfig().look_alike_runs
+    assert not white_regressor(_look_alike()).look_alike_runs
+    plain = simulate_measurements(small_world, session, RegressorSimConfig(), 4)
+    assert plain.modes is None
+    runs = simulate_measurements(small_world, session, _look_alike(), 4)
+    again = simulate_measurements(small_world, session, _look_alike(), 4)
+    assert runs.modes is not None and again.modes is not None
+    np.testing.assert_array_equal(runs.pose, again.pose)  # deterministic by seed
+    np.testing.assert_array_equal(runs.modes.weight, again.modes.weight)
+    in_run = np.zeros(len(runs), dtype=bool)
+    in_run[runs.modes.row] = True
+    assert 0 < in_run.sum() < len(runs)
+    # Outside the runs, and as the secondary mode inside them: exactly the measurements without runs.
+    np.testing.assert_array_equal(runs.pose[~in_run], plain.pose[~in_run])
+    np.testing.assert_array_equal(runs.covariance[~in_run], plain.covariance[~in_run])
+    second = runs.modes.mode == 1
+    np.testing.assert_array_equal(runs.modes.pose[second], plain.pose[runs.modes.row[second]])
+    np.testing.assert_array_equal(runs.modes.covariance[second], plain.covariance[runs.modes.row[second]])
+
+
+def test_look_alike_runs_have_the_configured_lengths_offsets_sigma_and_weights(
+    small_world: World, session: Session
+) -> None:
+    from relocalize.geometry import compose
+    from relocalize.synth.regressor_sim import look_alike_runs
+
+    assert session.groundtruth is not None
+    cfg = _look_alike()
+    utime = session.images[5].utime
+    truth = interpolate_poses(session.groundtruth, utime)
+    found = look_alike_runs(np.random.default_rng([4, 20120202, 9]), utime, truth, np.zeros(0, np.int64), cfg)
+    assert len(found) >= 3
+    m = simulate_measurements(small_world, session, cfg, 4)
+    assert m.modes is not None
+    for run in found:
+        length_s = (utime[run.last] - utime[run.first]) / 1e6
+        assert 15.0 - 0.5 <= length_s <= 40.0
+        k = np.arange(run.first, run.last + 1)
+        reported = compose(run.world_T_world, truth[k])
+        d = np.linalg.norm(reported[:, :2] - truth[k, :2], axis=1)
+        assert np.all((d >= 40.0) & (d <= 120.0))
+        # Every frame of the run: two modes, the look-alike place first (σ 2 m as stated), the true
+        # place second, weights w₀ + w₁ = 1 − null with w₁ < w₀.
+        rows = np.flatnonzero(np.isin(m.modes.row, k))
+        assert rows.size == 2 * k.size
+        first = rows[m.modes.mode[rows] == 0]
+        err = m.modes.pose[first, :2] - reported[:, :2]
+        assert np.all(np.abs(err) < 5 * 2.0) and 1.0 < np.std(err) < 3.0
+        np.testing.assert_allclose(m.modes.covariance[first, 0, 0], 4.0)
+        w = m.modes.weight[rows].reshape(-1, 2)
+        np.testing.assert_allclose(w.sum(axis=1), 0.95)
+        assert np.all(w[:, 1] < w[:, 0])
+    w1 = m.modes.weight[m.modes.mode == 1]
+    assert abs(float(np.mean(w1)) - 2.0 / 7.0) < 0.05  # Beta(2, 5)
+    # The single Gaussian is the two modes' moment match: between them, wide along their separation.
+    k = found[0].first
+    sl = m.modes.of(k)
+    w = m.modes.weight[sl] / m.modes.weight[sl].sum()
+    mean = w @ m.modes.pose[sl, :2]
+    np.testing.assert_allclose(m.pose[k, :2], mean)
+    d = m.modes.pose[sl, :2] - mean
+    spread = sum(w[i] * (m.modes.covariance[sl][i, :2, :2] + np.outer(d[i], d[i])) for i in range(2))
+    np.testing.assert_allclose(m.covariance[k, :2, :2], spread)
+
+
+def test_single_mode_look_alike_runs_and_runs_keep_away_from_teleports(
+    small_world: World, session: Session
+) -> None:
+    from relocalize.synth.regressor_sim import look_alike_runs
+
+    cfg = _look_alike(look_alike_run_modes=False, position_only=True)
+    m = simulate_measurements(small_world, session, cfg, 4)
+    assert m.modes is None
+    plain = simulate_measurements(small_world, session, RegressorSimConfig(position_only=True), 4)
+    wrong = np.linalg.norm(m.pose[:, :2] - plain.pose[:, :2], axis=1) > 0
+    assert wrong.sum() > 3 * 15 * 5 * 0.9  # at least three runs of ≥ 15 s at 5 Hz
+    np.testing.assert_allclose(
+        m.covariance[wrong, :2, :2], np.broadcast_to(4.0 * np.eye(2), (wrong.sum(), 2, 2))
+    )
+    assert np.all(np.isnan(m.pose[:, 2]))
+    utime = (np.arange(5000) * 200_000).astype(np.int64)
+    truth = np.column_stack([1.2 * 0.2 * np.arange(5000), np.zeros(5000), np.zeros(5000)])
+    events = np.array([100_000_000, 400_000_000, 700_000_000], dtype=np.int64)
+    runs = look_alike_runs(np.random.default_rng(0), utime, truth, events, cfg)
+    assert runs
+    for run in runs:
+        lo, hi = utime[run.first] - 5_000_000, utime[run.last] + 5_000_000
+        assert not np.any((events >= lo) & (events <= hi))
