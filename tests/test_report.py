@@ -144,7 +144,7 @@ def test_errors_computed_from_the_files_are_right(written_run: tuple[Path, dict[
     run, _, text = written_run
     folder = report.read_replay_folder(run)
     assert folder.world_frame == "NED"
-    errors = report._all_errors(folder)
+    errors = report.errors_by_series(folder)
     # The smoothed trajectory is truth + 0.1 on every axis: its position error is 0.1·√2 everywhere.
     assert np.allclose(errors["smoothed"].position_error, 0.1 * np.sqrt(2), atol=1e-5)
     # Online errors were drawn from the claimed covariance: mean NEES ≈ 3.
