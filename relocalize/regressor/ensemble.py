@@ -8,7 +8,7 @@ the training images — make a wide one, which a single network's softmax or cov
   with its probability / M; the heading bins averaged). Its mean is the place with the most probability
   within ``model.mixture_mode_radius_m`` (:func:`relocalize.regressor.heads.place_mode`), its covariance
   the spread of the whole mixture around it plus the members' mean within-anchor floor, as for one
-  mixture head.
+  mixture head; its top modes are the pooled mixture's (:func:`relocalize.regressor.heads.mixture_modes`).
 - the other heads: the members' Gaussians as an equal-weight mixture, moment-matched — mean of the
   means (circular for θ), covariance = mean of the covariances + the spread of the means.
 
@@ -28,7 +28,16 @@ from torch import nn
 
 from relocalize.errors import ModelError
 from relocalize.regressor.config import McMode
-from relocalize.regressor.heads import PoseRegressor, mixture_gaussian, scale_covariance, wrap
+from relocalize.regressor.heads import (
+    MIXTURE_MAX_MODES,
+    MIXTURE_MIN_MODE_WEIGHT,
+    Modes,
+    PoseRegressor,
+    mixture_gaussian,
+    mixture_summary,
+    scale_covariance,
+    wrap,
+)
 
 
 class EnsembleRegressor(nn.Module):
@@ -83,6 +92,25 @@ class EnsembleRegressor(nn.Module):
         d[..., 2] = wrap(d[..., 2])
         spread = torch.einsum("mbi,mbj->bij", d, d) / means.shape[0]
         return mean, covs.mean(0) + spread
+
+    @torch.no_grad()
+    def distribution_and_modes(
+        self,
+        x: torch.Tensor,
+        mc_mode: McMode | None = None,
+        *,
+        max_modes: int = MIXTURE_MAX_MODES,
+        min_weight: float = MIXTURE_MIN_MODE_WEIGHT,
+    ) -> tuple[torch.Tensor, torch.Tensor, Modes | None]:
+        """:meth:`distribution` and, for ``mixture`` members, the top modes of the pooled mixture with the
+        ensemble's calibration (:func:`~relocalize.regressor.heads.mixture_modes`); None otherwise."""
+        if self.head != "mixture":
+            mean, cov = self.distribution(x, mc_mode)
+            return mean, cov, None
+        return mixture_summary(
+            self.mixture_parts(x), self.bin_centres(), self._members()[0].mode_radius_m,
+            self.mixture_calibration, max_modes=max_modes, min_weight=min_weight,
+        )  # fmt: skip
 
     def mixture_parts(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """``mixture`` members → one mixture (:meth:`PoseRegressor.mixture_parts`' keys): every

@@ -16,7 +16,8 @@ mean (x, y, θ) and a covariance in **world axes** (x, y, θ order, m² / m·rad
   spread of the whole predicted distribution around it. Regressing one mean with L2 averages the modes
   of an ambiguous image (a street seen in one direction or the other, two look-alike places) into a pose
   between them that fits neither; a classifier keeps the modes apart and its spread says how ambiguous
-  the image is.
+  the image is. Its top modes (:func:`mixture_modes`: a place × a heading cluster, each weighted) go to
+  the back end with the Gaussian summary, as the measurements' modes.
 """
 
 from __future__ import annotations
@@ -147,6 +148,144 @@ def mixture_gaussian(
     theta, variance = heading_moments(heading_logp.float() / t_heading, bins)
     cov = mixture_covariance(p, centres, xy, floor_m2 * floor_factor, variance)
     return torch.cat([xy, theta[:, None]], dim=1), cov
+
+
+#: Most modes a mixture head emits per image (relocalize.types.MAX_MEASUREMENT_MODES is 8), and the
+#: smallest weight of a mode after the first: the back end evaluates every mode of every measurement,
+#: and a mode below 1 % moves its max-mixture choice less than the null component does.
+MIXTURE_MAX_MODES = 4
+MIXTURE_MIN_MODE_WEIGHT = 0.01
+
+
+def place_clusters(
+    p: torch.Tensor, centres: torch.Tensor, radius: float | torch.Tensor, count: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The ``count`` most probable places of a (B, K) place mixture over (B, K, 2) ``centres``, taken
+    greedily: the neighbourhood of ``radius`` holding the most of the probability not yet taken
+    (:func:`place_mode`'s choice for the first), its anchors merged and removed, and again.
+
+    Returns:
+        weight (B, count) each place's probability, decreasing (0 once none is left); xy (B, count, 2)
+        the probability-weighted mean of its anchors; spread (B, count, 2, 2) their weighted second
+        moment about it (0 for a single anchor).
+    """
+    rows = torch.arange(p.shape[0], device=p.device)
+    k = p.shape[1]
+    if float(radius) <= 0:
+        near = torch.eye(k, dtype=p.dtype, device=p.device).expand(p.shape[0], k, k)
+    else:
+        near = (torch.cdist(centres, centres) <= radius).to(p.dtype)
+    left = p.clone()
+    weights, means, spreads = [], [], []
+    for _ in range(count):
+        top = torch.einsum("bkj,bj->bk", near, left).argmax(dim=1)
+        member = left * near[rows, top]
+        w = member.sum(dim=1)
+        xy = (member[:, :, None] * centres).sum(dim=1) / w.clamp_min(1e-300)[:, None]
+        d = centres - xy[:, None, :]
+        spread = torch.einsum("bk,bki,bkj->bij", member, d, d) / w.clamp_min(1e-300)[:, None, None]
+        left = left * (1 - near[rows, top])
+        weights.append(w)
+        means.append(xy)
+        spreads.append(spread)
+    return torch.stack(weights, 1), torch.stack(means, 1), torch.stack(spreads, 1)
+
+
+def heading_clusters(
+    q: torch.Tensor, bins: torch.Tensor, count: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The ``count`` most probable heading clusters of (B, H) bin probabilities over the (H,) ``bins``:
+    a cluster is the basin of a peak (every bin whose uphill walk to its higher neighbour ends there;
+    a flat top is one peak).
+
+    Returns:
+        weight (B, count) each cluster's probability, decreasing (0 past the last peak); theta
+        (B, count) its circular mean; variance (B, count) its spread about it plus a bin's width²/12.
+    """
+    h = bins.shape[0]
+    idx = torch.arange(h, device=q.device)
+    # (3, H): a tie goes to the next bin, so a flat top (a peak between two bins) is one basin
+    around = torch.stack([(idx + 1) % h, idx, (idx - 1) % h])
+    peak = around[q[:, around].argmax(dim=1), idx]  # (B, H) one uphill step
+    for _ in range(h.bit_length() + 1):  # pointer jumping: the end of every walk
+        peak = peak.gather(1, peak)
+    mass = torch.zeros_like(q).scatter_add_(1, peak, q)
+    count = min(count, h)
+    weight, chosen = mass.topk(count, dim=1)
+    member = (peak[:, None, :] == chosen[:, :, None]).to(q.dtype) * q[:, None, :]  # (B, count, H)
+    theta = torch.atan2((member * torch.sin(bins)).sum(2), (member * torch.cos(bins)).sum(2))
+    d = wrap(bins[None, None, :] - theta[:, :, None])
+    variance = (member * d * d).sum(2) / weight.clamp_min(1e-300) + (2 * math.pi / h) ** 2 / 12.0
+    return weight, theta, variance
+
+
+def mixture_modes(
+    place_logp: torch.Tensor,
+    centres: torch.Tensor,
+    heading_logp: torch.Tensor,
+    bins: torch.Tensor,
+    radius_m: float,
+    floor_m2: float | torch.Tensor,
+    mixture_calibration: torch.Tensor,
+    *,
+    max_modes: int = MIXTURE_MAX_MODES,
+    min_weight: float = MIXTURE_MIN_MODE_WEIGHT,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A place-and-heading mixture (the arguments of :func:`mixture_gaussian`) → its top modes, in
+    float64: a mode is a place (anchors merged within ``radius_m``, :func:`place_clusters`) × a heading
+    cluster (:func:`heading_clusters`); its weight the product of their calibrated probabilities; its
+    covariance the calibrated within-place variance plus the merged anchors' spread, and the cluster's
+    heading variance, no position–heading correlation. What the modes leave is the null component.
+
+    Returns:
+        weight (B, max_modes), decreasing, 0 where there is no mode (every mode after the first needs
+        ``min_weight``); pose (B, max_modes, 3) world (x, y, θ); covariance (B, max_modes, 3, 3) world
+        axes.
+    """
+    t_place, t_heading, floor_factor = mixture_calibration.to(place_logp.device, torch.float64).unbind()
+    p = torch.softmax(place_logp.double() / t_place, dim=1)
+    q = torch.softmax(heading_logp.double() / t_heading, dim=1)
+    places = place_clusters(p, centres.double(), radius_m, max_modes)
+    headings = heading_clusters(q, bins.double(), max_modes)
+    b, n_head = p.shape[0], headings[0].shape[1]
+    joint = (places[0][:, :, None] * headings[0][:, None, :]).reshape(b, -1)
+    m = min(max_modes, joint.shape[1])
+    weight, pick = joint.topk(m, dim=1)
+    j, k = pick // n_head, pick % n_head
+    keep = (weight >= min_weight) | (torch.arange(m, device=p.device) == 0)[None, :]
+    weight = torch.where(keep & (weight > 0), weight, torch.zeros_like(weight))
+    xy = places[1].gather(1, j[:, :, None].expand(b, m, 2))
+    theta = headings[1].gather(1, k)
+    cov = torch.zeros(b, m, 3, 3, dtype=torch.float64, device=p.device)
+    floor = torch.as_tensor(floor_m2, dtype=torch.float64, device=p.device) * floor_factor
+    cov[:, :, :2, :2] = places[2].gather(1, j[:, :, None, None].expand(b, m, 2, 2)) + floor * torch.eye(
+        2, dtype=torch.float64, device=p.device
+    )
+    cov[:, :, 2, 2] = headings[2].gather(1, k)
+    return weight, torch.cat([xy, theta[:, :, None]], dim=2), cov
+
+
+#: The top modes of a batch (:func:`mixture_modes`): weight (B, M), pose (B, M, 3), covariance (B, M, 3, 3).
+Modes = tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+def mixture_summary(
+    parts: dict[str, torch.Tensor],
+    bins: torch.Tensor,
+    radius_m: float,
+    mixture_calibration: torch.Tensor,
+    *,
+    max_modes: int = MIXTURE_MAX_MODES,
+    min_weight: float = MIXTURE_MIN_MODE_WEIGHT,
+) -> tuple[torch.Tensor, torch.Tensor, Modes]:
+    """A mixture's parts (:meth:`PoseRegressor.mixture_parts_of`' keys) → its Gaussian summary
+    (:func:`mixture_gaussian`) and its top modes (:func:`mixture_modes`, outside autocast)."""
+    args = (parts["place_logp"], parts["centres"], parts["heading_logp"], bins, radius_m,
+            parts["floor_m2"], mixture_calibration)  # fmt: skip
+    mean, cov = mixture_gaussian(*args)
+    with torch.autocast(device_type=parts["centres"].device.type, enabled=False):
+        modes = mixture_modes(*args, max_modes=max_modes, min_weight=min_weight)
+    return mean, cov, modes
 
 
 def scale_covariance(cov: torch.Tensor, calibration: torch.Tensor) -> torch.Tensor:
@@ -387,6 +526,24 @@ class PoseRegressor(nn.Module):
         cov4 = out["gp_cov"] + torch.diag(self.gp.noise())
         J = output_jacobian(mean4, self.pos_scale)
         return outputs_to_pose(mean4, self.pos_mean, self.pos_scale), J @ cov4 @ J.transpose(1, 2)
+
+    @torch.no_grad()
+    def distribution_and_modes(
+        self,
+        x: torch.Tensor,
+        mc_mode: McMode | None = None,
+        *,
+        max_modes: int = MIXTURE_MAX_MODES,
+        min_weight: float = MIXTURE_MIN_MODE_WEIGHT,
+    ) -> tuple[torch.Tensor, torch.Tensor, Modes | None]:
+        """:meth:`distribution` and, for the ``mixture`` head, its top modes (:func:`mixture_modes`,
+        covariances uncalibrated as the distribution's); None for a Gaussian head (its one mode)."""
+        if self.head != "mixture":
+            mean, cov = self.distribution(x, mc_mode)
+            return mean, cov, None
+        parts = self.mixture_parts_of(self(x))
+        return mixture_summary(parts, self.bin_centres(), self.mode_radius_m, self.mixture_calibration,
+                               max_modes=max_modes, min_weight=min_weight)  # fmt: skip
 
     def mixture_parts(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """(B, 3, h, w) → the ``mixture`` head's mixture (:meth:`mixture_parts_of` its outputs)."""
