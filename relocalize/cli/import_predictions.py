@@ -8,6 +8,13 @@ theta and θ covariance fields), which the back end turns into translation-only 
 hloc / COLMAP-style pose files (``name qw qx qy qz tx ty tz``, world-to-camera; detected by shape or
 named with ``--format hloc``) become full-pose measurements of base_link, projected to the plane, with
 the image times, model-to-world transform and camera mounting the user gives (docs/formats.md).
+
+A relocalizer that reports several hypotheses per image gives them with ``--modes FILE``: rows
+``utime,mode,weight,x,y[,theta]`` (each utime a prediction's, modes 0, 1, … most probable first, a
+prediction's weights summing to at most 1), each taking the same σ as the predictions, or a modes file
+in the project's own form (``utime,mode,weight,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt``). They are written
+beside the measurements (``X.modes.csv`` for ``--out X.csv``); the predictions file stays each
+image's single Gaussian.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from relocalize.errors import ConfigError
 from relocalize.io import hloc
 from relocalize.io.csvfiles import read_predictions_csv, write_measurements
 from relocalize.io.hloc import Rigid3, Similarity3
+from relocalize.io.measurement_modes import measurement_modes_path, read_prediction_modes
 from relocalize.types import Measurements
 
 
@@ -47,6 +55,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="σ of θ (rad); required when the file has θ (default: none, position-only)",
     )
     parser.add_argument("--out", required=True, metavar="FILE", help="the measurements CSV to write")
+    parser.add_argument(
+        "--modes",
+        metavar="FILE",
+        help="the predictions' weighted modes: utime,mode,weight,x,y[,theta] rows taking the σ above, or "
+        "the project's modes CSV; written beside --out (default: none, one mode per prediction)",
+    )
     add_pose_file_arguments(parser)
     add_progress_argument(parser, shows_progress=False)
     parser.set_defaults(func=run)
@@ -57,13 +71,33 @@ def run(args: argparse.Namespace) -> int:
     if _is_pose_file(args):
         return _write(args, pose_file_measurements(args), "an hloc pose file")
     _refuse_pose_file_flags(args)
-    measurements = read_predictions_csv(
-        args.predictions, position_sigma_m=args.position_sigma, heading_sigma_rad=args.heading_sigma
+    measurements = with_modes(
+        args,
+        read_predictions_csv(
+            args.predictions, position_sigma_m=args.position_sigma, heading_sigma_rad=args.heading_sigma
+        ),
     )
     write_measurements(Path(args.out), measurements)
     kind = "position-only" if not measurements.has_heading.any() else "full-pose"
-    print(f"wrote {len(measurements)} {kind} measurements to {args.out}")
+    print(f"wrote {len(measurements)} {kind} measurements to {args.out}{_modes_note(args, measurements)}")
     return 0
+
+
+def with_modes(args: argparse.Namespace, measurements: Measurements) -> Measurements:
+    """``measurements`` with the modes of ``--modes`` (unchanged without it)."""
+    if args.modes is None:
+        return measurements
+    modes = read_prediction_modes(
+        args.modes, measurements, position_sigma_m=args.position_sigma, heading_sigma_rad=args.heading_sigma
+    )
+    m = measurements
+    return Measurements(m.utime, m.pose, m.covariance, name=m.name, modes=modes)
+
+
+def _modes_note(args: argparse.Namespace, measurements: Measurements) -> str:
+    if measurements.modes is None:
+        return ""
+    return f" and their {len(measurements.modes)} modes to {measurement_modes_path(args.out)}"
 
 
 def check_sigma_flags(args: argparse.Namespace) -> None:
@@ -205,6 +239,8 @@ def _camera_to_base(text: str) -> Rigid3:
 
 
 def _write(args: argparse.Namespace, measurements: Measurements, source: str) -> int:
+    measurements = with_modes(args, measurements)
     write_measurements(Path(args.out), measurements)
-    print(f"wrote {len(measurements)} full-pose measurements from {source} to {args.out}")
+    note = _modes_note(args, measurements)
+    print(f"wrote {len(measurements)} full-pose measurements from {source} to {args.out}{note}")
     return 0

@@ -1,10 +1,12 @@
-"""``relocalize predict``: run a trained regressor over a session's images, write a measurements CSV."""
+"""``relocalize predict``: run a trained regressor over a session's images, write a measurements CSV (and,
+for a ``mixture`` model, the modes file beside it: docs/formats.md "Measurement modes")."""
 
 from __future__ import annotations
 
 import argparse
 
 from relocalize.cli.common import add_progress_argument
+from relocalize.errors import ConfigError
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -37,18 +39,29 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--threads", type=int, default=None, metavar="N", help="CPU threads for torch (default: torch's)"
     )
     parser.add_argument("--uncalibrated", action="store_true", help="write the raw, uncalibrated covariances")
+    parser.add_argument(
+        "--max-modes",
+        type=int,
+        default=None,
+        metavar="K",
+        help="a mixture model's modes per frame, written beside --out (0 … 8; 0: none) (default 4)",
+    )
     add_progress_argument(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from relocalize.io.csvfiles import write_measurements
+    from relocalize.io.measurement_modes import measurement_modes_path
     from relocalize.io.nclt import NcltReadConfig
     from relocalize.io.source import open_source
     from relocalize.regressor.checkpoint import read_config
     from relocalize.regressor.device import set_threads
+    from relocalize.regressor.heads import MIXTURE_MAX_MODES
     from relocalize.regressor.predict import predict_session
 
+    if args.max_modes is not None and not 0 <= args.max_modes <= 8:
+        raise ConfigError(f"--max-modes: expected 0 … 8 modes per frame, got {args.max_modes}")
     set_threads(args.threads)
     camera = read_config(args.model).input.camera if args.camera is None else args.camera
     session = open_source(args.source, args.session, config=NcltReadConfig(cameras=(camera,)))
@@ -59,7 +72,10 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         camera=camera,
         calibrated=not args.uncalibrated,
+        max_modes=MIXTURE_MAX_MODES if args.max_modes is None else args.max_modes,
     )
     write_measurements(args.out, measurements)
     print(f"wrote {args.out}: {len(measurements)} measurements from session {session.name} camera {camera}")
+    if measurements.modes is not None:
+        print(f"wrote {measurement_modes_path(args.out)}: their {len(measurements.modes)} modes")
     return 0

@@ -13,7 +13,8 @@ and ``cxt, cyt, ctt`` are empty for a position-only mode. A measurement without 
 single mode of weight 1.
 
 The modes file of ``measurements_<date>.csv`` is ``measurement_modes_<date>.csv``; of any other
-``X.csv`` it is ``X.modes.csv`` (:func:`measurement_modes_path`).
+``X.csv`` it is ``X.modes.csv`` (:func:`measurement_modes_path`). Another relocalizer's modes
+(``utime,mode,weight,x,y[,theta]`` with one stated σ) read with :func:`read_prediction_modes`.
 """
 
 from __future__ import annotations
@@ -24,13 +25,15 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from relocalize.errors import InputFormatError
+from relocalize.errors import ConfigError, InputFormatError
 from relocalize.io.atomic import atomic_write
 from relocalize.io.textio import (
     float_column,
     format_float,
     read_header_table,
+    read_text,
     require_psd,
+    split_lines,
     utime_fields,
 )
 from relocalize.types import (
@@ -246,3 +249,75 @@ def write_measurement_modes(path: str | Path, measurements: Measurements) -> Non
             numbers = [float(modes.weight[k]), *modes.pose[k].tolist(), *triu[k].tolist()]
             fields = [str(int(utime[k])), str(int(modes.mode[k])), *(format_float(v) for v in numbers)]
             f.write(",".join(fields) + "\n")
+
+
+PREDICTION_MODES_HEADERS: tuple[tuple[str, ...], ...] = (
+    ("utime", "mode", "weight", "x", "y"),
+    ("utime", "mode", "weight", "x", "y", "theta"),
+)
+
+
+def read_prediction_modes(
+    path: str | Path,
+    measurements: Measurements,
+    *,
+    position_sigma_m: float,
+    heading_sigma_rad: float | None = None,
+) -> MeasurementModes:
+    """Another relocalizer's modes for ``measurements``: a file with the header
+    ``utime,mode,weight,x,y`` or ``utime,mode,weight,x,y,theta`` whose every mode takes the covariance
+    diag(σ², σ²[, σθ²]), or a modes file of the project's own header (its covariances as given).
+
+    Raises:
+        ConfigError: a theta column without ``heading_sigma_rad``.
+        InputFormatError: another header, and what :func:`read_measurement_modes` refuses.
+    """
+    p = Path(path)
+    low = float(np.sqrt(MIN_MEASUREMENT_VARIANCE))
+    for sigma, what in ((position_sigma_m, "position"), (heading_sigma_rad, "heading")):
+        if sigma is not None and not (np.isfinite(sigma) and low <= sigma <= MAX_MEASUREMENT_COORDINATE_M):
+            raise ConfigError(f"the modes' {what} sigma must be between {low:g} and "
+                              f"{MAX_MEASUREMENT_COORDINATE_M:g}, got {sigma!r}")  # fmt: skip
+    lines = split_lines(read_text(p, "modes file"))
+    head = tuple(f.strip() for f in lines[0].split(",")) if lines else ()
+    if head == MEASUREMENT_MODES_HEADER:
+        return read_measurement_modes(p, measurements)
+    if head not in PREDICTION_MODES_HEADERS:
+        raise InputFormatError(
+            p,
+            "expected the header utime,mode,weight,x,y[,theta] (one stated σ) or "
+            f"{','.join(MEASUREMENT_MODES_HEADER)}, found {lines[0] if lines else 'an empty file'!r}",
+            line=1,
+        )
+    if len(head) == 6 and heading_sigma_rad is None:
+        raise ConfigError(f"{p}: the modes have a theta column; give the heading sigma")
+    rows = [ln.split(",") for ln in lines[1:]]
+    for i, fields in enumerate(rows):
+        if len(fields) != len(head):
+            raise InputFormatError(p, f"expected {len(head)} fields ({','.join(head)}), found {len(fields)}",
+                                   line=i + 2)  # fmt: skip
+    columns = [list(c) for c in zip(*rows, strict=True)] if rows else [[] for _ in head]
+    first = 2
+    utime = utime_fields(p, columns[0], first_line=first, strict=False)
+    row = _owners(p, utime, measurements, first)
+    mode = _mode_indices(p, columns[1], first)
+    _check_grouping(p, row, mode, first)
+    weight = float_column(p, columns[2], "weight", first_line=first)
+    _check_weights(p, row, weight, first)
+    pose = np.full((utime.size, 3), np.nan)
+    for j, name in enumerate(head[3:]):
+        pose[:, j] = float_column(p, columns[3 + j], name, first_line=first)
+    far = np.flatnonzero((np.abs(pose[:, :2]) > MAX_MEASUREMENT_COORDINATE_M).any(axis=1))
+    if far.size:
+        raise InputFormatError(
+            p,
+            f"x or y beyond ±{MAX_MEASUREMENT_COORDINATE_M:g} m (a corrupt field?)",
+            line=first + int(far[0]),
+        )
+    cov = np.zeros((utime.size, 3, 3))
+    cov[:, 0, 0] = cov[:, 1, 1] = position_sigma_m**2
+    if len(head) == 6 and heading_sigma_rad is not None:
+        cov[:, 2, 2] = heading_sigma_rad**2
+    else:
+        cov[:, 2, :] = cov[:, :, 2] = np.nan
+    return MeasurementModes(row, mode, weight, pose, cov, name=p.name)

@@ -149,3 +149,29 @@ def test_an_nclt_session_reads_the_modes_beside_its_measurements(tmp_path: Path)
     assert meas.modes is not None
     np.testing.assert_array_equal(back.measurements.modes.pose, meas.modes.pose)
     np.testing.assert_array_equal(back.measurements.modes.weight, meas.modes.weight)
+
+
+def test_import_predictions_takes_another_relocalizers_modes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from relocalize.cli import main
+
+    pred, modes, out = tmp_path / "pred.csv", tmp_path / "pred_modes.csv", tmp_path / "meas.csv"
+    pred.write_text("utime,x,y,theta\n10,1.0,2.0,0.5\n20,1.5,2.0,0.5\n30,2.0,2.0,0.5\n")
+    modes.write_text(
+        "utime,mode,weight,x,y,theta\n10,0,0.7,1.0,2.0,0.5\n10,1,0.2,61.0,2.0,0.5\n30,0,0.9,2,2,0.5\n"
+    )
+    args = ["import-predictions", str(pred), "--position-sigma", "2", "--heading-sigma", "0.1"]
+    assert main([*args, "--modes", str(modes), "--out", str(out)]) == 0
+    got = read_measurements(out).measurements.modes
+    assert got is not None and got.row.tolist() == [0, 0, 2] and got.weight.tolist() == [0.7, 0.2, 0.9]
+    np.testing.assert_allclose(got.covariance[1], np.diag([4.0, 4.0, 0.01]))
+    # the project's own modes file passes through as it is
+    again = tmp_path / "again.csv"
+    assert main([*args, "--modes", str(tmp_path / "meas.modes.csv"), "--out", str(again)]) == 0
+    assert (tmp_path / "again.modes.csv").read_bytes() == (tmp_path / "meas.modes.csv").read_bytes()
+    # a mode at a time with no prediction is refused, naming the file and line
+    modes.write_text("utime,mode,weight,x,y,theta\n15,0,0.7,1.0,2.0,0.5\n")
+    assert main([*args, "--modes", str(modes), "--out", str(tmp_path / "bad.csv")]) == 2
+    assert not (tmp_path / "bad.csv").exists()
+    assert "pred_modes.csv, line 2" in capsys.readouterr().err
