@@ -21,16 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from relocalize.synth.config import CameraConfig
+from relocalize.synth.ground import GROUND_BUILDING, GROUND_GRASS, GROUND_ROAD, GROUND_WALKWAY
 from relocalize.synth.textures import value_noise
-from relocalize.synth.world import (
-    GROUND_BUILDING,
-    GROUND_GRASS,
-    GROUND_ROAD,
-    GROUND_WALKWAY,
-    OBJ_CROWN,
-    OBJ_LAMP,
-    World,
-)
+from relocalize.synth.world import OBJ_CROWN, OBJ_LAMP, World
 
 FloatArray = NDArray[np.float64]
 F32 = NDArray[np.float32]

@@ -4,7 +4,8 @@ The world frame is NED like NCLT's: x north, y east, headings from x toward y. E
 from one seed by :func:`make_world`; the :class:`World` holds flat numpy arrays that the renderer and the
 regressor simulator read (facade segments, a texture atlas, billboard objects, a ground raster, the path
 network) and answers the place queries experiments need (featureless, aliased, free positions, nearest
-path point).
+path point). The path network is drawn by :mod:`relocalize.synth.paths`, the ground raster by
+:mod:`relocalize.synth.ground`; the blocks, their buildings, trees and poles and the look-alike pairs here.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ from numpy.typing import NDArray
 
 from relocalize.errors import ConfigError
 from relocalize.synth.config import WorldConfig
-from relocalize.synth.textures import facade_texture, value_noise
+from relocalize.synth.ground import copy_block_ground, ground_raster
+from relocalize.synth.paths import path_network
+from relocalize.synth.textures import facade_texture
 
 logger = logging.getLogger(__name__)
 
@@ -28,9 +31,6 @@ BoolArray = NDArray[np.bool_]
 # Region labels returned by World.region_labels.
 ORDINARY, FEATURELESS, ALIASED = 0, 1, 2
 REGION_NAMES: tuple[str, ...] = ("ordinary", "featureless", "aliased")
-
-# Ground classes of the ground raster.
-GROUND_GRASS, GROUND_ROAD, GROUND_WALKWAY, GROUND_BUILDING = 0, 1, 2, 3
 
 # Billboard object kinds.
 OBJ_TRUNK, OBJ_CROWN, OBJ_POLE, OBJ_LAMP = 0, 1, 2, 3
@@ -66,8 +66,8 @@ class World:
         edges: (E, 2) int64 node indices.
         edge_walkway: (E,) True for the walkways across the field (False: roads).
         home_node: node every session starts from.
-        ground_class: (R, C) uint8 raster of ground classes, cell (i, j) centred at
-            ((i + ½)·res, (j + ½)·res).
+        ground_class: (R, C) uint8 raster of ground classes (``synth.ground.GROUND_*``), cell (i, j)
+            centred at ((i + ½)·res, (j + ½)·res).
         ground_noise: (R, C) float32 brightness factor of the ground raster.
         field_rect: (x0, x1, y0, y1) of the open field, or None.
     """
@@ -408,86 +408,6 @@ def _choose_alias_blocks(
     return [(chosen[2 * k], chosen[2 * k + 1]) for k in range(len(chosen) // 2)]
 
 
-def _graph(
-    rng: np.random.Generator,
-    config: WorldConfig,
-    rows: int,
-    cols: int,
-    bx: float,
-    by: float,
-    field: tuple[int, int, int, int] | None,
-) -> tuple[FloatArray, IntArray, BoolArray]:
-    """Road grid with random edges removed (connected, no dead ends) and walkways across the field."""
-
-    def nid(i: int, j: int) -> int:
-        return i * (cols + 1) + j
-
-    nodes = np.array([(i * bx, j * by) for i in range(rows + 1) for j in range(cols + 1)], dtype=np.float64)
-    interior: set[int] = set()
-    if field is not None:
-        fi, fj, fr, fc = field
-        interior = {nid(i, j) for i in range(fi + 1, fi + fr) for j in range(fj + 1, fj + fc)}
-    edges: list[tuple[int, int]] = []
-    for i in range(rows + 1):
-        for j in range(cols + 1):
-            for di, dj in ((0, 1), (1, 0)):
-                ii, jj = i + di, j + dj
-                if ii > rows or jj > cols:
-                    continue
-                a, b = nid(i, j), nid(ii, jj)
-                if a in interior or b in interior:
-                    continue
-                if field is not None:
-                    fi, fj, fr, fc = field
-                    mid = ((i + ii) / 2.0, (j + jj) / 2.0)
-                    if fi < mid[0] < fi + fr and fj < mid[1] < fj + fc:
-                        continue
-                edges.append((a, b))
-    walk: list[tuple[int, int]] = []
-    if field is not None:
-        fi, fj, fr, fc = field
-        centre = np.array([(fi + fr / 2.0) * bx, (fj + fc / 2.0) * by])
-        nodes = np.vstack([nodes, centre])
-        c = nodes.shape[0] - 1
-        walk = [(nid(fi, fj), c), (c, nid(fi + fr, fj + fc)), (nid(fi, fj + fc), c), (c, nid(fi + fr, fj))]
-    protected = set(walk)
-    n_remove = round(config.removed_edge_fraction * len(edges))
-    candidates = [edges[int(k)] for k in rng.permutation(len(edges))]
-    for e in candidates:
-        if n_remove <= 0:
-            break
-        trial = [x for x in edges if x != e] + walk
-        if _connected_without_dead_ends(nodes.shape[0], trial, interior):
-            edges = [x for x in edges if x != e]
-            n_remove -= 1
-    all_edges = edges + walk
-    used = sorted({n for e in all_edges for n in e})
-    remap = {n: k for k, n in enumerate(used)}
-    out_edges = np.array([(remap[a], remap[b]) for a, b in all_edges], dtype=np.int64)
-    walkway = np.array([e in protected for e in all_edges], dtype=bool)
-    return nodes[used], out_edges, walkway
-
-
-def _connected_without_dead_ends(n: int, edges: list[tuple[int, int]], skip: set[int]) -> bool:
-    adj: dict[int, list[int]] = {}
-    for a, b in edges:
-        adj.setdefault(a, []).append(b)
-        adj.setdefault(b, []).append(a)
-    if any(len(v) < 2 for v in adj.values()):
-        return False
-    start = next(iter(adj))
-    seen = {start}
-    stack = [start]
-    while stack:
-        u = stack.pop()
-        for w in adj[u]:
-            if w not in seen:
-                seen.add(w)
-                stack.append(w)
-    expected = {k for k in range(n) if k not in skip}
-    return seen >= expected or seen == set(adj)
-
-
 def make_world(config: WorldConfig | None = None, seed: int = 0) -> World:
     """Generate a campus.
 
@@ -522,7 +442,7 @@ def make_world(config: WorldConfig | None = None, seed: int = 0) -> World:
             content[b] = _block_content(np.random.default_rng([seed, 2, b[0], b[1]]), cfg, bx, by)
     for b, src in copy_of.items():
         content[b] = content[src]
-    nodes, edges, walkway = _graph(rng, cfg, rows, cols, bx, by, field)
+    nodes, edges, walkway = path_network(rng, cfg, rows, cols, bx, by, field)
     world = _assemble(cfg, seed, rng, content, alias_blocks, copy_of, (bx, by), nodes, edges, walkway, field)
     logger.debug(
         "world seed %d: %d buildings, %d facades, %d objects, %d path edges",
@@ -593,8 +513,8 @@ def _assemble(
     tree_arr = np.concatenate(trees) if trees else np.zeros((0, 5))
     pole_arr = np.concatenate(poles) if poles else np.zeros((0, 3))
     objects = _objects(tree_arr, pole_arr)
-    gclass, gnoise = _ground(cfg, seed, nodes, edges, walkway, buildings)
-    _copy_ground(gclass, gnoise, copy_of, block_size, cfg.ground_resolution_m)
+    gclass, gnoise = ground_raster(cfg, seed, nodes, edges, walkway, buildings)
+    copy_block_ground(gclass, gnoise, copy_of, block_size, cfg.ground_resolution_m)
     field_rect = None
     if field is not None:
         fi, fj, fr, fc = field
@@ -629,23 +549,6 @@ def _assemble(
         ground_noise=gnoise,
         field_rect=field_rect,
     )
-
-
-def _copy_ground(
-    gclass: NDArray[np.uint8],
-    gnoise: NDArray[np.float32],
-    copy_of: dict[tuple[int, int], tuple[int, int]],
-    block_size: tuple[float, float],
-    res: float,
-) -> None:
-    """Give each look-alike block the ground (class and texture) of its source block, in place."""
-    bx, by = round(block_size[0] / res), round(block_size[1] / res)
-    for (di, dj), (si, sj) in copy_of.items():
-        dst = (slice(di * bx, (di + 1) * bx), slice(dj * by, (dj + 1) * by))
-        src = (slice(si * bx, (si + 1) * bx), slice(sj * by, (sj + 1) * by))
-        if gclass[dst].shape == gclass[src].shape:
-            gclass[dst] = gclass[src]
-            gnoise[dst] = gnoise[src]
 
 
 def _objects(
@@ -684,38 +587,3 @@ def _objects(
         np.array(kind, dtype=np.int64),
         np.array(col, dtype=np.float32),
     )
-
-
-def _ground(
-    cfg: WorldConfig,
-    seed: int,
-    nodes: FloatArray,
-    edges: IntArray,
-    walkway: BoolArray,
-    buildings: list[FloatArray],
-) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
-    """The ground raster: grass, roads and walkways drawn as thick lines, building footprints filled."""
-    import cv2
-
-    res = cfg.ground_resolution_m
-    nr, nc = int(np.ceil(cfg.extent_x_m / res)), int(np.ceil(cfg.extent_y_m / res))
-    cls = np.full((nr, nc), GROUND_GRASS, dtype=np.uint8)
-
-    def px(p: FloatArray) -> tuple[int, int]:  # (column, row) = (y, x) / res
-        return round(float(p[1]) / res), round(float(p[0]) / res)
-
-    road_px = max(round(cfg.road_width_m / res), 1)
-    walk_px = max(round(3.0 / res), 1)
-    for k, (a, b) in enumerate(edges):
-        if walkway[k]:
-            cv2.line(cls, px(nodes[a]), px(nodes[b]), GROUND_WALKWAY, walk_px)
-    for k, (a, b) in enumerate(edges):
-        if not walkway[k]:
-            cv2.line(cls, px(nodes[a]), px(nodes[b]), GROUND_ROAD, road_px)
-    for poly in buildings:
-        pts = np.round(poly[:, ::-1] / res).astype(np.int32)
-        cv2.fillPoly(cls, [pts], GROUND_BUILDING)
-    noise = value_noise(np.random.default_rng([seed, 3]), (nr, nc), (max(nr // 8, 2), max(nc // 8, 2)))
-    fine = np.random.default_rng([seed, 4]).random((nr, nc))
-    gnoise = (0.88 + 0.2 * noise + 0.04 * fine).astype(np.float32)
-    return cls, gnoise

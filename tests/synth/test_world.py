@@ -1,4 +1,4 @@
-"""The campus: determinism, place queries, look-alike twins."""
+"""The campus: determinism, place queries, look-alike twins, the path network and the ground raster."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ import itertools
 import numpy as np
 
 from relocalize.synth.config import WorldConfig
+from relocalize.synth.ground import GROUND_GRASS, GROUND_ROAD, copy_block_ground
+from relocalize.synth.paths import path_network
 from relocalize.synth.world import ALIASED, FEATURELESS, ORDINARY, World, make_world
 from tests.synth.conftest import SMALL_WORLD
 
@@ -87,3 +89,42 @@ def test_goal_routes_cross_the_campus_and_walks_stay_near_home() -> None:
         )
         far.append(np.max(np.linalg.norm(w.nodes[r] - w.nodes[w.home_node], axis=1)))
     assert far[0] > 200.0 and far[0] > far[1]
+
+
+def test_the_path_network_is_connected_without_dead_ends_and_crosses_the_field() -> None:
+    rows, cols, bx, by = 4, 8, 37.5, 37.5
+    field = (1, 2, 2, 3)  # blocks (1..2, 2..4): one interior node row, two interior node columns
+    nodes, edges, walkway = path_network(np.random.default_rng(5), WorldConfig(), rows, cols, bx, by, field)
+    degree = np.bincount(edges.ravel(), minlength=nodes.shape[0])
+    assert degree.min() >= 2  # no dead ends, and no node left without an edge
+    reached, stack = {0}, [0]
+    while stack:
+        u = stack.pop()
+        for a, b in edges[(edges[:, 0] == u) | (edges[:, 1] == u)]:
+            for w in (int(a), int(b)):
+                if w not in reached:
+                    reached.add(w)
+                    stack.append(w)
+    assert reached == set(range(nodes.shape[0]))
+    # Four walkways from the field's corners meet at its centre; no road crosses the field.
+    assert int(walkway.sum()) == 4
+    centre = np.array([(1 + 2 / 2) * bx, (2 + 3 / 2) * by])
+    meets = [int(n) for n in np.flatnonzero(np.all(np.isclose(nodes, centre), axis=1))]
+    assert len(meets) == 1 and np.all(np.any(edges[walkway] == meets[0], axis=1))
+    mid = 0.5 * (nodes[edges[~walkway, 0]] + nodes[edges[~walkway, 1]])
+    inside = (mid[:, 0] > bx) & (mid[:, 0] < 3 * bx) & (mid[:, 1] > 2 * by) & (mid[:, 1] < 5 * by)
+    assert not np.any(inside)
+    # The grid's 76 roads less the 7 inside the field, 12 % of those removed; the two interior nodes gone.
+    assert edges.shape[0] - 4 == 69 - round(0.12 * 69)
+    assert nodes.shape[0] == 5 * 9 - 2 + 1
+
+
+def test_a_look_alike_block_gets_the_ground_of_its_source_block() -> None:
+    res = 0.5
+    gclass = np.full((8, 12), GROUND_GRASS, dtype=np.uint8)
+    gclass[1, 1] = GROUND_ROAD
+    gnoise = np.arange(96, dtype=np.float32).reshape(8, 12)
+    before = gnoise.copy()
+    copy_block_ground(gclass, gnoise, {(1, 2): (0, 0)}, (2.0, 2.0), res)  # blocks of 4 × 4 cells
+    assert gclass[5, 9] == GROUND_ROAD and np.array_equal(gnoise[4:8, 8:12], before[0:4, 0:4])
+    assert np.array_equal(gnoise[:, :8], before[:, :8])  # the other blocks unchanged
