@@ -465,6 +465,8 @@ class Estimates:
             localization is still collecting measurements).
         covariance: (N, 3, 3) marginal covariance in **world axes**; NaN where ``pose`` is NaN.
         status: (N,) status of that frame's measurement, one of :data:`MEASUREMENT_STATUSES`.
+        mode: (N,) int64 the measurement's mode the estimate used (0 for a single-mode measurement), −1
+            where none was (the null component, rejected, missing, kidnap); None when not recorded.
     """
 
     utime: IntArray
@@ -472,6 +474,7 @@ class Estimates:
     covariance: FloatArray
     status: tuple[str, ...]
     name: str = "estimates"
+    mode: IntArray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "utime", _as_int(self.utime))
@@ -484,6 +487,10 @@ class Estimates:
         _check_rows(self.name, "covariance", self.covariance, n, (3, 3))
         if len(self.status) != n:
             raise DataError(f"{self.name}: {len(self.status)} status values for {n} rows")
+        if self.mode is not None:
+            object.__setattr__(self, "mode", _as_int(self.mode))
+            if self.mode.shape != (n,) or (n and int(self.mode.min()) < -1):
+                raise DataError(f"{self.name}: mode must hold one index ≥ −1 per row")
         unknown = sorted(set(self.status) - set(MEASUREMENT_STATUSES))
         if unknown:
             raise DataError(f"{self.name}: unknown status {unknown[0]!r}; expected {MEASUREMENT_STATUSES}")

@@ -38,7 +38,7 @@ def test_replay_outputs_and_schemas(tmp_path: Path) -> None:
         "metrics.json",
     } <= names
     header = (tmp_path / "estimates.csv").read_text().splitlines()[0]
-    assert header == "utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt,status"
+    assert header == "utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt,status,mode"
     est = read_estimates(tmp_path / "estimates.csv")
     assert len(est) == len(meas) and set(est.status) <= {"used", "down-weighted", "rejected"}
     assert est.status[len(meas) // 2] == "rejected"  # the gross outlier

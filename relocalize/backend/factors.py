@@ -167,3 +167,116 @@ def pose2(p: FloatArray) -> gtsam.Pose2:
 def pose_array(p: gtsam.Pose2) -> FloatArray:
     """``gtsam.Pose2`` → (3,) array (x, y, θ)."""
     return np.array([p.x(), p.y(), p.theta()], dtype=np.float64)
+
+
+class MaxMixture:
+    """The components of a max-mixture measurement (Olson & Agarwal, RSS 2012) on one pose.
+
+    Component i is a Gaussian mode with weight wᵢ and constant cᵢ = −log wᵢ + ½ log det Σᵢ (without the
+    log-det term a wide mode would beat a tight one of equal weight). At a pose x the active component is
+    argminᵢ cᵢ + ½‖Lᵢ rᵢ(x)‖² (Lᵢ the mode's whitener, Lᵢᵀ Lᵢ = Σᵢ⁻¹); the whitened residual of dimension
+    d + 1 is [Lᵢ rᵢ ; √(2(cᵢ − minⱼ cⱼ))] with Jacobian [Lᵢ Hᵢ ; 0], so that half its squared norm is the
+    active component's negative log-likelihood above the best constant. A full-pose mode's residual is
+    Logmap(meanᵢ⁻¹ ∘ x), its world-axes covariance rotated into the mode's own axes (as
+    :func:`pose_prior_factor`); a position-only mode's is t − t_meanᵢ in world axes (as
+    :func:`position_prior_factor`). The optional null component (index −1) has residual [0 ; √(2 c₀')]
+    and a zero Jacobian: with c₀' = ½ χ²_d(p) it wins over the best-constant mode exactly where that
+    mode's squared Mahalanobis distance passes the χ² quantile, so no mode drags the pose arbitrarily far.
+
+    Args:
+        pose: (K, 3) the modes' means, world_T_body; θ NaN for position-only modes (all or none).
+        covariance_world: (K, 3, 3) checked world-axes covariances (the 2×2 block for position-only).
+        weight: (K,) in (0, 1].
+        null_half_chi2: ½ χ²_d(gate probability), or None for no null component (ungated).
+    """
+
+    def __init__(
+        self,
+        pose: FloatArray,
+        covariance_world: FloatArray,
+        weight: FloatArray,
+        null_half_chi2: float | None,
+    ) -> None:
+        self.full = bool(math.isfinite(float(pose[0, 2])))
+        self.dim = 3 if self.full else 2
+        self.means = [pose2(p) for p in pose] if self.full else []
+        self.positions = np.ascontiguousarray(pose[:, :2], dtype=np.float64)
+        whiteners, constants, covariances = [], [], []
+        for p, c in zip(pose, covariance_world, strict=True):
+            cov = scalar.covariance_world_to_body(c, float(p[2])) if self.full else c[:2, :2]
+            cov = 0.5 * (cov + cov.T)
+            chol = np.linalg.cholesky(cov)
+            whiteners.append(np.linalg.inv(chol))
+            covariances.append(cov)
+            constants.append(float(np.sum(np.log(np.diag(chol)))))  # ½ log det Σ
+        self.covariances = covariances
+        #: (K, d, d) whiteners Lᵢ; Lᵢ rᵢ is the mode's whitened residual.
+        self.whiteners = np.array(whiteners)
+        c = np.array(constants) - np.log(np.asarray(weight, dtype=np.float64))
+        #: (K,) cᵢ − minⱼ cⱼ ≥ 0; ``best`` the mode of the smallest constant.
+        self.best = int(np.argmin(c))
+        self.constants = c - c[self.best]
+        self.offsets = np.sqrt(2.0 * self.constants)
+        self.null_half_chi2 = null_half_chi2
+        self._null_residual = np.zeros(self.dim + 1)
+        if null_half_chi2 is not None:
+            self._null_residual[-1] = math.sqrt(2.0 * null_half_chi2)
+
+    def __len__(self) -> int:
+        return len(self.constants)
+
+    def _mode_residual(self, i: int, x: gtsam.Pose2) -> FloatArray:
+        if self.full:
+            e = np.asarray(self.means[i].localCoordinates(x), dtype=np.float64)
+        else:
+            e = np.array([x.x() - self.positions[i, 0], x.y() - self.positions[i, 1]])
+        return np.asarray(self.whiteners[i] @ e)
+
+    def active(self, x: gtsam.Pose2) -> tuple[int, FloatArray]:
+        """(active component, its whitened (d,) mode residual) at x; −1 and zeros for the null."""
+        best_i, best_cost, best_w = -1, math.inf, np.zeros(self.dim)
+        if self.null_half_chi2 is not None:
+            best_cost = self.null_half_chi2
+        for i in range(len(self.constants)):
+            w = self._mode_residual(i, x)
+            cost = float(self.constants[i]) + 0.5 * float(w @ w)
+            if cost < best_cost:
+                best_i, best_cost, best_w = i, cost, w
+        return best_i, best_w
+
+    def residual(self, x: gtsam.Pose2, with_jacobian: bool) -> tuple[FloatArray, FloatArray | None]:
+        """The whitened (d + 1,) residual at x and, when asked, its (d + 1, 3) Jacobian with respect to
+        a right perturbation of x (x ∘ Exp(ξ))."""
+        i, w = self.active(x)
+        if i < 0:
+            return self._null_residual, np.zeros((self.dim + 1, 3)) if with_jacobian else None
+        out = np.empty(self.dim + 1)
+        out[: self.dim] = w
+        out[self.dim] = self.offsets[i]
+        if not with_jacobian:
+            return out, None
+        jac = np.zeros((self.dim + 1, 3))
+        if self.full:
+            h = np.asarray(gtsam.Pose2.LogmapDerivative(self.means[i].between(x)), dtype=np.float64)
+        else:
+            c, s = math.cos(x.theta()), math.sin(x.theta())
+            h = np.array([[c, -s, 0.0], [s, c, 0.0]])
+        jac[: self.dim] = self.whiteners[i] @ h
+        return out, jac
+
+
+def max_mixture_factor(
+    key: int, mixture: MaxMixture, kernel: gtsam.noiseModel.mEstimator.Base | None
+) -> gtsam.CustomFactor:
+    """A ``gtsam.CustomFactor`` on ``key`` evaluating ``mixture`` (:class:`MaxMixture`), with a unit
+    noise model of dimension d + 1, wrapped in ``kernel`` (which then sees the whole whitened residual:
+    a less probable mode, whose constant adds to it, pulls less)."""
+
+    def error(_: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[FloatArray] | None) -> FloatArray:
+        residual, jac = mixture.residual(values.atPose2(key), jacobians is not None)
+        if jacobians is not None and jac is not None:
+            jacobians[0] = jac
+        return residual
+
+    noise = robust(gtsam.noiseModel.Unit.Create(mixture.dim + 1), kernel)
+    return gtsam.CustomFactor(noise, [key], error)

@@ -6,6 +6,11 @@ block read). Its innovation is computed against the predicted pose (covariance o
 rotated to world axes here); the squared Mahalanobis distance is the NIS, with the measurement's own
 dimension (3 or 2), and the gate rejects it above the χ² quantile ``gate_probability``. Conventions:
 docs/backend.md ("Measurement handling").
+
+A measurement with weighted modes (:class:`~relocalize.backend.factors.FrameModes`) becomes one
+max-mixture factor (:class:`~relocalize.backend.factors.MaxMixture`) instead: the gate is then its null
+component (at the same χ² quantile, judged on the chosen mode at the estimate, not before the update),
+and the kernel, the down-weighting and the status are those of the mode chosen at the estimate.
 """
 
 from __future__ import annotations
@@ -19,17 +24,55 @@ from numpy.typing import NDArray
 
 from relocalize.backend import scalar
 from relocalize.backend.factors import (
+    MaxMixture,
     between_factor,
+    checked_covariance,
+    checked_pose,
     kernel_weight,
     make_kernel,
+    max_mixture_factor,
     pose_prior_factor,
     position_prior_factor,
 )
+from relocalize.backend.kidnap import FrameModes
 from relocalize.backend.strategies import BackendConfig
-from relocalize.errors import ConfigError
+from relocalize.errors import ConfigError, DataError
 from relocalize.stats import chi2_quantile
 
 FloatArray = NDArray[np.float64]
+
+
+def checked_modes(
+    modes: FrameModes, measurement: FloatArray, *, min_variance: float, frame: int, utime: int
+) -> FrameModes:
+    """A measurement's modes with checked covariances (:func:`checked_covariance`; the 2×2 block of a
+    position-only mode, the rest NaN), each of the measurement's kind (full pose or position-only).
+
+    Raises:
+        DataError: mismatched lengths, a non-finite position, a mode of the other kind, a weight outside
+            (0, 1], or a covariance that is not PSD, naming the frame, utime and mode.
+    """
+    pose = np.asarray(modes.pose, dtype=np.float64).reshape(-1, 3)
+    weight = np.asarray(modes.weight, dtype=np.float64).reshape(-1)
+    cov = np.asarray(modes.covariance, dtype=np.float64).reshape(-1, 3, 3)
+    where = f" at frame {frame}, utime {utime}"
+    if not 1 <= len(weight) == len(pose) == len(cov):
+        raise DataError(f"measurement modes{where}: need one pose, covariance and weight each")
+    full = bool(np.isfinite(measurement[2]))
+    out = np.full_like(cov, np.nan)
+    for i in range(len(weight)):
+        what = f"mode {i} of the measurement"
+        checked_pose(pose[i, :2], f"{what}'s position", frame=frame, utime=utime)
+        if bool(np.isfinite(pose[i, 2])) != full:
+            kind = "a full pose" if full else "position-only"
+            raise DataError(f"{what}{where} is not {kind}, as the measurement is")
+        if not 0.0 < weight[i] <= 1.0:
+            raise DataError(f"{what}{where} has weight {weight[i]!r}, not in (0, 1]")
+        block = slice(0, 3) if full else slice(0, 2)
+        out[i, block, block] = checked_covariance(
+            cov[i, block, block], what, min_variance=min_variance, frame=frame, utime=utime
+        )
+    return FrameModes(pose, out, weight)
 
 
 class MeasurementModel:
@@ -47,16 +90,34 @@ class MeasurementModel:
         self.kernel = make_kernel(config.kernel, config.kernel_threshold or 1.0)
         self.gate_thresholds = {d: chi2_quantile(config.gate_probability, d) for d in (2, 3)}
 
+    def mixture(self, modes: FrameModes) -> MaxMixture:
+        """The max-mixture of a measurement's modes, with the null component at the gate's χ² quantile
+        when gating is on (none when it is off)."""
+        dim = 3 if math.isfinite(float(modes.pose[0, 2])) else 2
+        null = 0.5 * self.gate_thresholds[dim] if self.config.gate else None
+        return MaxMixture(modes.pose, modes.covariance, modes.weight, null)
+
     def factor(
-        self, k: int, m: FloatArray, cov: FloatArray, state_cov_world: FloatArray | None = None
+        self,
+        k: int,
+        m: FloatArray,
+        cov: FloatArray,
+        state_cov_world: FloatArray | None = None,
+        modes: FrameModes | None = None,
     ) -> gtsam.NonlinearFactor:
-        """The measurement's factor on X(k); without the kernel while ``state_cov_world`` (the predicted
-        pose's covariance) is far less certain than the measurement (``kernel_state_ratio``)."""
+        """The measurement's factor on X(k) — a max-mixture factor when it has ``modes`` —; without the
+        kernel while ``state_cov_world`` (the predicted pose's covariance) is far less certain than the
+        measurement (``kernel_state_ratio``; for modes, the mode of the smallest constant)."""
         kernel = self.kernel
+        mixture = self.mixture(modes) if modes is not None else None
+        if mixture is not None:
+            cov = modes.covariance[mixture.best]  # type: ignore[union-attr]
         if state_cov_world is not None and float(np.trace(state_cov_world[:2, :2])) > (
             self.config.kernel_state_ratio * float(np.trace(cov[:2, :2]))
         ):
             kernel = None
+        if mixture is not None:
+            return max_mixture_factor(X(k), mixture, kernel)
         if math.isfinite(m[2]):
             return pose_prior_factor(X(k), m, cov, kernel)
         return position_prior_factor(X(k), m[:2], cov[:2, :2], kernel)
@@ -80,6 +141,31 @@ class MeasurementModel:
             dim = 2
         return scalar.mahalanobis2(nu, s), dim
 
+    def mixture_innovation(
+        self, pred: FloatArray, pred_cov_body: FloatArray, modes: FrameModes
+    ) -> tuple[float, int]:
+        """(NIS, dimension) of the mode most likely under the prediction: argminᵢ −log wᵢ + ½ log det Sᵢ
+        + ½ NISᵢ, with Sᵢ the innovation covariance of mode i."""
+        best, best_score, best_dim = math.nan, math.inf, 0
+        for i in range(len(modes.weight)):
+            m, m_cov = modes.pose[i], modes.covariance[i]
+            nis, dim = self.innovation(pred, pred_cov_body, m, m_cov)
+            s = scalar.covariance_body_to_world(pred_cov_body, pred[2])[:dim, :dim] + m_cov[:dim, :dim]
+            score = -math.log(float(modes.weight[i])) + 0.5 * math.log(float(np.linalg.det(s))) + 0.5 * nis
+            if score < best_score:
+                best, best_score, best_dim = nis, score, dim
+        return best, best_dim
+
+    def mode_at(self, pose: FloatArray, modes: FrameModes) -> tuple[int, float]:
+        """(the mode a max-mixture factor chooses at ``pose``, −1 for the null component; the kernel's
+        weight of its whole whitened residual there, 0 for the null)."""
+        mixture = self.mixture(modes)
+        i, w = mixture.active(gtsam.Pose2(float(pose[0]), float(pose[1]), float(pose[2])))
+        if i < 0:
+            return -1, 0.0
+        distance = math.sqrt(float(w @ w) + 2.0 * float(mixture.constants[i]))
+        return i, kernel_weight(self.kernel, distance)
+
     def weight_at(self, pose: FloatArray, m: FloatArray, m_cov: FloatArray) -> float:
         """The kernel's weight of a measurement factor evaluated at ``pose``."""
         if self.kernel is None:
@@ -101,15 +187,22 @@ class MeasurementModel:
         delta_cov: FloatArray,
         m: FloatArray | None,
         m_cov: FloatArray | None,
+        modes: FrameModes | None = None,
     ) -> tuple[gtsam.NonlinearFactorGraph, tuple[float, int] | None, bool]:
         """Frame k's new factors given its odometry prediction (pose, body-axes covariance): the odometry
         link, and the measurement when it passes the gate. Returns the factors, the measurement's (NIS,
-        dimension) (None without one) and whether it is used."""
+        dimension) (None without one) and whether it is used. A measurement with ``modes`` always enters
+        (as a max-mixture factor, whose null component is the gate), with the NIS of the mode most
+        likely under the prediction."""
         graph = gtsam.NonlinearFactorGraph()
         graph.add(between_factor(X(k - 1), X(k), delta, delta_cov))
         if m is None:
             return graph, None, False
         assert m_cov is not None
+        if modes is not None:
+            pred_world = scalar.covariance_body_to_world(pred_cov, pred[2])
+            graph.add(self.factor(k, m, m_cov, pred_world, modes))
+            return graph, self.mixture_innovation(pred, pred_cov, modes), True
         nis, dim = self.innovation(pred, pred_cov, m, m_cov)
         use = self.passes_gate(nis, dim)
         if use:

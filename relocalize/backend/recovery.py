@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from relocalize.backend import scalar
 from relocalize.backend.factors import pose2
+from relocalize.backend.kidnap import FrameModes
 from relocalize.backend.measurement import MeasurementModel
 from relocalize.backend.online import OnlineSmoother, anchor_seed
 from relocalize.backend.session import FrameLog, SessionGraph
@@ -27,8 +28,11 @@ from relocalize.backend.strategies import BackendConfig
 
 FloatArray = NDArray[np.float64]
 
-#: A frame kept during a probation: (k, utime, delta, delta covariance, measurement, its covariance).
-ProbationFrame = tuple[int, int, FloatArray, FloatArray, FloatArray | None, FloatArray | None]
+#: A frame kept during a probation: (k, utime, delta, delta covariance, measurement, its covariance, its
+#: modes).
+ProbationFrame = tuple[
+    int, int, FloatArray, FloatArray, FloatArray | None, FloatArray | None, FrameModes | None
+]
 
 
 @dataclass
@@ -76,9 +80,9 @@ class AbandonedTrack:
         online.update(seed, seed_values, [self.anchor])
         restored = gtsam.NonlinearFactorGraph()
         pose, cov_body, used_k = self.pose, self.covariance_body, False
-        for j, _utime, delta, delta_cov, m, m_cov in self.frames:
+        for j, _utime, delta, delta_cov, m, m_cov, modes in self.frames:
             pred, pred_cov = scalar.predict(pose, cov_body, delta, delta_cov)
-            graph, gated, use = model.frame_factors(j, pred, pred_cov, delta, delta_cov, m, m_cov)
+            graph, gated, use = model.frame_factors(j, pred, pred_cov, delta, delta_cov, m, m_cov, modes)
             if j == k and gated is not None:
                 log.nis[k], log.dimension[k] = gated
             values = gtsam.Values()

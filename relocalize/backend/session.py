@@ -34,6 +34,7 @@ class FrameLog:
         status: the measurement's status (types.MEASUREMENT_STATUSES).
         nis: the measurement's squared Mahalanobis innovation (NaN without one).
         dimension: its dimension (3, 2; 0 without a measurement).
+        mode: the measurement's mode the online estimate used (0 for a single-mode one; −1: none).
     """
 
     utime: list[int] = field(default_factory=list)
@@ -42,6 +43,7 @@ class FrameLog:
     status: list[str] = field(default_factory=list)
     nis: list[float] = field(default_factory=list)
     dimension: list[int] = field(default_factory=list)
+    mode: list[int] = field(default_factory=list)
 
 
 class SessionGraph:

@@ -56,8 +56,8 @@ from relocalize.backend.factors import (
     pose_prior_factor,
     position_prior_factor,
 )
-from relocalize.backend.kidnap import KidnapDeclaration, KidnapDetector
-from relocalize.backend.measurement import MeasurementModel
+from relocalize.backend.kidnap import FrameModes, KidnapDeclaration, KidnapDetector
+from relocalize.backend.measurement import MeasurementModel, checked_modes
 from relocalize.backend.online import OnlineSmoother, anchor_seed
 from relocalize.backend.recovery import AbandonedTrack
 from relocalize.backend.session import FrameLog, SessionGraph
@@ -70,6 +70,7 @@ logger = logging.getLogger(__name__)
 
 _NAN3 = np.full(3, np.nan)
 _NAN33 = np.full((3, 3), np.nan)
+Modes = FrameModes | None
 
 
 @dataclass(frozen=True)
@@ -109,6 +110,8 @@ class BackendCounts:
     kidnaps_declared: int = 0
     kidnaps_retracted: int = 0
     priors_refuted: int = 0
+    multimodal_measurements: int = 0
+    secondary_mode_chosen: int = 0
 
     def as_dict(self) -> dict[str, int | None]:
         return dict(self.__dict__)
@@ -126,6 +129,8 @@ class BackendResult:
         status: (N,) measurement status of each frame (types.MEASUREMENT_STATUSES).
         nis: (N,) squared Mahalanobis distance of each measurement's innovation; NaN without one.
         nis_dimension: (N,) its dimension (3 full pose, 2 position-only, 0 without a measurement).
+        mode: (N,) the mode of each frame's measurement that the online estimate used (0 for a
+            single-mode measurement), −1 where none was (the null component, rejected, missing, kidnap).
         smoothed_pose: (N, 3) whole-session smoothing; NaN where no smoothing was run.
         counts: what happened, counted.
     """
@@ -138,6 +143,7 @@ class BackendResult:
     nis_dimension: NDArray[np.int64]
     smoothed_pose: FloatArray
     counts: dict[str, int | None]
+    mode: NDArray[np.int64] | None = None
 
 
 class Backend:
@@ -160,6 +166,7 @@ class Backend:
         self._session = SessionGraph()
         self._frames = FrameLog()
         self._pending: list[PendingFrame] = []
+        self._pending_modes: dict[int, FrameModes] = {}
         self.counts = BackendCounts()
         self._last_pose: FloatArray | None = None
         self._last_covariance_body: FloatArray | None = None
@@ -186,6 +193,7 @@ class Backend:
         delta_covariance: FloatArray | None,
         measurement: FloatArray | None,
         measurement_covariance: FloatArray | None,
+        modes: FrameModes | None = None,
     ) -> int:
         """Add frame k (the next index) and update the online estimate.
 
@@ -195,6 +203,9 @@ class Backend:
             delta_covariance: (3, 3) its covariance on the end pose's (current frame's) axes.
             measurement: (3,) measured world_T_body, θ NaN for a position-only one; None when missing.
             measurement_covariance: (3, 3) in world axes (only the 2×2 block read for position-only).
+            modes: the measurement's weighted modes (world axes; position-only exactly when the
+                measurement is), or None: the measurement is its only mode. With modes the measurement
+                becomes a max-mixture factor (docs/backend.md, "Multimodal measurements").
 
         Returns:
             k, the frame's index; its results are in :meth:`result` (and :meth:`latest`).
@@ -217,32 +228,43 @@ class Backend:
             measurement_covariance = self._checked_measurement_covariance(
                 k, utime, measurement, measurement_covariance
             )
+            if modes is not None:
+                modes = checked_modes(
+                    modes, measurement, min_variance=self.config.min_variance, frame=k, utime=utime
+                )
+        elif modes is not None:
+            raise DataError(f"frame {k} (utime {utime}): modes without a measurement")
         # Only now, with every input checked, does the frame exist.
         self.counts.frames += 1
         if measurement is not None:
             self.counts.measurements += 1
+            self.counts.multimodal_measurements += modes is not None
         self._frames.utime.append(int(utime))
         self._frames.pose.append(_NAN3)
         self._frames.covariance.append(_NAN33)
         self._frames.status.append("missing" if measurement is None else "used")
         self._frames.nis.append(math.nan)
         self._frames.dimension.append(0)
+        self._frames.mode.append(-1)
         if not self.initialized:
             self._pending.append(
                 PendingFrame(k, delta, delta_covariance, measurement, measurement_covariance)
             )
+            if modes is not None:
+                self._pending_modes[k] = modes
             if self.prior is not None:
                 self._initialize_from_prior()
             else:
                 self._try_global_initialization()
         else:
             assert delta is not None and delta_covariance is not None
-            self._step(k, int(utime), delta, delta_covariance, measurement, measurement_covariance)
+            self._step(k, int(utime), delta, delta_covariance, measurement, measurement_covariance, modes)
         return k
 
-    def latest(self) -> tuple[FloatArray, FloatArray, str]:
-        """The newest frame's online pose (3,), world-axes covariance (3, 3) and status."""
-        return self._frames.pose[-1], self._frames.covariance[-1], self._frames.status[-1]
+    def latest(self) -> tuple[FloatArray, FloatArray, str, int]:
+        """The newest frame's online pose (3,), world-axes covariance (3, 3), status and mode used."""
+        f = self._frames
+        return f.pose[-1], f.covariance[-1], f.status[-1], f.mode[-1]
 
     def smooth(self) -> FloatArray:
         """Whole-session smoothing: LM on every factor kept; (N, 3) poses (NaN if never initialized)."""
@@ -267,6 +289,7 @@ class Backend:
             nis_dimension=np.asarray(f.dimension, dtype=np.int64),
             smoothed_pose=np.full((n, 3), np.nan) if smoothed is None else smoothed,
             counts=self.counts.as_dict(),
+            mode=np.asarray(f.mode, dtype=np.int64),
         )
 
     # ------------------------------------------------------------------ checks
@@ -317,13 +340,14 @@ class Backend:
         delta_cov: FloatArray,
         m: FloatArray | None,
         m_cov: FloatArray | None,
+        modes: FrameModes | None = None,
     ) -> None:
         assert self._last_pose is not None and self._last_covariance_body is not None
         if self._abandoned is not None:
-            self._abandoned.frames.append((k, utime, delta, delta_cov, m, m_cov))
+            self._abandoned.frames.append((k, utime, delta, delta_cov, m, m_cov, modes))
         prev = self._last_pose
         pred, pred_cov = scalar.predict(prev, self._last_covariance_body, delta, delta_cov)
-        graph, gated, use = self._model.frame_factors(k, pred, pred_cov, delta, delta_cov, m, m_cov)
+        graph, gated, use = self._model.frame_factors(k, pred, pred_cov, delta, delta_cov, m, m_cov, modes)
         if gated is not None:
             self._frames.nis[k], self._frames.dimension[k] = gated
             held = self._detector is not None and self._prior_slots and self._no_measurement_accepted()
@@ -333,7 +357,9 @@ class Backend:
         if self._detector is not None:
             nis_k, dim_k = self._frames.nis[k], self._frames.dimension[k]
             pred_world = scalar.covariance_body_to_world(pred_cov, pred[2]) if m is not None else None
-            declared = self._detector.observe(k, delta, delta_cov, m, m_cov, nis_k, dim_k, pred, pred_world)
+            declared = self._detector.observe(
+                k, delta, delta_cov, m, m_cov, nis_k, dim_k, pred, pred_world, modes=modes
+            )
             if declared is not None and declared.revert and self._abandoned is not None and self._retract(k):
                 return
             if declared is not None:
@@ -341,13 +367,13 @@ class Backend:
                 refuted = False
                 if self._prior_slots and self._no_measurement_accepted() and m is not None:
                     assert m_cov is not None
-                    self._refute_prior(k, delta, delta_cov, m, m_cov)
+                    self._refute_prior(k, delta, delta_cov, m, m_cov, modes)
                     refuted = True
                 if self._detector.on_probation and not refuted:
                     self._abandoned = AbandonedTrack(
                         k - 1, prev, self._last_covariance_body, self._session.size()
                     )
-                    self._abandoned.frames.append((k, utime, delta, delta_cov, m, m_cov))
+                    self._abandoned.frames.append((k, utime, delta, delta_cov, m, m_cov, modes))
                 self._relocalize(k, utime, declared)
                 return
             if not self._detector.on_probation:
@@ -356,7 +382,7 @@ class Backend:
         values.insert(X(k), pose2(pred))
         self._update(k, utime, graph, values, [k])
         self._store(k)
-        self._classify(k, m, m_cov, use)
+        self._classify(k, m, m_cov, use, modes)
 
     def _retract(self, k: int) -> bool:
         """The track abandoned by the provisional declaration at frame k0 is confirmed again (within the
@@ -392,8 +418,8 @@ class Backend:
         self._session.factors.push_back(restored.factors)
         self._online = restored.online
         self._store(k)
-        m_k, m_cov_k = track.frames[-1][4], track.frames[-1][5]
-        self._classify(k, m_k, m_cov_k, restored.used_newest)
+        m_k, m_cov_k, modes_k = track.frames[-1][4], track.frames[-1][5], track.frames[-1][6]
+        self._classify(k, m_k, m_cov_k, restored.used_newest, modes_k)
         self.counts.kidnaps_declared -= 1
         self.counts.kidnaps_retracted += 1
         self.counts.rejected += 1
@@ -404,7 +430,7 @@ class Backend:
         return self.counts.used == 0 and self.counts.down_weighted == 0
 
     def _refute_prior(
-        self, k: int, delta: FloatArray, delta_cov: FloatArray, m: FloatArray, m_cov: FloatArray
+        self, k: int, delta: FloatArray, delta_cov: FloatArray, m: FloatArray, m_cov: FloatArray, modes: Modes
     ) -> None:
         """A kidnap declared before any measurement was accepted refutes the initial prior, not the
         odometry: the robot was never moved, the prior was wrong. The online smoother restarts from the
@@ -418,7 +444,7 @@ class Backend:
         self._session.factors.add(between_factor(X(k - 1), X(k), delta, delta_cov))
         for factor in self._rejected_before_agreement:
             self._session.factors.add(factor)
-        self._session.factors.add(self._model.factor(k, m, m_cov))
+        self._session.factors.add(self._model.factor(k, m, m_cov, modes=modes))
         self._rejected_before_agreement = []
         self.counts.priors_refuted += 1
         self._keep_next_in_final_graph = False
@@ -446,7 +472,11 @@ class Backend:
         self.counts.kidnaps_declared += 1
         self._frames.status[k] = "kidnap"
 
-    def _classify(self, k: int, m: FloatArray | None, m_cov: FloatArray | None, used: bool) -> None:
+    def _classify(
+        self, k: int, m: FloatArray | None, m_cov: FloatArray | None, used: bool, modes: Modes
+    ) -> None:
+        """Frame k's status and mode at the updated estimate (with modes: the mode chosen there)."""
+        self._frames.mode[k] = -1
         if m is None:
             self.counts.missing += 1
             self._frames.status[k] = "missing"
@@ -456,7 +486,17 @@ class Backend:
             self.counts.rejected += 1
             self._frames.status[k] = "rejected"
             return
-        if self._model.weight_at(self._frames.pose[k], m, m_cov) < self.config.down_weight_below:
+        if modes is not None:
+            mode, weight = self._model.mode_at(self._frames.pose[k], modes)
+        else:
+            mode, weight = 0, self._model.weight_at(self._frames.pose[k], m, m_cov)
+        if mode < 0:
+            self.counts.rejected += 1
+            self._frames.status[k] = "rejected"
+            return
+        self._frames.mode[k] = mode
+        self.counts.secondary_mode_chosen += mode > 0
+        if weight < self.config.down_weight_below:
             self.counts.down_weighted += 1
             self._frames.status[k] = "down-weighted"
         else:
@@ -560,15 +600,20 @@ class Backend:
         graph = self._prior_factors(X(0), prior)
         self._prior_slots = list(range(self._session.size(), self._session.size() + graph.size()))
         m, m_cov = first.measurement, first.measurement_covariance
+        modes = self._pending_modes.pop(0, None)
         used = False
         if m is not None and not prior.consumes_first_measurement:
             assert m_cov is not None
             prior_body = scalar.covariance_world_to_body(prior.covariance, prior.pose[2])
-            nis, dim = self._model.innovation(np.asarray(prior.pose), prior_body, m, m_cov)
+            if modes is not None:
+                nis, dim = self._model.mixture_innovation(np.asarray(prior.pose), prior_body, modes)
+                used = True  # the max-mixture factor's null component is its gate
+            else:
+                nis, dim = self._model.innovation(np.asarray(prior.pose), prior_body, m, m_cov)
+                used = self._model.passes_gate(nis, dim)
             self._frames.nis[0], self._frames.dimension[0] = nis, dim
-            used = self._model.passes_gate(nis, dim)
             if used:
-                graph.add(self._model.factor(0, m, m_cov, prior.covariance))
+                graph.add(self._model.factor(0, m, m_cov, prior.covariance, modes))
         values = gtsam.Values()
         start = np.array(prior.pose, dtype=np.float64)
         if not prior.heading_known and m is not None and np.isfinite(m[2]):
@@ -579,10 +624,13 @@ class Backend:
         self.counts.initialized_at_frame = 0
         if m is not None and prior.consumes_first_measurement:
             self.counts.used += 1
+            self._frames.mode[0] = 0
         else:
-            self._classify(0, m, m_cov, used)
+            self._classify(0, m, m_cov, used, modes)
         if self._detector is not None:
-            self._detector.observe(0, None, None, m, m_cov, self._frames.nis[0], self._frames.dimension[0])
+            self._detector.observe(
+                0, None, None, m, m_cov, self._frames.nis[0], self._frames.dimension[0], modes=modes
+            )
 
     def _try_global_initialization(self) -> None:
         """``--prior none``: initialize once the latest measurements agree with odometry.
@@ -609,6 +657,7 @@ class Backend:
     def _insert_pending(self, world_T_odo: FloatArray, odo: FloatArray, window: tuple[int, ...]) -> None:
         """Insert every buffered frame at once: window measurements used, earlier ones rejected."""
         pending, self._pending = self._pending, []
+        modes, self._pending_modes = self._pending_modes, {}
         first_key = self.counts.frames - len(pending)
         poses = compose(world_T_odo, odo)
         graph = gtsam.NonlinearFactorGraph()
@@ -629,7 +678,7 @@ class Backend:
             values.insert(X(k), pose2(poses[i]))
             if p.measurement is not None and i in window:
                 assert p.measurement_covariance is not None
-                graph.add(self._model.factor(k, p.measurement, p.measurement_covariance))
+                graph.add(self._model.factor(k, p.measurement, p.measurement_covariance, modes=modes.get(k)))
         last = first_key + len(pending) - 1
         self._update(last, self._frames.utime[last], graph, values, list(range(first_key, last + 1)))
         self._store(last)
@@ -642,6 +691,7 @@ class Backend:
             elif i in window:
                 self.counts.used += 1
                 self._frames.status[k] = "used"
+                self._frames.mode[k] = self._model.mode_at(poses[i], modes[k])[0] if k in modes else 0
             else:
                 self.counts.rejected += 1
                 self.counts.rejected_before_initialization += 1

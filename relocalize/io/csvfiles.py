@@ -7,8 +7,10 @@ Schemas (docs/architecture.md; docs/formats.md):
   are empty for a position-only measurement; a row with all its covariance fields empty takes a configured
   fallback covariance (counted and reported). Multimodal measurements carry their modes in a file beside
   it (``measurement_modes_<date>.csv``, :mod:`relocalize.io.measurement_modes`).
-- estimates: ``utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt,status`` — the online estimate and its marginal
-  covariance in world axes; pose and covariance fields empty where no estimate exists.
+- estimates: ``utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt,status,mode`` — the online estimate and its
+  marginal covariance in world axes; pose and covariance fields empty where no estimate exists; ``mode``
+  the measurement's mode the estimate used (0 for a single-mode measurement, −1 for none). Files without
+  the ``mode`` column (written before it existed) read with ``mode`` None.
 - events: ``utime,kind,x_from,y_from,theta_from,x_to,y_to,theta_to``.
 
 Floats are written with Python's ``repr`` (the shortest text that reads back exactly), so every
@@ -59,6 +61,8 @@ FloatArray = NDArray[np.float64]
 
 MEASUREMENTS_HEADER: tuple[str, ...] = ("utime", "x", "y", "theta", "cxx", "cxy", "cxt", "cyy", "cyt", "ctt")
 ESTIMATES_HEADER: tuple[str, ...] = (*MEASUREMENTS_HEADER, "status")
+#: The estimates header with the ``mode`` column (what the replay writes).
+ESTIMATES_MODE_HEADER: tuple[str, ...] = (*ESTIMATES_HEADER, "mode")
 EVENTS_HEADER: tuple[str, ...] = (
     "utime",
     "kind",
@@ -295,16 +299,19 @@ def write_measurements(path: str | Path, measurements: Measurements) -> None:
 
 
 def read_estimates(path: str | Path) -> Estimates:
-    """Read an estimates CSV (``utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt,status``).
+    """Read an estimates CSV (``utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt,status[,mode]``).
 
-    Rows without an estimate have empty pose and covariance fields (NaN in the result).
+    Rows without an estimate have empty pose and covariance fields (NaN in the result). Without the
+    ``mode`` column the result's ``mode`` is None.
 
     Raises:
-        MissingInputError / InputFormatError as :func:`read_measurements`, plus an unknown status or a
-        covariance without a pose.
+        MissingInputError / InputFormatError as :func:`read_measurements`, plus an unknown status, a
+        covariance without a pose, or a mode that is not an integer ≥ −1.
     """
     p = Path(path)
-    columns, first = read_header_table(p, ESTIMATES_HEADER, "estimates file")
+    first_line = next(iter(split_lines(read_text(p, "estimates file"))), "").strip()
+    header = ESTIMATES_MODE_HEADER if first_line == ",".join(ESTIMATES_MODE_HEADER) else ESTIMATES_HEADER
+    columns, first = read_header_table(p, header, "estimates file")
     utime = utime_fields(p, columns[0], first_line=first)
     lines = np.arange(first, first + utime.shape[0], dtype=np.int64)
     pose = _parse_floats(p, columns, ESTIMATES_HEADER, first, ("x", "y", "theta"))
@@ -326,20 +333,41 @@ def read_estimates(path: str | Path) -> Estimates:
             )
     cov = _covariance_from_triu(triu)
     require_psd(p, cov[has_cov], lines=lines[has_cov], what="covariance")
-    return Estimates(utime, pose, cov, status, name=p.name)
+    mode = _mode_column(p, columns[11], lines) if len(header) > 11 else None
+    return Estimates(utime, pose, cov, status, name=p.name, mode=mode)
+
+
+def _mode_column(path: Path, fields: list[str], lines: NDArray[np.int64]) -> NDArray[np.int64]:
+    out = np.empty(len(fields), dtype=np.int64)
+    for i, field in enumerate(fields):
+        text = field.strip()
+        if not re.fullmatch(r"-1|0|[1-9][0-9]*", text):
+            raise InputFormatError(
+                path, f"column mode: expected an integer ≥ -1, found {text!r}", line=int(lines[i])
+            )
+        out[i] = int(text)
+    return out
 
 
 def write_estimates(path: str | Path, estimates: Estimates) -> None:
-    """Write ``estimates`` as an estimates CSV (atomic); NaN fields are written empty."""
+    """Write ``estimates`` as an estimates CSV (atomic); NaN fields are written empty. The ``mode``
+    column is written when ``estimates.mode`` is recorded (not None)."""
     triu = _triu_from_covariance(estimates.covariance)
+    mode = estimates.mode
     with atomic_write(path) as f:
-        f.write(",".join(ESTIMATES_HEADER) + "\n")
+        f.write(",".join(ESTIMATES_HEADER if mode is None else ESTIMATES_MODE_HEADER) + "\n")
         for k in range(len(estimates)):
-            f.write(_estimate_line(int(estimates.utime[k]), estimates.pose[k], triu[k], estimates.status[k]))
+            m = None if mode is None else int(mode[k])
+            f.write(
+                _estimate_line(int(estimates.utime[k]), estimates.pose[k], triu[k], estimates.status[k], m)
+            )
 
 
-def _estimate_line(utime: int, pose: FloatArray, triu: FloatArray, status: str) -> str:
-    return ",".join([str(utime), *_row_text(pose), *_row_text(triu), status]) + "\n"
+def _estimate_line(utime: int, pose: FloatArray, triu: FloatArray, status: str, mode: int | None) -> str:
+    fields = [str(utime), *_row_text(pose), *_row_text(triu), status]
+    if mode is not None:
+        fields.append(str(mode))
+    return ",".join(fields) + "\n"
 
 
 class EstimatesJournal:
@@ -353,14 +381,16 @@ class EstimatesJournal:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = self.path.open("w", encoding="utf-8", newline="")
-        self._file.write(",".join(ESTIMATES_HEADER) + "\n")
+        self._file.write(",".join(ESTIMATES_MODE_HEADER) + "\n")
         self._flush_every = max(1, flush_every)
         self._rows = 0
 
-    def append(self, utime: int, pose: FloatArray, covariance: FloatArray, status: str) -> None:
-        """One frame: pose (3,), world-axes covariance (3, 3) (NaN rows are written empty)."""
+    def append(
+        self, utime: int, pose: FloatArray, covariance: FloatArray, status: str, mode: int = -1
+    ) -> None:
+        """One frame: pose (3,), world-axes covariance (3, 3) (NaN rows are written empty), the mode used."""
         triu = _triu_from_covariance(np.asarray(covariance, dtype=np.float64)[None])[0]
-        self._file.write(_estimate_line(utime, np.asarray(pose, dtype=np.float64), triu, status))
+        self._file.write(_estimate_line(utime, np.asarray(pose, dtype=np.float64), triu, status, int(mode)))
         self._rows += 1
         if self._rows % self._flush_every == 0:
             self._file.flush()

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from relocalize.backend import Backend, BackendResult, InitialPrior
+from relocalize.backend.kidnap import FrameModes
 from relocalize.errors import DataError, MissingInputError
 from relocalize.evaluation import ReferenceCoverage, reference_at, reference_coverage
 from relocalize.geometry import nearest_psd, wrap_angle
@@ -26,6 +27,7 @@ from relocalize.replay.metrics import compute_metrics
 from relocalize.types import (
     MIN_MEASUREMENT_VARIANCE,
     Estimates,
+    MeasurementModes,
     Measurements,
     Odometry,
     PoseSeries,
@@ -104,7 +106,31 @@ def _condition(measurements: Measurements, config: ReplayConfig) -> tuple[Measur
     for key, n in counts.items():
         if n:
             logger.info("%s: %d of %d measurements %s", measurements.name, n, len(measurements), key)
-    return Measurements(measurements.utime, measurements.pose, cov, name=measurements.name), counts
+    modes = measurements.modes
+    if modes is not None:
+        modes = MeasurementModes(
+            modes.row,
+            modes.mode,
+            modes.weight,
+            modes.pose,
+            _conditioned(modes.pose, modes.covariance, config),
+        )
+    conditioned = Measurements(
+        measurements.utime, measurements.pose, cov, name=measurements.name, modes=modes
+    )
+    return conditioned, counts
+
+
+def _conditioned(pose: FloatArray, covariance: FloatArray, config: ReplayConfig) -> FloatArray:
+    """Covariances (M, 3, 3) scaled and floored as measurements' are (the modes of multimodal ones)."""
+    m = config.measurements
+    cov = covariance * m.covariance_scale
+    if m.floor_position_sigma_m > 0 and len(cov):
+        cov[:, :2, :2] = nearest_psd(cov[:, :2, :2], floor=m.floor_position_sigma_m**2)
+    if m.floor_heading_sigma_rad > 0:
+        full = np.isfinite(pose[:, 2])
+        cov[full, 2, 2] = np.maximum(cov[full, 2, 2], m.floor_heading_sigma_rad**2)
+    return cov
 
 
 def require_positive_definite(frames: Measurements) -> None:
@@ -227,6 +253,7 @@ def run_backend(
                 relative.covariance[k - 1] if k else None,
                 frames.pose[k],
                 frames.covariance[k],
+                FrameModes.of(frames.modes, k),
             )
             if journal is not None:
                 journal.append(int(frames.utime[k]), *backend.latest())
@@ -306,7 +333,12 @@ def replay(
     result, timing = run_backend(frames, relative, prior, cfg, log)
     timing["accumulate"] = t_acc
     online = Estimates(
-        frames.utime, result.online_pose, result.online_covariance, result.status, name="online"
+        frames.utime,
+        result.online_pose,
+        result.online_covariance,
+        result.status,
+        name="online",
+        mode=result.mode,
     )
     valid = np.all(np.isfinite(result.smoothed_pose), axis=1)
     smoothed = PoseSeries(frames.utime[valid], result.smoothed_pose[valid], name="smoothed")
