@@ -495,3 +495,28 @@ def segment_entity(
 def scene_update(entities: list[dict[str, Any]]) -> dict[str, Any]:
     """foxglove.SceneUpdate adding or replacing ``entities`` (no deletions)."""
     return {"deletions": [], "entities": entities}
+
+
+#: The least opacity of a drawn mode, so that a light mode stays visible (weight w: max(w, this)).
+MODE_MIN_ALPHA = 0.15
+
+
+def modes_update(
+    utime: int,
+    frame_id: str,
+    poses: FloatArray,
+    covariances: FloatArray,
+    weights: FloatArray,
+    rgb: tuple[float, float, float],
+) -> dict[str, Any]:
+    """foxglove.SceneUpdate showing one measurement's modes: every entity shown before on the topic is
+    deleted, then each mode k (poses (K, 3), covariances (K, 3, 3) in the display frame) is drawn as a
+    covariance entity ``mode_k`` with opacity max(weight, MODE_MIN_ALPHA), labelled with its weight."""
+    entities = [
+        covariance_entity(
+            utime, frame_id, f"mode_{k}", poses[k], covariances[k],
+            (*rgb, max(float(weights[k]), MODE_MIN_ALPHA)), label=f"{float(weights[k]):.2f}",
+        )
+        for k in range(len(weights))
+    ]  # fmt: skip
+    return {"deletions": [{"timestamp": timestamp(utime), "type": 1, "id": ""}], "entities": entities}

@@ -15,6 +15,9 @@ TOPIC_ODOMETRY = "/relocalize/odometry"
 TOPIC_GROUND_TRUTH = "/relocalize/ground_truth"
 TOPIC_GROUND_TRUTH_NODES = "/relocalize/ground_truth_nodes"
 TOPIC_MEASUREMENTS = "/relocalize/measurements"
+#: Where the Foxglove copy draws the measurements' modes (under FOXGLOVE_PREFIX); the exact modes ride
+#: in the measurement messages' ``modes``.
+TOPIC_MEASUREMENT_MODES = "/relocalize/measurement_modes"
 TOPIC_ESTIMATE = "/relocalize/estimate"
 TOPIC_SMOOTHED = "/relocalize/estimate_smoothed"
 TOPIC_EVENTS = "/relocalize/events"
@@ -75,8 +78,23 @@ PROJECT_SCHEMAS: dict[str, dict[str, Any]] = {
     },
     SCHEMA_MEASUREMENT: {
         "description": "absolute pose measurement, covariance in world axes; "
-        "position-only: theta null and the theta row/column null",
-        "properties": {"utime": _UTIME, "pose": _PLANAR, "covariance": _COV9},
+        "position-only: theta null and the theta row/column null. modes (present when the measurements "
+        "are multimodal): the measurement's weighted Gaussian modes, most probable first, weights "
+        "summing to at most 1 (the rest the null component); [] for a measurement that is its own mode",
+        "properties": {
+            "utime": _UTIME,
+            "pose": _PLANAR,
+            "covariance": _COV9,
+            "modes": {
+                "type": "array",
+                "maxItems": 8,
+                "items": {
+                    "type": "object",
+                    "properties": {"weight": {"type": "number"}, "pose": _PLANAR, "covariance": _COV9},
+                    "required": ["weight", "pose", "covariance"],
+                },
+            },
+        },
         "required": ["utime", "pose", "covariance"],
     },
     SCHEMA_ESTIMATE: {

@@ -48,7 +48,16 @@ from relocalize.io.mcap_scan import (
     scan_mcap,
 )
 from relocalize.io.ros2 import read_ros2_session
-from relocalize.types import Estimates, Events, ImageStream, Measurements, Odometry, PoseSeries, Session
+from relocalize.types import (
+    Estimates,
+    Events,
+    ImageStream,
+    MeasurementModes,
+    Measurements,
+    Odometry,
+    PoseSeries,
+    Session,
+)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -179,9 +188,37 @@ def _read_project_measurements(scan: McapScan, topic: str) -> Measurements | Non
             _poses(scan, topic, rows),
             cov if cov is not None else np.full((n, 3, 3), np.nan),
             name="measurements",
+            modes=_read_modes(scan, topic, rows),
         )
     except DataError as e:
         raise _data_error(scan, topic, e) from None
+
+
+def _read_modes(scan: McapScan, topic: str, rows: list[dict[str, Any]]) -> MeasurementModes | None:
+    """The measurements' modes from the messages' ``modes`` lists; None when no message has one."""
+    has = ["modes" in r for r in rows]
+    if not any(has):
+        return None
+    if not all(has):
+        raise InputFormatError(scan.path, f"{topic}: modes is missing in some messages only",
+                               record=has.index(False))  # fmt: skip
+    bad = next((i for i, r in enumerate(rows) if not isinstance(r["modes"], list)), None)
+    if bad is not None:
+        raise InputFormatError(scan.path, f"{topic}: modes must be a list", record=bad)
+    owner = [i for i, r in enumerate(rows) for _ in r["modes"]]
+    modes = [m for r in rows for m in r["modes"]]
+    bad = next((owner[j] for j, m in enumerate(modes) if not (isinstance(m, dict) and "weight" in m)), None)
+    if bad is not None:
+        raise InputFormatError(scan.path, f"{topic}: a mode must be an object with weight, pose, covariance",
+                               record=bad)  # fmt: skip
+    cov = _covs(scan, topic, modes, "covariance") if modes else np.zeros((0, 3, 3))
+    if cov is None:
+        raise InputFormatError(scan.path, f"{topic}: the modes have no covariance")
+    index = [k for r in rows for k in range(len(r["modes"]))]
+    weight = _floats(scan, topic, [m["weight"] for m in modes], (len(modes),))
+    pose = _poses(scan, topic, modes) if modes else np.zeros((0, 3))
+    return MeasurementModes(np.array(owner, dtype=np.int64), np.array(index, dtype=np.int64), weight, pose,
+                            cov, name=f"{topic} modes")  # fmt: skip
 
 
 def _read_project_events(scan: McapScan) -> Events | None:

@@ -64,13 +64,14 @@ from relocalize.io.mcap_format import (
     TOPIC_EVENTS,
     TOPIC_GROUND_TRUTH,
     TOPIC_GROUND_TRUTH_NODES,
+    TOPIC_MEASUREMENT_MODES,
     TOPIC_MEASUREMENTS,
     TOPIC_ODOMETRY,
     TOPIC_SMOOTHED,
     TOPIC_TF,
 )
 from relocalize.progress import progress_bar
-from relocalize.types import Estimates, Events, ImageStream, Odometry, PoseSeries, Session
+from relocalize.types import Estimates, Events, ImageStream, MeasurementModes, Odometry, PoseSeries, Session
 
 logger = logging.getLogger(__name__)
 
@@ -549,9 +550,13 @@ def write_mcap(
                 m.covariance,
                 wf,
                 2,
+                extra=None if m.modes is None else _modes_json(m.modes),
                 ellipses=(0.2, 0.6, 1.0, 1.0),
             )
             total += 3 * len(m)
+            if m.modes is not None:
+                streams.append(_mode_items(ch, m.utime, m.modes, wf, 2))
+                total += len(m)
         if estimates is not None:
             status = estimates.status
             streams += _pose_items(
@@ -589,6 +594,34 @@ def write_mcap(
         _write_merged(writer, ch, streams, total, progress)
         writer.finish()
     logger.info("wrote %s (%d channels)", path, len(ch.channel_ids))
+
+
+def _modes_json(modes: MeasurementModes) -> Callable[[int], dict[str, Any]]:
+    """The ``modes`` field of measurement i's own-schema message (exact, world frame)."""
+    w, p, c = modes.weight.tolist(), modes.pose.tolist(), modes.covariance.tolist()
+
+    def field(i: int) -> dict[str, Any]:
+        rows = range(*modes.of(i).indices(len(modes)))
+        return {"modes": [{"weight": w[j], "pose": _planar(p[j]), "covariance": _cov9(c[j])} for j in rows]}
+
+    return field
+
+
+def _mode_items(
+    ch: _Channels, utime: IntArray, modes: MeasurementModes, world_frame: str, rank: int
+) -> Iterator[Item]:
+    """One foxglove.SceneUpdate per measurement drawing its modes (display frame), alpha by weight."""
+    key = ch.declare(FOXGLOVE_PREFIX + TOPIC_MEASUREMENT_MODES, "foxglove.SceneUpdate")
+    disp, dcov = to_display(modes.pose, modes.covariance, world_frame)
+    if dcov is None:
+        raise DataError("measurement modes without covariances")
+    u = utime.tolist()
+
+    def make(i: int) -> dict[str, Any]:
+        s = modes.of(i)
+        return fg.modes_update(u[i], DISPLAY_FRAME, disp[s], dcov[s], modes.weight[s], (0.8, 0.2, 0.9))
+
+    return _rows(rank, key, utime, make)
 
 
 def _kidnap_items(ch: _Channels, estimates: Estimates, rank: int) -> Iterator[Item]:

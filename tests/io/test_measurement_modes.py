@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -175,3 +176,54 @@ def test_import_predictions_takes_another_relocalizers_modes(
     assert main([*args, "--modes", str(modes), "--out", str(tmp_path / "bad.csv")]) == 2
     assert not (tmp_path / "bad.csv").exists()
     assert "pred_modes.csv, line 2" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("encoding", ["protobuf", "json"])
+def test_mcap_carries_the_modes_exactly_and_draws_each_one(tmp_path: Path, encoding: str) -> None:
+    import jsonschema
+    from mcap.reader import make_reader
+
+    from relocalize.io import foxglove as fg
+    from relocalize.io.mcap_format import PROJECT_SCHEMAS, SCHEMA_MEASUREMENT
+    from relocalize.io.mcap_read import read_mcap
+    from relocalize.io.mcap_write import write_mcap
+
+    meas = multimodal()
+    utime = np.arange(0, 1000, 50, dtype=np.int64)
+    odo = Odometry(utime, np.zeros((utime.size, 3)), "absolute", name="odometry_100hz")
+    session = Session("2012-01-08", "NED", {"odometry_100hz": odo}, measurements=meas)
+    path = tmp_path / "s.mcap"
+    write_mcap(path, session, foxglove_encoding=encoding)  # type: ignore[arg-type]
+    back = read_mcap(path).measurements
+    assert back is not None and back.modes is not None and meas.modes is not None
+    for key in ("row", "mode", "weight", "pose", "covariance"):
+        np.testing.assert_array_equal(getattr(back.modes, key), getattr(meas.modes, key))
+    np.testing.assert_array_equal(back.covariance, meas.covariance)
+    # measurements without modes stay without: no modes field, no modes channel
+    plain = tmp_path / "plain.mcap"
+    single = Measurements(meas.utime, meas.pose, meas.covariance)
+    write_mcap(plain, Session("2012-01-08", "NED", {"odometry_100hz": odo}, measurements=single))
+    assert read_mcap(plain).measurements.modes is None  # type: ignore[union-attr]
+    with plain.open("rb") as f:
+        assert "/foxglove/relocalize/measurement_modes" not in {
+            c.topic
+            for c in make_reader(f).get_summary().channels.values()  # type: ignore[union-attr]
+        }
+    if encoding != "json":
+        return
+    with path.open("rb") as f:
+        messages = list(make_reader(f).iter_messages())
+    own = [json.loads(m.data) for _, c, m in messages if c.topic == "/relocalize/measurements"]
+    for row in own:
+        jsonschema.validate(row, PROJECT_SCHEMAS[SCHEMA_MEASUREMENT])
+    assert [len(r["modes"]) for r in own] == [3, 0, 1, 2, 1]
+    drawn = [
+        json.loads(m.data) for _, c, m in messages if c.topic == "/foxglove/relocalize/measurement_modes"
+    ]
+    assert len(drawn) == 5
+    for update in drawn:
+        jsonschema.validate(update, fg.SCHEMAS["foxglove.SceneUpdate"])
+        assert update["deletions"][0]["type"] == 1  # the previous measurement's modes go
+    assert [e["id"] for e in drawn[0]["entities"]] == ["mode_0", "mode_1", "mode_2"]
+    alphas = [e["lines"][0]["color"]["a"] for e in drawn[0]["entities"]]
+    assert alphas == [0.6, 0.25, fg.MODE_MIN_ALPHA]
