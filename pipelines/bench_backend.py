@@ -41,13 +41,14 @@ from typing import Any
 import numpy as np
 
 from relocalize.backend import Backend, BackendConfig, InitialPrior, resolve_backend
+from relocalize.backend.kidnap import FrameModes
 from relocalize.config import from_dict, resolve, to_dict
 from relocalize.geometry import compose, wrap_angle
 from relocalize.io.atomic import write_text_atomic
 from relocalize.odometry import AccumulatorConfig, accumulate
 from relocalize.provenance import write_run_record
 from relocalize.replay import ReplayConfig, replay, write_outputs
-from relocalize.types import Measurements, Odometry, PoseSeries, Session
+from relocalize.types import MeasurementModes, Measurements, Odometry, PoseSeries, Session
 
 logger = logging.getLogger("bench_backend")
 
@@ -61,9 +62,11 @@ class Workload:
     measurements: Measurements
 
 
-def make_workload(frames: int, seed: int) -> Workload:
+def make_workload(frames: int, seed: int, modes: int = 1) -> Workload:
     """A long drive: 100 Hz relative odometry with per-step covariance, full-pose measurements at 5 Hz
-    (σ 2 m, 0.05 rad, 5 % gross outliers)."""
+    (σ 2 m, 0.05 rad, 5 % gross outliers). With ``modes`` K > 1 each measurement carries K modes: itself
+    (weight 0.6) and K − 1 look-alike places 40–120 m off moving with the robot (σ 2 m, weights
+    0.3 / (K − 1))."""
     rng = np.random.default_rng(seed)
     n = frames * STEPS_PER_FRAME + 1
     dt = 1.0 / ODOMETRY_HZ
@@ -87,7 +90,21 @@ def make_workload(frames: int, seed: int) -> Workload:
     meas[:, 2] = wrap_angle(meas[:, 2])
     gt = PoseSeries(utime, truth, name="groundtruth")
     session = Session("bench", "ENU", {"odometry_rel": odometry}, groundtruth=gt)
-    return Workload(session, Measurements(utime[idx], meas, meas_cov))
+    table = None
+    if modes > 1:
+        offsets = rng.uniform(40.0, 120.0, modes - 1) * np.exp(1j * rng.uniform(-np.pi, np.pi, modes - 1))
+        pose = np.repeat(meas, modes, axis=0)
+        for j, z in enumerate(offsets, start=1):
+            pose[j::modes, :2] += np.array([z.real, z.imag]) + rng.standard_normal((frames, 2)) * 2.0
+        weight = np.tile([0.6, *([0.3 / (modes - 1)] * (modes - 1))], frames)
+        table = MeasurementModes(
+            np.repeat(np.arange(frames), modes),
+            np.tile(np.arange(modes), frames),
+            weight,
+            pose,
+            np.repeat(meas_cov, modes, axis=0),
+        )
+    return Workload(session, Measurements(utime[idx], meas, meas_cov, modes=table))
 
 
 def bench_online(workload: Workload, config: BackendConfig, frames: int) -> dict[str, Any]:
@@ -112,6 +129,7 @@ def bench_online(workload: Workload, config: BackendConfig, frames: int) -> dict
             rel.covariance[k - 1] if k else None,
             m.pose[k],
             m.covariance[k],
+            FrameModes.of(m.modes, k),
         )
         backend.latest()
         cpu_latency[k] = time.thread_time() - ca
@@ -293,6 +311,7 @@ class BenchBackendConfig:
         compare_frames: frames of the comparison with the PoseNet++-style loop.
         seed: workload seed.
         accuracy: compare strategies instead of timing.
+        modes: modes per measurement (1: single Gaussians; K > 1: the true place and K − 1 look-alikes).
         nclt_root: the NCLT fixture of the accuracy comparison.
     """
 
@@ -300,6 +319,7 @@ class BenchBackendConfig:
     frames: int = 20000
     compare_frames: int = 5000
     seed: int = 0
+    modes: int = 1
     accuracy: bool = False
     nclt_root: str = "../shared/fixtures/nclt_2012-01-08"
 
@@ -314,7 +334,7 @@ def run(cfg: BenchBackendConfig) -> Path:
         print(table)
         write_text_atomic(out / "accuracy.md", table + "\n")
         return out
-    workload = make_workload(cfg.frames, cfg.seed)
+    workload = make_workload(cfg.frames, cfg.seed, cfg.modes)
     config = resolve_backend("robust", BackendConfig())
     ours = bench_online(workload, config, cfg.frames)
     ours_cmp = bench_online(workload, config, cfg.compare_frames)
@@ -348,6 +368,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, help=f"default {d.frames}")
     parser.add_argument("--compare-frames", type=int, help=f"default {d.compare_frames}")
     parser.add_argument("--seed", type=int, help=f"default {d.seed}")
+    parser.add_argument(
+        "--modes",
+        type=int,
+        help=f"modes per measurement: the true one and K − 1 look-alikes (default {d.modes})",
+    )
     parser.add_argument("--json", help="also write the figures to this JSON file")
     parser.add_argument(
         "--accuracy", action="store_true", default=None, help="compare strategies instead of timing"
