@@ -127,7 +127,8 @@ class _McapContent:
 
 
 def _find_measurements(root: Path, notes: list[str], from_mcap: _McapContent) -> Measurements | None:
-    candidates = sorted(root.glob("measurements*.csv"))
+    # a modes file (measurements.modes.csv) is read with its measurements, not one of them
+    candidates = sorted(p for p in root.glob("measurements*.csv") if not p.name.endswith(".modes.csv"))
     if not candidates:
         session = from_mcap.session()
         if session is None or session.measurements is None:

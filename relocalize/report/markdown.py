@@ -18,6 +18,7 @@ from relocalize.report.tables import (
     section_errors,
     section_kidnaps,
     section_metrics,
+    section_modes,
     section_replay_metrics,
     section_status,
 )
@@ -43,6 +44,7 @@ def render_markdown(
         lines += section_metrics(folder)
         lines += section_errors(folder, errors)
     lines += section_status(folder)
+    lines += section_modes(folder)
     lines += section_kidnaps(folder, recoveries)
     lines += _section_noise(folder)
     lines += _section_figures(folder, figures)

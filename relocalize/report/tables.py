@@ -312,6 +312,32 @@ def section_status(folder: ReplayFolder) -> list[str]:
     return lines
 
 
+def section_modes(folder: ReplayFolder) -> list[str]:
+    """How multimodal the measurements were (their modes file, or the MCAP's); nothing when they carry
+    no modes."""
+    meas = folder.measurements
+    if meas is None or meas.modes is None or len(meas) == 0:
+        return []
+    modes = meas.modes
+    n = len(meas)
+    count = modes.count(n)
+    top = np.ones(n)  # a measurement without modes is its own single mode of weight 1
+    first = modes.mode == 0
+    top[modes.row[first]] = modes.weight[first]
+    total = np.ones(n)
+    total[count > 0] = np.bincount(modes.row, weights=modes.weight, minlength=n)[count > 0]
+    several = int(np.sum(count > 1))
+    return [
+        "## Measurement modes",
+        "",
+        f"- {several} of {n} measurements ({100.0 * several / n:.1f} %) carried more than one mode "
+        f"(at most {int(count.max())})",
+        f"- mean weight of the top mode: {float(np.mean(top)):.3f} (1 for a measurement that is its own "
+        f"single mode); mean weight of the null component: {float(np.mean(1.0 - total)):.3f}",
+        "",
+    ]
+
+
 def section_kidnaps(folder: ReplayFolder, recoveries: Sequence[float | None] | None) -> list[str]:
     """Teleports and what the back end made of them; nothing when the session has none."""
     ev = folder.events

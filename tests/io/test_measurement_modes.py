@@ -227,3 +227,28 @@ def test_mcap_carries_the_modes_exactly_and_draws_each_one(tmp_path: Path, encod
     assert [e["id"] for e in drawn[0]["entities"]] == ["mode_0", "mode_1", "mode_2"]
     alphas = [e["lines"][0]["color"]["a"] for e in drawn[0]["entities"]]
     assert alphas == [0.6, 0.25, fg.MODE_MIN_ALPHA]
+
+
+def test_the_report_says_how_multimodal_the_measurements_were(tmp_path: Path) -> None:
+    from relocalize.io.csvfiles import write_estimates
+    from relocalize.report import read_replay_folder
+    from relocalize.report.markdown import render_markdown
+    from relocalize.types import Estimates
+
+    meas = multimodal()
+    write_measurements(tmp_path / "measurements.csv", meas)
+    n = len(meas)
+    track = Estimates(meas.utime, np.zeros((n, 3)), np.tile(np.eye(3), (n, 1, 1)), ("used",) * n)
+    write_estimates(tmp_path / "estimates.csv", track)
+    folder = read_replay_folder(tmp_path)
+    assert folder.measurements is not None and folder.measurements.modes is not None
+    assert not any("Several measurements files" in note for note in folder.notes)
+    text = render_markdown(folder, {}, {}, None, "run")
+    assert "## Measurement modes" in text
+    assert "- 2 of 5 measurements (40.0 %) carried more than one mode (at most 3)" in text
+    # top modes 0.6, (none: 1), 1.0, 0.7, 0.9; null components 0.05, 0, 0, 0.1, 0.1
+    assert "mean weight of the top mode: 0.840" in text and "null component: 0.050" in text
+    plain = tmp_path / "plain"
+    write_measurements(plain / "measurements.csv", Measurements(meas.utime, meas.pose, meas.covariance))
+    write_estimates(plain / "estimates.csv", track)
+    assert "## Measurement modes" not in render_markdown(read_replay_folder(plain), {}, {}, None, "run")
