@@ -36,7 +36,7 @@ venv: $(STAMP)
 
 lint: venv
 	$(BIN)/ruff check relocalize pipelines tests
-	$(BIN)/mypy relocalize
+	$(BIN)/mypy relocalize pipelines
 
 test: venv lint
 	$(BIN)/python -m pytest -q -m "not slow and not vision and not ray"

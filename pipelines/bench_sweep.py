@@ -35,7 +35,8 @@ from pathlib import Path
 from typing import Any
 
 from relocalize.config import resolve, to_dict
-from relocalize.experiments.runner import Executor, LocalExecutor, make_executor, run_sweep
+from relocalize.experiments.executors import Executor, LocalExecutor
+from relocalize.experiments.runner import make_executor, run_sweep
 from relocalize.experiments.sweep import parse_spec
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.nclt import write_session

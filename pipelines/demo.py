@@ -448,7 +448,7 @@ def sweep_matrices(rows: Sequence[dict[str, Cell]], c: DemoConfig) -> tuple[np.n
     for r in rows:
         if r["status"] != "ok":
             continue
-        i = rows_at.index((r["strategy"], number(r, "prior_sigma_m")))
+        i = rows_at.index((str(r["strategy"]), number(r, "prior_sigma_m")))
         j = cols_at.index((number(r, "prior_offset_m"), number(r, "prior_heading_offset_deg")))
         err[i, j] = number(r, "final_error_m")
         if r["converged"] is True:

@@ -47,9 +47,9 @@ from relocalize.experiments.kidnap import (
     StudyTask,
     evaluate_run,
     markdown_table,
-    summarize,
     write_table,
 )
+from relocalize.experiments.kidnap_summary import summarize
 from relocalize.io.atomic import write_text_atomic
 from relocalize.io.nclt import read_session
 from relocalize.provenance import machine_line, write_run_record

@@ -423,11 +423,11 @@ def table2_markdown(rows: list[dict[str, Cell]], cfg: PriorSweepConfig) -> list[
     order = {n: i for i, (n, *_) in enumerate(TABLE2_PRIORS)}
 
     def key(r: dict[str, Cell]) -> tuple[int, int]:
-        off = tuple(round(float(x), 6) for x in r["prior.offset"].split(";"))
-        return order[names[off]], cfg.strategies.index(r["strategy"])  # type: ignore[index]
+        off = tuple(round(float(x), 6) for x in str(r["prior.offset"]).split(";"))
+        return order[names[off]], cfg.strategies.index(str(r["strategy"]))  # type: ignore[index]
 
     for r in sorted(rows, key=key):
-        off = tuple(round(float(x), 6) for x in r["prior.offset"].split(";"))
+        off = tuple(round(float(x), 6) for x in str(r["prior.offset"]).split(";"))
         name = names[off]  # type: ignore[index]
         if r["status"] != "ok":
             lines.append(f"| {name} | {r['strategy']} | failed: {r['failure']} | | | |")
