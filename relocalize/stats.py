@@ -12,6 +12,7 @@ approximation, kept inside a bracket that bisection tightens when a step leaves 
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import overload
 
 import numpy as np
@@ -64,6 +65,7 @@ def _upper_gamma_fraction(a: float, x: float) -> float:
     return math.exp(_log_prefactor(a, x)) * h
 
 
+@lru_cache(maxsize=4096)  # the back end asks for the same few (p, dof) pairs every frame
 def _scalar_quantile(p: float, dof: float) -> float:
     if not (dof > 0.0 and math.isfinite(dof)):
         return math.nan
