@@ -102,8 +102,13 @@ class KidnapConfig:
         probation: measurement frames after a declaration during which the abandoned track is kept and
             the declaration is provisional: a revert within it *retracts* the declaration (the back end
             restores the abandoned track; the declaration is counted as retracted, not as a kidnap).
-            Longer than a look-alike run of single-Gaussian measurements (15–40 s) plus the 5 s in which
-            its declaration must be retracted.
+            The default (50 frames, 10 s at 5 Hz) is the one the kidnap protocol of docs/results.md was
+            measured with; containing a look-alike run of single-Gaussian measurements (15–40 s, its
+            declaration retracted within 5 s of its end) needs a probation longer than the run (250
+            frames) with ``carry_abandoned_covariance`` — not the default until the defaults study
+            weighs it against teleport recovery on every kind of log.
+        carry_abandoned_covariance: propagate the abandoned track's covariance along the odometry chain
+            since the declaration (a long probation needs it); False keeps the fixed slack.
         mode_agree_probability: χ² probability (the mode's dimension) below whose quantile one mode of a
             multimodal measurement agrees with a pose: the back end's gate (``robust``'s
             ``gate_probability``), so that a mode the max-mixture factor may use explains the frame.
@@ -114,13 +119,14 @@ class KidnapConfig:
     consistency_probability: float = 0.99
     min_travel_m: float = 5.0
     max_run: int = 50
-    history: int = 250
+    history: int = 60
     look_alike_check: bool = True
     revert_window: int = 1
-    probation: int = 250
+    probation: int = 50
     ambiguous_window: int = 25
     run_counts_once: bool = True
     mode_agree_probability: float = 0.9999
+    carry_abandoned_covariance: bool = False
 
 
 def check_kidnap_config(c: KidnapConfig) -> None:
@@ -463,11 +469,13 @@ class KidnapDetector:
         i0 = next(i for i, f in enumerate(self._hist) if f.frame == k0)
         step = between(odo[i0], odo[-1])
         now = np.asarray(compose(pose0, step), dtype=np.float64)
-        # The abandoned track's covariance carried along the odometry since (lever arm of its heading,
-        # the chain's own), plus the slack.
-        jac = transform_jacobian(pose0, step)
-        chain = covariance_body_to_world(chain_covariance(self._hist, i0)[-1], now[2])
-        cov = jac @ cov0 @ jac.T + chain + np.diag([1.0, 1.0, 1e-2])
+        cov = cov0 + np.diag([1.0, 1.0, 1e-2])
+        if self.config.carry_abandoned_covariance:
+            # The abandoned track's covariance carried along the odometry since (lever arm of its
+            # heading, the chain's own), plus the slack.
+            jac = transform_jacobian(pose0, step)
+            chain = covariance_body_to_world(chain_covariance(self._hist, i0)[-1], now[2])
+            cov = jac @ cov0 @ jac.T + chain + np.diag([1.0, 1.0, 1e-2])
         if not self._agrees(self._hist[-1], now, cov):
             return None
         transform = np.asarray(compose(now, inverse(odo[-1])), dtype=np.float64)

@@ -215,6 +215,11 @@ def slow_chain(n: int, seed: int) -> Chain:
     return c
 
 
+#: A probation longer than a 40 s look-alike run of single-Gaussian measurements, with the abandoned
+#: track's covariance carried along the odometry: what containing such a run takes (not the default).
+CONTAINING = KidnapConfig(probation=250, history=250, carry_abandoned_covariance=True)
+
+
 def run_detector(
     chain: Chain,
     measured: list[list[tuple[np.ndarray, np.ndarray, float]] | None],
@@ -279,7 +284,7 @@ def test_look_alike_run_with_the_true_place_as_a_mode_is_not_declared() -> None:
     # The same run without the true place's mode is a consistent disagreeing run: declared (and, the
     # run over, retracted: the revert comes back within 5 s of its end).
     single = look_alike_modes(chain, range(100, 300), np.random.default_rng(3), true_mode=False)
-    _, found = run_detector(chain, single)
+    _, found = run_detector(chain, single, config=CONTAINING)
     assert [d.revert for d in found] == [False, True]
     assert 100 < found[0].frame <= 100 + KidnapConfig().window + 2
     assert 299 < found[1].frame <= 299 + 5 * 5
@@ -372,7 +377,8 @@ def test_single_mode_look_alike_run_is_retracted_within_5_s_of_its_end(
     chain = slow_chain(n, 15)
     single = look_alike_modes(chain, run, np.random.default_rng(7), true_mode=False)
     backend = Backend(
-        resolve_backend("detect", BackendConfig()), InitialPrior(chain.truth[0], np.diag([1.0, 1.0, 0.01]))
+        resolve_backend("detect", BackendConfig(kidnap=CONTAINING)),
+        InitialPrior(chain.truth[0], np.diag([1.0, 1.0, 0.01])),
     )
     with caplog.at_level("INFO", logger="relocalize.backend.smoother"):
         for k in range(n):
