@@ -58,8 +58,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "--modes",
         metavar="FILE",
-        help="the predictions' weighted modes: utime,mode,weight,x,y[,theta] rows taking the σ above, or "
-        "the project's modes CSV; written beside --out (default: none, one mode per prediction)",
+        help="the predictions' weighted modes: utime (µs),mode,weight,x,y (m)[,theta (rad)] rows taking the "
+        "σ above, or the project's modes CSV; written beside --out (default: none, one mode per prediction)",
     )
     add_pose_file_arguments(parser)
     add_progress_argument(parser, shows_progress=False)
