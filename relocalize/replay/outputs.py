@@ -1,6 +1,6 @@
 """Writing a replay's results into its output folder (each file atomic: complete or absent).
 
-Files (DESIGN.md "Contracts"; schemas in docs/formats.md):
+Files (docs/architecture.md; schemas in docs/formats.md):
 
 - ``config.toml`` — always: the config (the strategy's resolved keys in its ``[resolved]`` table);
 - ``tum``: ``trajectory_online.tum`` (from the first estimate on), ``trajectory_smoothed.tum``,
@@ -109,7 +109,14 @@ def write_outputs(
         session = dataclasses.replace(
             result.session, measurements=result.measurements, events=with_declared_kidnaps(result)
         )
-        write_mcap(out / REPLAY_MCAP, session, estimates=result.online, smoothed=result.smoothed)
+        write_mcap(
+            out / REPLAY_MCAP,
+            session,
+            estimates=result.online,
+            smoothed=result.smoothed,
+            image_format="jpeg",
+            progress=result.config.progress,
+        )
         written.append(out / REPLAY_MCAP)
     logger.info("wrote %s", ", ".join(p.name for p in written))
     return written
