@@ -51,7 +51,9 @@ KIDNAP_DECLARED = "kidnap-declared"
 #: Files written for each output kind (``report`` also writes PNG figures beside ``report.md``).
 OUTPUT_FILES: dict[str, tuple[str, ...]] = {
     "tum": (ONLINE_TUM, SMOOTHED_TUM, ODOMETRY_TUM, GROUNDTRUTH_TUM),
-    "estimates": (ESTIMATES_CSV, MEASUREMENTS_CSV),
+    # measurements.modes.csv: the modes file write_measurements puts beside measurements.csv when the
+    # measurements carry modes (relocalize.io.measurement_modes.measurement_modes_path).
+    "estimates": (ESTIMATES_CSV, MEASUREMENTS_CSV, "measurements.modes.csv"),
     "metrics": (METRICS_JSON,),
     "mcap": (REPLAY_MCAP,),
     "report": ("report.md",),
