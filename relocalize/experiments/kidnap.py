@@ -103,10 +103,11 @@ def study_replay_config() -> ReplayConfig:
 
 
 def study_synth_config() -> SynthConfig:
-    """The synthetic sessions of the study: the default simulator plus its look-alike runs (a confident
-    wrong place moving with the robot for tens of seconds, the true place as a secondary mode;
-    docs/synthetic.md), in every set; ``--set synth.regressor.look_alike_run_modes=false`` for the
-    single-mode variant."""
+    """The study's synthetic sessions with the simulator's look-alike runs on (a confident wrong place
+    moving with the robot for tens of seconds, the true place as a secondary mode; docs/synthetic.md) in
+    every set — the look-alike protocol, asked for with ``--set synth.regressor.look_alike_runs=true``
+    (and ``synth.regressor.look_alike_run_modes=false`` for the single-mode variant). The study's
+    default stays the simulator's default, off, so that the tables of docs/results.md reproduce."""
     base = SynthConfig()
     return dataclasses.replace(base, regressor=dataclasses.replace(base.regressor, look_alike_runs=True))
 
@@ -142,7 +143,7 @@ class KidnapStudyConfig:
         replay: the replay config the strategies start from (final smoothing off: only online
             estimates are judged).
         synth: the synthetic world and session config (``kidnap`` and ``route.duration_s`` are set per
-            set; look-alike runs on: :func:`study_synth_config`).
+            set; look-alike runs off unless asked for: :func:`study_synth_config`).
     """
 
     seed: int = 0
@@ -165,7 +166,7 @@ class KidnapStudyConfig:
     first_session: int = 0
     workers: int = 2
     replay: ReplayConfig = field(default_factory=lambda: study_replay_config())
-    synth: SynthConfig = field(default_factory=lambda: study_synth_config())
+    synth: SynthConfig = field(default_factory=SynthConfig)
 
 
 def check_study(c: KidnapStudyConfig) -> None:
