@@ -10,5 +10,8 @@ DEFAULT_KERNEL_THRESHOLDS: dict[str, float] = {
     "cauchy": 2.3849,
     "geman-mcclure": 2.9846,
     "dcs": 1.0,
+    # Barron's scale c (relocalize.backend.barron); at c = 1 the adaptive fit's density is Barron's own.
+    "barron": 1.0,
+    "adaptive-barron": 1.0,
 }
-KERNELS: tuple[str, ...] = ("none", "huber", "cauchy", "geman-mcclure", "dcs")
+KERNELS: tuple[str, ...] = ("none", "huber", "cauchy", "geman-mcclure", "dcs", "barron", "adaptive-barron")

@@ -48,8 +48,8 @@ class BackendConfig:
     """Settings of the factor-graph back end.
 
     Attributes:
-        kernel: robust kernel on measurement factors: none, huber, cauchy, geman-mcclure, dcs
-            (None: the strategy's).
+        kernel: robust kernel on measurement factors: none, huber, cauchy, geman-mcclure, dcs, barron,
+            adaptive-barron (:mod:`relocalize.backend.barron`; no preset uses them) (None: the strategy's).
         kernel_threshold: the kernel's tuning constant on the whitened error norm (Mahalanobis distance
             under the measurement's own covariance); None: the strategy's, else the kernel's default.
         gate: χ²-gate each measurement's innovation against its innovation covariance (None: strategy's).
@@ -89,6 +89,13 @@ class BackendConfig:
             tail and never pulls the estimate in; the gate, whose innovation covariance includes the
             state's uncertainty, is then the outlier test (as in graduated non-convexity, the kernel
             starts convex). 25 = a state σ five times the measurement's.
+        kernel_probability: the kernel's threshold as a χ² probability of each measurement's own
+            dimension d (2 or 3): Φ = χ²_d(p) for dcs, c = √χ²_d(p) for the others
+            (:func:`~relocalize.backend.barron.dof_kernel_threshold`). None (every preset): the fixed
+            ``kernel_threshold``; the two are exclusive.
+        barron_alpha: the shape α of the ``barron`` kernel (2: Gaussian, 0: Cauchy, −2: Geman–McClure),
+            and the shape ``adaptive-barron`` starts from before its first fit.
+        barron_alpha_min: the lowest shape ``adaptive-barron`` fits (its α grid is [this, 2]).
         detect_kidnaps: run the kidnap detector (None: the strategy's; only ``detect`` turns it on).
         kidnap: the detector's thresholds (:class:`~relocalize.backend.kidnap.KidnapConfig`).
     """
@@ -112,6 +119,9 @@ class BackendConfig:
     init_probability: float = 0.99
     init_min_travel_m: float = 5.0
     kernel_state_ratio: float = 25.0
+    kernel_probability: float | None = None
+    barron_alpha: float = 0.0
+    barron_alpha_min: float = -10.0
     detect_kidnaps: bool | None = None
     kidnap: KidnapConfig = field(default_factory=KidnapConfig)
 
@@ -149,7 +159,15 @@ def resolve_backend(strategy: str, config: BackendConfig) -> BackendConfig:
         raise ConfigError(
             f"backend.kernel: unknown kernel {quoted(out.kernel)}; expected one of {list(KERNELS)}"
         )
-    if out.kernel_threshold is None and out.kernel != "none":
+    if out.kernel_probability is not None and out.kernel_threshold is not None:
+        raise ConfigError(
+            "backend.kernel_probability and backend.kernel_threshold are exclusive (the threshold follows "
+            f"each measurement's dimension from the probability); got both, {quoted(out.kernel_probability)} "
+            f"and {quoted(out.kernel_threshold)}"
+        )
+    if out.kernel_probability is not None and out.kernel == "none":
+        raise ConfigError("backend.kernel_probability needs a robust kernel; backend.kernel is 'none'")
+    if out.kernel_threshold is None and out.kernel != "none" and out.kernel_probability is None:
         out = dataclasses.replace(out, kernel_threshold=DEFAULT_KERNEL_THRESHOLDS[str(out.kernel)])
     _check(out)
     return out
@@ -176,6 +194,15 @@ def _check(c: BackendConfig) -> None:
         raise ConfigError(f"backend.final_smoothing must be batch or none, got {quoted(c.final_smoothing)}")
     if not c.kernel_state_ratio > 0:
         raise ConfigError(f"backend.kernel_state_ratio must be > 0, got {quoted(c.kernel_state_ratio)}")
+    if c.kernel_probability is not None and not 0.0 < c.kernel_probability < 1.0:
+        raise ConfigError(f"backend.kernel_probability must be in (0, 1), got {quoted(c.kernel_probability)}")
+    if not c.barron_alpha_min < 1.9:
+        raise ConfigError(f"backend.barron_alpha_min must be < 1.9, got {quoted(c.barron_alpha_min)}")
+    if not c.barron_alpha_min <= c.barron_alpha <= 2.0:
+        raise ConfigError(
+            f"backend.barron_alpha must be in [backend.barron_alpha_min, 2] = [{c.barron_alpha_min:g}, 2], "
+            f"got {quoted(c.barron_alpha)}"
+        )
     if not c.min_variance > 0:
         raise ConfigError(f"backend.min_variance must be > 0, got {quoted(c.min_variance)}")
     check_kidnap_config(c.kidnap)
