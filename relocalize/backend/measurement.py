@@ -23,6 +23,7 @@ from gtsam.symbol_shorthand import X
 from numpy.typing import NDArray
 
 from relocalize.backend import scalar
+from relocalize.backend.barron import BARRON_KERNELS, kernel_for
 from relocalize.backend.factors import (
     MaxMixture,
     between_factor,
@@ -87,7 +88,19 @@ class MeasurementModel:
         if config.kernel is None or config.gate_probability is None:
             raise ConfigError("MeasurementModel needs a resolved BackendConfig (see resolve_backend)")
         self.config = config
-        self.kernel = make_kernel(config.kernel, config.kernel_threshold or 1.0)
+        if config.kernel == "adaptive-barron":
+            raise ConfigError(
+                "backend.kernel 'adaptive-barron': the online fit of Barron's shape is not part of the back "
+                "end yet (relocalize.backend.barron.fit_barron_alpha fits it offline); use 'barron' with "
+                "backend.barron_alpha"
+            )
+        if config.kernel_probability is None and config.kernel not in BARRON_KERNELS:
+            kernel = make_kernel(config.kernel, config.kernel_threshold or 1.0)
+            #: The kernel of a measurement factor by its dimension (2 position-only, 3 full pose).
+            self.kernels = {2: kernel, 3: kernel}
+        else:  # a threshold from a χ² probability of each dimension, or Barron's kernel
+            self.kernels = {d: kernel_for(config, d) for d in (2, 3)}
+        self.kernel = self.kernels[3]
         self.gate_thresholds = {d: chi2_quantile(config.gate_probability, d) for d in (2, 3)}
 
     def mixture(self, modes: FrameModes) -> MaxMixture:
@@ -108,10 +121,12 @@ class MeasurementModel:
         """The measurement's factor on X(k) — a max-mixture factor when it has ``modes`` —; without the
         kernel while ``state_cov_world`` (the predicted pose's covariance) is far less certain than the
         measurement (``kernel_state_ratio``; for modes, the mode of the smallest constant)."""
-        kernel = self.kernel
         mixture = self.mixture(modes) if modes is not None else None
         if mixture is not None:
             cov = modes.covariance[mixture.best]  # type: ignore[union-attr]
+            kernel = self.kernels[3 if math.isfinite(float(modes.pose[0, 2])) else 2]  # type: ignore[union-attr]
+        else:
+            kernel = self.kernels[3 if math.isfinite(m[2]) else 2]
         if state_cov_world is not None and float(np.trace(state_cov_world[:2, :2])) > (
             self.config.kernel_state_ratio * float(np.trace(cov[:2, :2]))
         ):
@@ -164,11 +179,12 @@ class MeasurementModel:
         if i < 0:
             return -1, 0.0
         distance = math.sqrt(float(w @ w) + 2.0 * float(mixture.constants[i]))
-        return i, kernel_weight(self.kernel, distance)
+        return i, kernel_weight(self.kernels[3 if math.isfinite(float(modes.pose[0, 2])) else 2], distance)
 
     def weight_at(self, pose: FloatArray, m: FloatArray, m_cov: FloatArray) -> float:
         """The kernel's weight of a measurement factor evaluated at ``pose``."""
-        if self.kernel is None:
+        kernel = self.kernels[3 if math.isfinite(m[2]) else 2]
+        if kernel is None:
             return 1.0
         if math.isfinite(m[2]):
             e = scalar.local_coordinates(m, pose)
@@ -176,7 +192,7 @@ class MeasurementModel:
         else:
             e = pose[:2] - m[:2]
             s = m_cov[:2, :2]
-        return kernel_weight(self.kernel, math.sqrt(max(scalar.mahalanobis2(e, s), 0.0)))
+        return kernel_weight(kernel, math.sqrt(max(scalar.mahalanobis2(e, s), 0.0)))
 
     def frame_factors(
         self,

@@ -3,7 +3,9 @@ kernel thresholds (relocalize.backend.barron)."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import gtsam
 import numpy as np
@@ -216,3 +218,29 @@ def test_the_config_refuses_conflicting_or_out_of_range_values() -> None:
         resolve_backend("detect", BackendConfig(kernel_probability=1.5))
     with pytest.raises(ConfigError, match=r"barron_alpha must be in \[backend.barron_alpha_min, 2\]"):
         resolve_backend("gate", BackendConfig(kernel="barron", barron_alpha=3.0))
+
+
+def test_the_replay_uses_the_dof_aware_threshold_and_barrons_kernel(tmp_path: Path) -> None:
+    """End to end on data/sample: a DCS threshold from a χ² probability of each measurement's dimension
+    down-weights fewer inliers than Φ = 1; Barron's kernel at α = 2 is the Gaussian factor (the counts
+    of plain gating); the adaptive shape, not yet fitted online, is refused with one clear line."""
+    from relocalize.cli import main
+
+    def counts(*sets: str) -> dict[str, int]:
+        out = tmp_path / f"run{len(list(tmp_path.iterdir()))}"
+        args = ["replay", "data/sample", "--outputs", "metrics", "--out", str(out), "--no-progress"]
+        for item in sets:
+            args += ["--set", item]
+        assert main(args) == 0
+        return json.loads((out / "metrics.json").read_text())["counts"]
+
+    phi_one = counts("strategy=robust")
+    dof = counts("strategy=robust", "backend.kernel_probability=0.95")
+    assert dof["down_weighted"] < phi_one["down_weighted"]
+    gaussian = counts("strategy=gate", "backend.kernel=barron", "backend.barron_alpha=2")
+    gated = counts("strategy=gate")
+    assert gaussian["down_weighted"] == 0 and gaussian["used"] == gated["used"]
+    with pytest.raises(ConfigError, match="adaptive-barron"):
+        from relocalize.backend.measurement import MeasurementModel
+
+        MeasurementModel(resolve_backend("gate", BackendConfig(kernel="adaptive-barron")))
