@@ -4,10 +4,16 @@ prediction, workflows — imported one way, every import of the project at a mod
 
 from __future__ import annotations
 
-import ast
 from pathlib import Path
 
-from tests.structure import import_cycles, import_graph, long_modules, modules, private_name_uses
+from tests.structure import (
+    function_local_imports,
+    import_cycles,
+    import_graph,
+    long_modules,
+    modules,
+    private_name_uses,
+)
 
 REGRESSOR = Path(__file__).resolve().parents[2] / "relocalize" / "regressor"
 MAX_LINES = 700
@@ -37,28 +43,6 @@ LAYERS: dict[str, int] = {
 }
 # Imported inside functions on purpose: optional dependencies a model may not need.
 LAZY_OK = {"torchvision", "gpytorch"}
-
-
-def function_local_imports(package: Path, allowed: set[str]) -> list[str]:
-    """``"module:line: name"`` for each import inside a function or class body under ``package`` whose top
-    package is not in ``allowed``; ``importlib.import_module`` calls are not looked at."""
-    out = []
-    for module in modules(package).values():
-        tree = ast.parse(module.path.read_text(encoding="utf-8"))
-        for scope in ast.walk(tree):
-            if not isinstance(scope, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
-                continue
-            for node in ast.walk(scope):
-                if isinstance(node, ast.Import):
-                    names = [a.name for a in node.names]
-                elif isinstance(node, ast.ImportFrom):
-                    names = ["." * node.level + (node.module or "")]
-                else:
-                    continue
-                out.extend(
-                    f"{module.name}:{node.lineno}: {n}" for n in names if n.split(".")[0] not in allowed
-                )
-    return sorted(set(out))
 
 
 def test_function_local_imports_are_found(tmp_path: Path) -> None:
