@@ -279,3 +279,22 @@ def test_ctrl_c_while_the_kidnap_workers_start_is_one_line(tmp_path: Path) -> No
         f"relocalize kidnap: interrupted; the sessions done so far are in {out / 'events.csv'} and "
         f"{out / 'runs.csv'} (no summary.json)\n"
     )
+
+
+def test_a_closed_pipe_ends_the_command_quietly(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`relocalize info … | head -1`: the reader has closed the pipe before the command writes; the
+    command stops without a traceback and with SIGPIPE's status (141), as a pipe's writer does."""
+    import io
+    import os
+
+    from relocalize.cli import main
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader is gone: every write raises BrokenPipeError (EPIPE)
+    stdout = io.TextIOWrapper(io.FileIO(write_end, "w"), write_through=True)
+    monkeypatch.setattr("sys.stdout", stdout)
+    assert main(["info", "data/sample"]) == 141
+    monkeypatch.undo()
+    assert "Traceback" not in capsys.readouterr().err

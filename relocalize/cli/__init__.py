@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Collection, Sequence
 
@@ -129,6 +130,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         kept = f"; {e}" if str(e) else ""
         print(f"relocalize {args.command}: interrupted{kept}", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader of stdout went away (`relocalize info … | head`): stop quietly, as a pipe's writer
+        # killed by SIGPIPE does, and keep Python from failing again on flushing stdout at exit.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return 141
 
 
 def one_line(message: str) -> str:
