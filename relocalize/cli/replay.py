@@ -50,6 +50,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="a regressor checkpoint, run on the session's images (cached in CKPT.cache/) (default: none)",
     )  # fmt: skip
     parser.add_argument(
+        "--max-modes", type=int, default=0, metavar="K",
+        help="with --model: a mixture model's modes per frame, fused by the max-mixture factor (0 … 8; "
+        "4 is the usual choice) (default 0: the single Gaussian only)",
+    )  # fmt: skip
+    parser.add_argument(
         "--no-model-cache", action="store_true",
         help="with --model: predict again instead of reading or writing CKPT.cache/",
     )  # fmt: skip
@@ -121,9 +126,14 @@ def load_measurements(args: argparse.Namespace, session: Session, config: Replay
     if args.model is not None:
         from relocalize.regressor.predict import cached_predict_session, predict_session
 
+        max_modes = int(getattr(args, "max_modes", 0))
+        if not 0 <= max_modes <= 8:
+            from relocalize.errors import ConfigError
+
+            raise ConfigError(f"--max-modes: expected 0 … 8 modes per frame, got {max_modes}")
         if getattr(args, "no_model_cache", False):
-            return predict_session(session, args.model)
-        return cached_predict_session(session, args.model)
+            return predict_session(session, args.model, max_modes=max_modes)
+        return cached_predict_session(session, args.model, max_modes=max_modes)
     if session.measurements is None:
         from relocalize.errors import MissingInputError
 

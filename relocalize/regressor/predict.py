@@ -238,7 +238,7 @@ def predict_session(
     device: str = "auto",
     camera: int | None = None,
     calibrated: bool = True,
-    max_modes: int = MIXTURE_MAX_MODES,
+    max_modes: int = 0,
 ) -> Measurements:
     """Regressor measurements for every frame of one camera of ``session``.
 
@@ -246,7 +246,9 @@ def predict_session(
         session: an NCLT-layout session (ground truth not needed).
         checkpoint_path: a finished checkpoint of :func:`relocalize.regressor.train.train_model`.
         camera: the camera to use; default the one the model was trained on.
-        max_modes: a ``mixture`` model's modes per frame (at most 8; 0: none, the Gaussian only).
+        max_modes: a ``mixture`` model's modes per frame (at most 8; 0, the default: none, the Gaussian
+            only — the back end's max-mixture factor is asked for, not on by default, until the defaults
+            study weighs it; :data:`~relocalize.regressor.heads.MIXTURE_MAX_MODES` (4) is the usual K).
 
     Returns:
         Measurements (utime of each frame, pose (x, y, θ) in the session's world frame, covariance in
@@ -290,6 +292,7 @@ def cached_predict_session(
     batch_size: int = 128,
     device: str = "auto",
     camera: int | None = None,
+    max_modes: int = 0,
 ) -> Measurements:
     """:func:`predict_session`, cached: the measurements of one (checkpoint, session, camera) are written
     once to ``cache_dir`` (default ``<checkpoint>.cache/``) and read back by later calls.
@@ -315,7 +318,7 @@ def cached_predict_session(
     utime = np.ascontiguousarray(session.images[camera].utime, dtype=np.int64)
     key = {
         "format": CACHE_FORMAT,
-        "max_modes": MIXTURE_MAX_MODES,
+        "max_modes": int(max_modes),
         "min_mode_weight": MIXTURE_MIN_MODE_WEIGHT,
         "checkpoint_sha256": _file_digest(ckpt),
         "session": session.name,
@@ -340,7 +343,9 @@ def cached_predict_session(
                 modes = MeasurementModes(modes.row, modes.mode, modes.weight, modes.pose,
                                          modes.covariance, name=f"{name} modes")  # fmt: skip
             return Measurements(found.utime, found.pose, found.covariance, name=name, modes=modes)
-    measurements = predict_session(session, ckpt, batch_size=batch_size, device=device, camera=camera)
+    measurements = predict_session(
+        session, ckpt, batch_size=batch_size, device=device, camera=camera, max_modes=max_modes
+    )
     folder.mkdir(parents=True, exist_ok=True)
     write_measurements(entry, measurements)
     rows = 0 if measurements.modes is None else len(measurements.modes)

@@ -14,7 +14,12 @@ import torch
 from relocalize.regressor.checkpoint import load_model
 from relocalize.regressor.datasets import PoseImageSet
 from relocalize.regressor.ensemble import EnsembleRegressor
-from relocalize.regressor.heads import heading_clusters, mixture_gaussian, mixture_modes
+from relocalize.regressor.heads import (
+    MIXTURE_MAX_MODES,
+    heading_clusters,
+    mixture_gaussian,
+    mixture_modes,
+)
 from relocalize.regressor.predict import (
     cached_predict_session,
     modes_table,
@@ -30,6 +35,10 @@ from .conftest import make_set, render, tiny_config
 CPU = torch.device("cpu")
 H = 24
 BINS = (torch.arange(H) + 0.5) * (2 * math.pi / H) - math.pi
+
+
+#: Modes asked of a mixture model in these tests (the usual K; the default is none).
+K = MIXTURE_MAX_MODES
 
 
 def _parts(
@@ -192,11 +201,12 @@ def test_predicted_measurements_carry_their_modes_through_the_cache(
     import relocalize.regressor.predict as predict
 
     session = _session(toy_test)
-    meas = predict_session(session, mixture_model, device="cpu")
+    meas = predict_session(session, mixture_model, device="cpu", max_modes=K)
     assert meas.modes is not None and np.all(meas.modes.count(len(meas)) >= 1)
-    assert predict_session(session, mixture_model, device="cpu", max_modes=0).modes is None
+    # the modes are asked for: by default a mixture model gives the single Gaussian, as before
+    assert predict_session(session, mixture_model, device="cpu").modes is None
     cache = tmp_path / "cache"
-    first = cached_predict_session(session, mixture_model, cache_dir=cache, device="cpu")
+    first = cached_predict_session(session, mixture_model, cache_dir=cache, device="cpu", max_modes=K)
     assert (cache / "2012-01-08_cam5.modes.csv").is_file()
     calls: list[int] = []
     real = predict.predict_session
@@ -206,7 +216,7 @@ def test_predicted_measurements_carry_their_modes_through_the_cache(
         return real(*args, **kwargs)  # type: ignore[arg-type]
 
     monkeypatch.setattr(predict, "predict_session", counting)
-    again = cached_predict_session(session, mixture_model, cache_dir=cache, device="cpu")
+    again = cached_predict_session(session, mixture_model, cache_dir=cache, device="cpu", max_modes=K)
     assert calls == [] and again.modes is not None and first.modes is not None
     for key in ("row", "mode", "weight", "pose", "covariance"):
         np.testing.assert_array_equal(getattr(again.modes, key), getattr(first.modes, key))
@@ -216,11 +226,11 @@ def test_predicted_measurements_carry_their_modes_through_the_cache(
     key = json.loads(meta.read_text(encoding="utf-8"))
     meta.write_text(json.dumps({k: v for k, v in key.items() if k != "format"}), encoding="utf-8")
     (cache / "2012-01-08_cam5.modes.csv").unlink()
-    third = cached_predict_session(session, mixture_model, cache_dir=cache, device="cpu")
+    third = cached_predict_session(session, mixture_model, cache_dir=cache, device="cpu", max_modes=K)
     assert calls == [1] and third.modes is not None
     # a modes file lost from a current entry is noticed too
     (cache / "2012-01-08_cam5.modes.csv").unlink()
-    cached_predict_session(session, mixture_model, cache_dir=cache, device="cpu")
+    cached_predict_session(session, mixture_model, cache_dir=cache, device="cpu", max_modes=K)
     assert calls == [1, 1]
 
 
@@ -231,7 +241,7 @@ def test_a_gaussian_head_emits_no_modes(
     train_model(
         toy_train.subset(np.arange(96)), toy_val, tiny_config("fixed", epochs=1), path, progress=False
     )
-    meas = predict_session(_session(make_set(8, seed=4)), path, device="cpu")
+    meas = predict_session(_session(make_set(8, seed=4)), path, device="cpu", max_modes=K)
     assert meas.modes is None
 
 
