@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.axes import Axes
 from numpy.typing import ArrayLike
-from scipy.stats import chi2
 
+from relocalize.evaluation.consistency import chi2_mean_bounds
 from relocalize.plots.figure import COLORS, legend_outside
 
 
 def chi2_bounds(dof: int, *, confidence: float = 0.95, samples: int = 1) -> tuple[float, float]:
-    """Two-sided χ² bounds of the mean of ``samples`` independent NEES values with ``dof`` each."""
-    a = (1.0 - confidence) / 2.0
-    n = dof * samples
-    return float(chi2.ppf(a, n)) / samples, float(chi2.ppf(1.0 - a, n)) / samples
+    """Two-sided χ² bounds of the mean of ``samples`` independent NEES values with ``dof`` each (the
+    evaluation's :func:`~relocalize.evaluation.consistency.chi2_mean_bounds`, in the figures' argument
+    order)."""
+    return chi2_mean_bounds(samples, dof, confidence)
 
 
 def plot_consistency(
