@@ -160,6 +160,14 @@ class Odometry:
 MAX_MEASUREMENT_MODES = 8
 
 
+def mode_numbers(row: IntArray) -> IntArray:
+    """(M,) the mode index each row of a grouped mode table must carry: 0, 1, … within each run of equal
+    ``row`` (the owning measurement), restarting at every new one."""
+    m = row.shape[0]
+    starts = np.r_[True, row[1:] != row[:-1]] if m else np.zeros(0, dtype=bool)
+    return np.arange(m) - np.maximum.accumulate(np.where(starts, np.arange(m), 0))
+
+
 @dataclass(frozen=True, eq=False)
 class MeasurementModes:
     """The weighted Gaussian modes of multimodal measurements (``measurement_modes_<date>.csv``).
@@ -200,8 +208,7 @@ class MeasurementModes:
             return
         if np.any(np.diff(self.row) < 0) or self.row[0] < 0:
             raise DataError(f"{self.name}: rows must be grouped by measurement (non-decreasing, ≥ 0)")
-        starts = np.r_[True, self.row[1:] != self.row[:-1]]
-        expected = np.arange(m) - np.maximum.accumulate(np.where(starts, np.arange(m), 0))
+        expected = mode_numbers(self.row)
         bad = np.flatnonzero(self.mode != expected)
         if bad.size:
             i = int(bad[0])

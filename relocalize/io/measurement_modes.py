@@ -42,6 +42,7 @@ from relocalize.types import (
     MIN_MEASUREMENT_VARIANCE,
     MeasurementModes,
     Measurements,
+    mode_numbers,
 )
 
 log = logging.getLogger(__name__)
@@ -114,9 +115,7 @@ def _owners(
 
 def _check_grouping(path: Path, row: NDArray[np.int64], mode: NDArray[np.int64], first: int) -> None:
     """Modes count 0, 1, … within each measurement, at most MAX_MEASUREMENT_MODES of them."""
-    m = row.size
-    starts = np.r_[True, row[1:] != row[:-1]] if m else np.zeros(0, dtype=bool)
-    expected = np.arange(m) - np.maximum.accumulate(np.where(starts, np.arange(m), 0))
+    expected = mode_numbers(row)
     bad = np.flatnonzero(mode != expected)
     if bad.size:
         i = int(bad[0])
