@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from relocalize import plots
 from relocalize.errors import ConfigError, InputFormatError, MissingInputError
-from relocalize.io.atomic import atomic_write, write_text_atomic
+from relocalize.io.atomic import atomic_write, check_output_dir, write_text_atomic
 from relocalize.io.textio import read_text
 from relocalize.report import (
     REPLAY_SCHEMA_PREFIX,
@@ -408,8 +408,8 @@ def write_comparison(
         The path of compare.md.
 
     Raises:
-        ConfigError: no run, labels that do not match the runs or repeat, an ``out_dir`` that is a file
-            or cannot be created.
+        ConfigError: no run, labels that do not match the runs or repeat, an ``out_dir`` that cannot be
+            the output folder (:func:`~relocalize.io.atomic.check_output_dir`) or cannot be created.
         MissingInputError, InputFormatError: a folder that is not a replay's output (naming it), or a
             malformed file in one; runs in different world frames (their plan views cannot overlay).
     """
@@ -428,9 +428,7 @@ def write_comparison(
             f"world frame {next(iter(frames - {first}))} differs from {first} of {runs[0].path}; "
             "compare runs of logs in one world frame",
         )
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"{out}: a file, not a folder; the comparison is written into a folder")
+    out = check_output_dir(out_dir, files=(MARKDOWN_NAME, CSV_NAME, *FIGURE_NAMES.values()))
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
