@@ -51,7 +51,7 @@ from numpy.typing import NDArray
 
 from relocalize import geometry
 from relocalize.errors import ConfigError, DataError
-from relocalize.types import FloatArray, IntArray, Odometry, PoseSeries
+from relocalize.types import FloatArray, IntArray, Odometry, PoseSeries, in_gaps
 
 logger = logging.getLogger(__name__)
 
@@ -222,9 +222,7 @@ def coverage_mask(odometry: Odometry, utime: IntArray, *, max_gap_us: int | None
         return np.zeros(q.shape, dtype=bool)
     inside = (q >= t[0]) & (q <= t[-1])
     if max_gap_us is not None:
-        hi = np.clip(np.searchsorted(t, q, side="left"), 1, t.shape[0] - 1)
-        exact = t[np.clip(np.searchsorted(t, q), 0, t.shape[0] - 1)] == q
-        inside &= exact | ((t[hi] - t[hi - 1]) <= max_gap_us)
+        inside &= ~in_gaps(t, q, max_gap_us)
     return np.asarray(inside)
 
 

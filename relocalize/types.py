@@ -516,6 +516,21 @@ class Estimates:
         return PoseSeries(self.utime[v], self.pose[v], self.covariance[v], name=self.name)
 
 
+def in_gaps(utime: IntArray, query: IntArray, max_gap_us: int) -> NDArray[np.bool_]:
+    """(M,) True where a query time falls between two consecutive rows of ``utime`` (strictly increasing)
+    more than ``max_gap_us`` apart — the one gap rule of interpolation, ground-truth coverage and
+    odometry coverage. A query on a row is never in a gap; queries outside [utime[0], utime[−1]] are
+    judged by the first or last pair of rows (callers test coverage apart); fewer than two rows have no
+    gap."""
+    t = np.asarray(utime, dtype=np.int64)
+    q = np.asarray(query, dtype=np.int64)
+    if t.shape[0] < 2:
+        return np.zeros(q.shape, dtype=bool)
+    hi = np.clip(np.searchsorted(t, q, side="left"), 1, t.shape[0] - 1)
+    exact = t[np.minimum(np.searchsorted(t, q), t.shape[0] - 1)] == q
+    return np.asarray(~exact & ((t[hi] - t[hi - 1]) > max_gap_us))
+
+
 def interpolate_poses(series: PoseSeries, utime: IntArray, *, max_gap_us: int | None = None) -> FloatArray:
     """Poses of ``series`` at the query times: linear position, shortest-arc heading.
 
@@ -552,8 +567,7 @@ def interpolate_poses(series: PoseSeries, utime: IntArray, *, max_gap_us: int | 
         return np.repeat(series.pose[:1], q.shape[0], axis=0)
     span = (t[hi] - t[lo]).astype(np.float64)
     if max_gap_us is not None:
-        exact = t[np.minimum(np.searchsorted(t, q), len(t) - 1)] == q
-        gap = np.flatnonzero((span > max_gap_us) & ~exact)
+        gap = np.flatnonzero(in_gaps(t, q, max_gap_us))
         if gap.size:
             i = int(gap[0])
             raise DataError(

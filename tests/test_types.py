@@ -10,6 +10,7 @@ from relocalize.types import (
     Measurements,
     Odometry,
     PoseSeries,
+    in_gaps,
     interpolate_poses,
 )
 
@@ -109,3 +110,11 @@ def test_a_mode_of_a_measurement_that_does_not_exist_is_refused() -> None:
             np.tile(np.eye(3), (2, 1, 1)),
             modes=_modes([3], [0], [1.0]),
         )
+
+
+def test_in_gaps_marks_queries_between_rows_too_far_apart() -> None:
+    t = np.array([0, 10, 20, 100, 110], dtype=np.int64)  # one gap of 80 between rows 2 and 3
+    q = np.array([5, 20, 21, 50, 99, 100, 105], dtype=np.int64)
+    assert in_gaps(t, q, 50).tolist() == [False, False, True, True, True, False, False]
+    assert not in_gaps(t, q, 80).any()  # a gap of exactly the limit is allowed
+    assert not in_gaps(t[:1], q, 1).any()  # one row has no gap

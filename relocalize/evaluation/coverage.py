@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from relocalize.types import IntArray, PoseSeries, interpolate_poses
+from relocalize.types import IntArray, PoseSeries, in_gaps, interpolate_poses
 
 #: Largest ground-truth gap (µs) across which a reference pose is still interpolated (the NCLT reader's
 #: ``max_gt_gap_s`` default: NCLT ground truth comes at about 100 Hz outside its holes).
@@ -68,10 +68,8 @@ def reference_coverage(
         return ReferenceCoverage(none, ~none, none.copy(), max_gap_us)
     outside = (q < t[0]) | (q > t[-1])
     in_gap = np.zeros(q.shape, dtype=bool)
-    if max_gap_us is not None and t.shape[0] > 1:
-        hi = np.clip(np.searchsorted(t, q, side="left"), 1, t.shape[0] - 1)
-        exact = t[np.minimum(np.searchsorted(t, q), t.shape[0] - 1)] == q
-        in_gap = ~outside & ~exact & ((t[hi] - t[hi - 1]) > max_gap_us)
+    if max_gap_us is not None:
+        in_gap = ~outside & in_gaps(t, q, max_gap_us)
     return ReferenceCoverage(~outside & ~in_gap, outside, in_gap, max_gap_us)
 
 
