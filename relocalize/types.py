@@ -474,6 +474,8 @@ class Estimates:
         status: (N,) status of that frame's measurement, one of :data:`MEASUREMENT_STATUSES`.
         mode: (N,) int64 the measurement's mode the estimate used (0 for a single-mode measurement), −1
             where none was (the null component, rejected, missing, kidnap); None when not recorded.
+        trust: (N, 2) the factors the measurement trust applied to the frame's stated position and
+            heading covariance (variance units; 1: unchanged); None when trust was off.
     """
 
     utime: IntArray
@@ -482,6 +484,7 @@ class Estimates:
     status: tuple[str, ...]
     name: str = "estimates"
     mode: IntArray | None = None
+    trust: FloatArray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "utime", _as_int(self.utime))
@@ -498,6 +501,10 @@ class Estimates:
             object.__setattr__(self, "mode", _as_int(self.mode))
             if self.mode.shape != (n,) or (n and int(self.mode.min()) < -1):
                 raise DataError(f"{self.name}: mode must hold one index ≥ −1 per row")
+        if self.trust is not None:
+            object.__setattr__(self, "trust", _as_float(self.trust))
+            if self.trust.shape != (n, 2) or not bool(np.all(self.trust > 0)):
+                raise DataError(f"{self.name}: trust must hold two factors > 0 per row")
         unknown = sorted(set(self.status) - set(MEASUREMENT_STATUSES))
         if unknown:
             raise DataError(f"{self.name}: unknown status {unknown[0]!r}; expected {MEASUREMENT_STATUSES}")

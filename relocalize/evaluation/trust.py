@@ -47,10 +47,10 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import optimize, stats
 
 from relocalize import geometry
 from relocalize.errors import ConfigError, DataError
+from relocalize.stats import chi2_quantile, regularized_lower_gamma
 from relocalize.types import FloatArray, IntArray
 
 TrustPart = Literal["position", "heading"]
@@ -215,6 +215,8 @@ class OnlineTrust:
         rho: (N,) ρ per measurement step of the position errors.
         ess_inflation: (N,) (1 + ρ)/(1 − ρ).
         odometry_scale: (N,) s.
+        fits: every window's fit, in order.
+        fit_index: (N,) index into ``fits`` of the fit behind each frame (−1 where none).
     """
 
     utime: IntArray
@@ -226,6 +228,8 @@ class OnlineTrust:
     rho: FloatArray
     ess_inflation: FloatArray
     odometry_scale: FloatArray
+    fits: tuple[MeasurementTrust, ...] = ()
+    fit_index: IntArray | None = None
 
 
 def _inflation(rho: float) -> float:
@@ -319,14 +323,14 @@ def _block_rotations(utime: IntArray, position: FloatArray, odo: FloatArray, blo
 def _robust_variance(squared: FloatArray, dof: int, trim_probability: float) -> float:
     """Per-axis variance from squared norms of dof-dimensional disagreements: a χ²-trimmed mean scaled
     from a median first guess (so gross outliers do not count), corrected for the trimming."""
-    first = float(np.median(squared)) / float(stats.chi2.ppf(0.5, dof))
+    first = float(np.median(squared)) / chi2_quantile(0.5, dof)
     if first <= 0.0:
         return 0.0
     if trim_probability >= 1.0:
         return float(np.mean(squared)) / dof
-    q = float(stats.chi2.ppf(trim_probability, dof))
+    q = chi2_quantile(trim_probability, dof)
     kept = squared[squared <= q * first]
-    truncated_mean = dof * float(stats.chi2.cdf(q, dof + 2)) / trim_probability
+    truncated_mean = dof * regularized_lower_gamma((dof + 2) / 2.0, q / 2.0) / trim_probability
     return float(np.mean(kept)) / truncated_mean
 
 
@@ -368,6 +372,8 @@ def _fit(steps: IntArray, d_hat: FloatArray, v_odo: FloatArray, config: TrustCon
     lags = steps.astype(np.float64)
     floor = max(float(np.max(d_hat)) * 1e-9, 1e-300)
     upper = np.array([np.inf, np.inf, config.max_odometry_scale])
+
+    from scipy import optimize  # only when fitting: the replay's start-up does not pay for it
 
     def solve(log_tau: float, weight: FloatArray) -> tuple[float, FloatArray]:
         rho = float(np.exp(-1.0 / np.exp(log_tau)))
@@ -521,6 +527,8 @@ def estimate_trust_online(
     n = t.shape[0]
     out = {name: np.full(n, np.nan) for name in ("pos", "head", "rho", "infl", "odo")}
     start, end = np.full(n, -1, np.int64), np.full(n, -1, np.int64)
+    fits: list[MeasurementTrust] = []
+    index = np.full(n, -1, np.int64)
     for stop in range(min_window, n, update_every):
         first = max(0, stop - window)
         fit = estimate_trust(
@@ -537,6 +545,18 @@ def estimate_trust_online(
         out["infl"][rows], out["odo"][rows] = fit.ess_inflation, fit.odometry_scale
         out["head"][rows] = np.nan if fit.heading_scale is None else fit.heading_scale
         start[rows], end[rows] = first, stop
+        index[rows] = len(fits)
+        fits.append(fit)
     return OnlineTrust(
-        t.copy(), end >= 0, start, end, out["pos"], out["head"], out["rho"], out["infl"], out["odo"]
+        t.copy(),
+        end >= 0,
+        start,
+        end,
+        out["pos"],
+        out["head"],
+        out["rho"],
+        out["infl"],
+        out["odo"],
+        tuple(fits),
+        index,
     )

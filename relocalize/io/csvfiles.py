@@ -10,7 +10,9 @@ Schemas (docs/architecture.md; docs/formats.md):
 - estimates: ``utime,x,y,theta,cxx,cxy,cxt,cyy,cyt,ctt,status,mode`` — the online estimate and its
   marginal covariance in world axes; pose and covariance fields empty where no estimate exists; ``mode``
   the measurement's mode the estimate used (0 for a single-mode measurement, −1 for none). Files without
-  the ``mode`` column (written before it existed) read with ``mode`` None.
+  the ``mode`` column (written before it existed) read with ``mode`` None. A replay with measurement
+  trust on adds ``trust_position,trust_heading``: the factors on the frame's stated position and heading
+  covariance (variance units, 1 unchanged).
 - events: ``utime,kind,x_from,y_from,theta_from,x_to,y_to,theta_to``.
 
 Floats are written with Python's ``repr`` (the shortest text that reads back exactly), so every
@@ -63,6 +65,8 @@ MEASUREMENTS_HEADER: tuple[str, ...] = ("utime", "x", "y", "theta", "cxx", "cxy"
 ESTIMATES_HEADER: tuple[str, ...] = (*MEASUREMENTS_HEADER, "status")
 #: The estimates header with the ``mode`` column (what the replay writes).
 ESTIMATES_MODE_HEADER: tuple[str, ...] = (*ESTIMATES_HEADER, "mode")
+#: ... and with the measurement trust's factors (what a replay with ``[trust]`` on writes).
+ESTIMATES_TRUST_HEADER: tuple[str, ...] = (*ESTIMATES_MODE_HEADER, "trust_position", "trust_heading")
 EVENTS_HEADER: tuple[str, ...] = (
     "utime",
     "kind",
@@ -310,7 +314,10 @@ def read_estimates(path: str | Path) -> Estimates:
     """
     p = Path(path)
     first_line = next(iter(split_lines(read_text(p, "estimates file"))), "").strip()
-    header = ESTIMATES_MODE_HEADER if first_line == ",".join(ESTIMATES_MODE_HEADER) else ESTIMATES_HEADER
+    header = next(
+        (h for h in (ESTIMATES_TRUST_HEADER, ESTIMATES_MODE_HEADER) if first_line == ",".join(h)),
+        ESTIMATES_HEADER,
+    )
     columns, first = read_header_table(p, header, "estimates file")
     utime = utime_fields(p, columns[0], first_line=first)
     lines = np.arange(first, first + utime.shape[0], dtype=np.int64)
@@ -334,7 +341,15 @@ def read_estimates(path: str | Path) -> Estimates:
     cov = _covariance_from_triu(triu)
     require_psd(p, cov[has_cov], lines=lines[has_cov], what="covariance")
     mode = _mode_column(p, columns[11], lines) if len(header) > 11 else None
-    return Estimates(utime, pose, cov, status, name=p.name, mode=mode)
+    trust = None
+    if len(header) > 12:
+        trust = _parse_floats(p, columns, header, first, ("trust_position", "trust_heading"))
+        bad = np.flatnonzero(~np.all(np.isfinite(trust) & (trust > 0), axis=1))
+        if bad.size:
+            raise InputFormatError(
+                p, "columns trust_position, trust_heading: expected numbers > 0", line=int(lines[bad[0]])
+            )
+    return Estimates(utime, pose, cov, status, name=p.name, mode=mode, trust=trust)
 
 
 def _mode_column(path: Path, fields: list[str], lines: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -353,14 +368,18 @@ def write_estimates(path: str | Path, estimates: Estimates) -> None:
     """Write ``estimates`` as an estimates CSV (atomic); NaN fields are written empty. The ``mode``
     column is written when ``estimates.mode`` is recorded (not None)."""
     triu = _triu_from_covariance(estimates.covariance)
-    mode = estimates.mode
+    mode, trust = estimates.mode, estimates.trust
+    if trust is not None and mode is None:
+        mode = np.full(len(estimates), -1, dtype=np.int64)
+    header = ESTIMATES_HEADER if mode is None else ESTIMATES_MODE_HEADER
     with atomic_write(path) as f:
-        f.write(",".join(ESTIMATES_HEADER if mode is None else ESTIMATES_MODE_HEADER) + "\n")
+        f.write(",".join(header if trust is None else ESTIMATES_TRUST_HEADER) + "\n")
         for k in range(len(estimates)):
             m = None if mode is None else int(mode[k])
-            f.write(
-                _estimate_line(int(estimates.utime[k]), estimates.pose[k], triu[k], estimates.status[k], m)
-            )
+            line = _estimate_line(int(estimates.utime[k]), estimates.pose[k], triu[k], estimates.status[k], m)
+            if trust is not None:
+                line = line[:-1] + f",{float(trust[k, 0])!r},{float(trust[k, 1])!r}\n"
+            f.write(line)
 
 
 def _estimate_line(utime: int, pose: FloatArray, triu: FloatArray, status: str, mode: int | None) -> str:

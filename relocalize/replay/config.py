@@ -71,6 +71,90 @@ class MeasurementConfig:
     fallback_sigmas: tuple[float, float, float] | None = None
 
 
+#: The trust modes ``[trust] mode`` may name.
+TRUST_MODES: tuple[str, ...] = ("off", "scale", "inflate")
+
+
+@dataclass(frozen=True)
+class TrustSettings:
+    """How far to believe the measurements (``[trust]`` keys).
+
+    Attributes:
+        mode: ``off``, ``scale`` or ``inflate`` (:mod:`relocalize.replay.trust`).
+        window_s: the fit's window: the measurements of the last this many seconds before a frame.
+        min_window_s: no estimate (stated covariances) until this many seconds of measurements precede.
+        update_every_s: seconds of measurements between refits.
+        max_baseline_s: the longest baseline of the fit (it should exceed a few correlation times).
+        max_odometry_scale: the highest odometry covariance scale s the fit may give: a stated odometry
+            covariance is often wrong by a few times (NCLT's default model ≈ 6× too large in variance), but
+            without a bound an error of the measurements correlated beyond the baselines is explained
+            as odometry drift.
+        min_scale: lowest factor on a stated covariance (variance units); below 1 the data may trust
+            a measurement more than its stated covariance says.
+        max_scale: highest factor (variance units).
+        guard: the do-no-harm guard.
+        warmup_factor: factor on the stated covariance (variance units) of the frames before the first
+            estimate (``min_window_s``): 1 believes the stated covariance until the data say otherwise, a
+            large one follows odometry from the prior until they do.
+        guard_max_odometry_scale: the guard compares with the odometry covariance scaled by the fitted s
+            clipped to [1, this]: 1 (the default) takes the stated odometry covariance, so that a large
+            fitted s — how an error correlated beyond the baselines shows — cannot vouch for the
+            measurements.
+        guard_ratio: the guard acts when the measurements' part of the disagreement is at least this
+            many times the odometry's.
+        guard_window_s: while guarded, the measurements of this many seconds count as one.
+    """
+
+    mode: str = "off"
+    window_s: float = 600.0
+    min_window_s: float = 120.0
+    update_every_s: float = 30.0
+    max_baseline_s: float = 60.0
+    max_odometry_scale: float = 100.0
+    min_scale: float = 0.5
+    max_scale: float = 1e6
+    guard: bool = False
+    warmup_factor: float = 1.0
+    guard_max_odometry_scale: float = 1.0
+    guard_ratio: float = 1.0
+    guard_window_s: float = 600.0
+
+    def check(self) -> None:
+        """Raises ConfigError for an unknown mode or a value out of range."""
+        if self.mode not in TRUST_MODES:
+            raise ConfigError(f"trust.mode: expected one of {list(TRUST_MODES)}, got {quoted(self.mode)}")
+        for key in (
+            "window_s",
+            "min_window_s",
+            "update_every_s",
+            "max_baseline_s",
+            "max_odometry_scale",
+            "min_scale",
+            "warmup_factor",
+            "guard_ratio",
+            "guard_window_s",
+        ):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"trust.{key} must be a finite number > 0, got {quoted(value)}")
+        if not self.min_window_s <= self.window_s:
+            raise ConfigError(
+                f"trust.min_window_s ({self.min_window_s:g}) must be at most trust.window_s "
+                f"({self.window_s:g})"
+            )
+        if not self.min_scale <= self.max_scale:
+            raise ConfigError(f"trust.max_scale must be ≥ trust.min_scale, got {quoted(self.max_scale)}")
+        if not self.guard_max_odometry_scale > 0:
+            raise ConfigError(
+                f"trust.guard_max_odometry_scale must be > 0, got {quoted(self.guard_max_odometry_scale)}"
+            )
+
+    @property
+    def active(self) -> bool:
+        """Whether anything is estimated (a mode other than ``off``, or the guard)."""
+        return self.mode != "off" or self.guard
+
+
 @dataclass(frozen=True)
 class ReplayConfig:
     """Everything a replay needs besides its inputs.
@@ -84,6 +168,8 @@ class ReplayConfig:
             None are the strategy's.
         accumulator: the odometry accumulator (mode, covariance source, noise model).
         measurements: measurement covariance scale and floors.
+        trust: the measurements' covariances rescaled by what their disagreement with odometry
+            supports, and the do-no-harm guard (:mod:`relocalize.replay.trust`).
         odometry_stream: which odometry stream of the session (None: the 100 Hz one, else the relative).
         max_odometry_gap_s: measurements whose bracketing odometry rows are further apart than this are
             dropped (counted) rather than interpolated across the gap.
@@ -99,6 +185,7 @@ class ReplayConfig:
     backend: BackendConfig = field(default_factory=BackendConfig)
     accumulator: AccumulatorConfig = field(default_factory=AccumulatorConfig)
     measurements: MeasurementConfig = field(default_factory=MeasurementConfig)
+    trust: TrustSettings = field(default_factory=TrustSettings)
     odometry_stream: str | None = None
     max_odometry_gap_s: float = 1.0
     max_groundtruth_gap_s: float = DEFAULT_MAX_GROUNDTRUTH_GAP_US / 1e6
@@ -135,6 +222,7 @@ class ReplayConfig:
         check_sigma(m.floor_heading_sigma_rad, "measurements.floor_heading_sigma_rad", positive=False)
         for i, s in enumerate(m.fallback_sigmas or ()):
             check_sigma(s, f"measurements.fallback_sigmas[{i}]")
+        self.trust.check()
         if not self.max_odometry_gap_s > 0:
             raise ConfigError(f"max_odometry_gap_s must be > 0, got {quoted(self.max_odometry_gap_s)}")
         if not 0 < self.max_groundtruth_gap_s <= MAX_GAP_S:

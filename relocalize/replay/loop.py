@@ -24,6 +24,7 @@ from relocalize.io.csvfiles import EstimatesJournal
 from relocalize.odometry import RelativePoses, accumulate, coverage_mask, integrate
 from relocalize.replay.config import ReplayConfig, parse_prior_mode
 from relocalize.replay.metrics import compute_metrics
+from relocalize.replay.trust import TrustTrack, apply_trust, measurement_trust
 from relocalize.types import (
     MIN_MEASUREMENT_VARIANCE,
     Estimates,
@@ -62,6 +63,7 @@ class ReplayResult:
         counts: dropped, used, down-weighted, rejected, missing, recoveries, ...
         odometry_noise: where the odometry covariance came from (announced in logs and metrics).
         metrics: the metrics.json content.
+        trust: the factors applied to each frame's stated covariance (``config.trust``; all 1 when off).
         timing_s: wall-clock seconds of each stage (accumulate, online, smoothing).
     """
 
@@ -79,6 +81,7 @@ class ReplayResult:
     odometry_noise: str
     metrics: dict[str, Any]
     timing_s: dict[str, float]
+    trust: TrustTrack | None = None
 
 
 def condition_measurements(measurements: Measurements, config: ReplayConfig) -> Measurements:
@@ -327,11 +330,24 @@ def replay(
     relative = accumulate(odometry, frames.utime, cfg.accumulator)
     t_acc = time.perf_counter() - t0
     logger.info("odometry noise: %s", relative.covariance_detail)
+    t0 = time.perf_counter()
+    trust = measurement_trust(frames, relative, cfg.trust)
+    t_trust = time.perf_counter() - t0
+    if trust.online is not None:
+        logger.info(
+            "measurement trust (%s%s): %d of %d frames rescaled, %d guarded",
+            cfg.trust.mode,
+            ", do-no-harm guard" if cfg.trust.guard else "",
+            int(trust.valid.sum()),
+            len(frames),
+            int(trust.guarded.sum()),
+        )
     gt, gt_coverage = _groundtruth_at(session, frames.utime, groundtruth_max_gap_us(cfg))
     prior = initial_prior(cfg, frames.slice(slice(0, 1)), session.groundtruth)
     log = EstimatesJournal(journal) if journal is not None else None
-    result, timing = run_backend(frames, relative, prior, cfg, log)
+    result, timing = run_backend(apply_trust(frames, trust), relative, prior, cfg, log)
     timing["accumulate"] = t_acc
+    timing["trust"] = t_trust
     online = Estimates(
         frames.utime,
         result.online_pose,
@@ -339,6 +355,7 @@ def replay(
         result.status,
         name="online",
         mode=result.mode,
+        trust=np.column_stack([trust.position_factor, trust.heading_factor]) if cfg.trust.active else None,
     )
     valid = np.all(np.isfinite(result.smoothed_pose), axis=1)
     smoothed = PoseSeries(frames.utime[valid], result.smoothed_pose[valid], name="smoothed")
@@ -357,6 +374,7 @@ def replay(
         counts=counts,
         odometry_noise={"source": relative.covariance_source, "detail": relative.covariance_detail},
         timing_s=timing,
+        trust=trust.summary() if cfg.trust.active else None,
     )
     return ReplayResult(
         session=session,
@@ -373,6 +391,7 @@ def replay(
         odometry_noise=relative.covariance_detail,
         metrics=metrics,
         timing_s=timing,
+        trust=trust,
     )
 
 

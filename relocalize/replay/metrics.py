@@ -215,12 +215,14 @@ def compute_metrics(
     odometry_noise: dict[str, str],
     timing_s: dict[str, float],
     groundtruth_coverage: ReferenceCoverage | None = None,
+    trust: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The metrics.json dictionary (plain JSON types; NaN never appears, absent values are null).
 
     ``groundtruth`` holds the ground truth at the frames it covers (``groundtruth_coverage`` says which
     and why the others are not); every error and NEES is computed at those frames only, by
     :func:`relocalize.evaluation.frame_errors` from the session's ground truth under the same gap rule.
+    ``trust`` is the measurement-trust summary (:meth:`relocalize.replay.trust.TrustTrack.summary`).
     """
     every_frame = {"online": online.as_series(), "smoothed": smoothed, "odometry": odometry_only}
     out: dict[str, Any] = {
@@ -238,6 +240,7 @@ def compute_metrics(
         "at_groundtruth_nodes": None,
         "consistency": {"nees": None, "nis": {}},
         "timing_s": timing_s,
+        "trust": trust,
     }
     if groundtruth is not None and session.groundtruth is not None:
         max_gap_us = groundtruth_coverage.max_gap_us if groundtruth_coverage is not None else None

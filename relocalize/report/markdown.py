@@ -21,6 +21,7 @@ from relocalize.report.tables import (
     section_modes,
     section_replay_metrics,
     section_status,
+    section_trust,
 )
 
 
@@ -45,6 +46,7 @@ def render_markdown(
         lines += section_errors(folder, errors)
     lines += section_status(folder)
     lines += section_modes(folder)
+    lines += section_trust(folder)
     lines += section_kidnaps(folder, recoveries)
     lines += _section_noise(folder)
     lines += _section_figures(folder, figures)

@@ -365,3 +365,46 @@ def section_kidnaps(folder: ReplayFolder, recoveries: Sequence[float | None] | N
         ]
     lines += [f"The back end declared {declared} kidnap(s) (frames with status `kidnap`).", ""]
     return lines
+
+
+def section_trust(folder: ReplayFolder) -> list[str]:
+    """What the measurement trust did (metrics.json's ``trust``); nothing when it was off."""
+    trust = folder.metrics.get("trust") if folder.metrics else None
+    if not trust:
+        return []
+    frames = int(trust.get("frames") or 0)
+    guarded = int(trust.get("frames_guarded") or 0)
+    lines = [
+        "## Measurement trust",
+        "",
+        f"- mode `{trust.get('mode')}`{', with the do-no-harm guard' if trust.get('guard') else ''}: the "
+        f"measurements' covariances rescaled by what their disagreement with odometry supports, fitted "
+        f"on the last {format_value(trust.get('window_s'))} s before each frame (refitted every "
+        f"{format_value(trust.get('update_every_s'))} s, baselines up to "
+        f"{format_value(trust.get('max_baseline_s'))} s)",
+        f"- {int(trust.get('frames_estimated') or 0)} of {frames} frames had an estimate; the rest kept "
+        f"their stated covariance (times the warm-up factor)",
+        "- median factor on the stated position covariance "
+        f"{format_value(trust.get('median_position_factor'))}, on the heading variance "
+        f"{format_value(trust.get('median_heading_factor'))} (variance units)",
+    ]
+    if trust.get("guard"):
+        share = f"{100.0 * guarded / frames:.1f} %" if frames else "0 %"
+        what = (
+            "the data said the measurements' slowly varying errors were not better than odometry there, so "
+            "the fused estimate follows odometry and the measurements only correct its drift"
+            if guarded
+            else "the data never said the measurements were worse than odometry"
+        )
+        lines.append(f"- do-no-harm guard: {guarded} frames ({share}) guarded — {what}")
+    last = trust.get("last_window") or {}
+    pos = last.get("position") or {}
+    if pos:
+        lines.append(
+            f"- last window: white σ {format_value(float(pos['white_variance']) ** 0.5)} m, correlated σ "
+            f"{format_value(float(pos['correlated_variance']) ** 0.5)} m with correlation time "
+            f"{format_value(last.get('correlation_time_s'))} s, odometry covariance scale "
+            f"{format_value(pos.get('odometry_scale'))}; a bias constant over the window cannot be seen "
+            "without ground truth"
+        )
+    return [*lines, ""]
