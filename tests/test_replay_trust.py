@@ -11,7 +11,7 @@ import pytest
 
 from relocalize.config import from_dict
 from relocalize.errors import ConfigError, InputFormatError
-from relocalize.geometry import between, compose, expmap, wrap_angle
+from relocalize.geometry import compose, expmap, wrap_angle
 from relocalize.io.csvfiles import read_estimates, write_estimates
 from relocalize.odometry import accumulate
 from relocalize.replay import ReplayConfig, replay
@@ -172,7 +172,7 @@ def test_estimates_csv_keeps_the_trust_factors(tmp_path: Path) -> None:
     np.testing.assert_array_equal(back.trust, result.online.trust)
     assert path.read_text().splitlines()[0].endswith(",mode,trust_position,trust_heading")
     lines = path.read_text().splitlines()
-    lines[3] = ",".join(lines[3].split(",")[:-1] + ["-1"])
+    lines[3] = ",".join([*lines[3].split(",")[:-1], "-1"])
     path.write_text("\n".join(lines) + "\n")
     with pytest.raises(InputFormatError, match=r"estimates.csv.*line 4.*trust_position, trust_heading"):
         read_estimates(path)
