@@ -2,7 +2,9 @@
 
 Modules (imports point one way, down this list): ``smoother`` (:class:`Backend`, driving the rest) →
 ``recovery`` → ``measurement``, ``online``, ``session`` → ``strategies`` → ``kidnap`` → ``alignment``;
-``factors`` and ``scalar`` below them all. docs/backend.md describes each.
+``factors`` and ``scalar`` below them all. docs/backend.md describes each. Beside them, ``bias_state``:
+a whole-log fusion with an explicit Gauss–Markov measurement-bias state (docs/trust.md), the exact model
+the truth-free trust fit approximates.
 
 Typical use, one measurement frame at a time::
 
