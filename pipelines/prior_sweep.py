@@ -148,12 +148,11 @@ def _sweep(doc: dict[str, Any], out: Path, cfg: PriorSweepConfig) -> Path:
 
 def _spec_doc(root: Path, session: str | None, cfg: PriorSweepConfig, axes: dict[str, Any]) -> dict[str, Any]:
     """A sweep spec over ``axes`` from a ground-truth prior (offsets and sigmas come from the axes)."""
+    sweep: dict[str, Any] = {"root": str(root), "convergence_threshold_m": cfg.threshold_m}
+    if session:  # without the key the sweep uses the one session under the root
+        sweep["sessions"] = [session]
     return {
-        "sweep": {
-            "root": str(root),
-            "sessions": [session] if session else [],
-            "convergence_threshold_m": cfg.threshold_m,
-        },
+        "sweep": sweep,
         "base": {"prior": {"mode": "truth"}},
         "axes": {"strategy": list(cfg.strategies), **axes},
     }
