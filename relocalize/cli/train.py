@@ -7,6 +7,7 @@ import logging
 from pathlib import Path
 
 from relocalize.cli.common import add_progress_argument, add_root_argument, dates, root_from_args
+from relocalize.regressor.config import BACKBONES, SPATIAL_LSTM_BACKBONES
 
 logger = logging.getLogger(__name__)
 
@@ -78,9 +79,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "--backbone",
         default=None,
-        choices=("small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet"),
-        help="the image backbone; the torchvision ones need the vision extra (default: the config's "
-        "model.backbone, small)",
+        choices=(*BACKBONES, *SPATIAL_LSTM_BACKBONES),
+        metavar="NAME",
+        help=f"the image backbone: {', '.join(BACKBONES)}; NAME-lstm (e.g. small-lstm) adds the four "
+        "spatial LSTMs of Walch et al. after its feature layer (model.lstm_hidden units each); the "
+        "torchvision ones need the vision extra (default: the config's model.backbone, small)",
     )
     parser.add_argument("--out", required=True, metavar="CKPT", help="the checkpoint to write")
     parser.add_argument(

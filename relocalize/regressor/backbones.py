@@ -4,13 +4,16 @@ MC dropout's "efficient" mode runs the stem once and the tail N times; every oth
 dropout layers are :class:`SwitchDropout`, which can be forced on at test time.
 
 The small CNN is the CPU default. torchvision architectures (ResNet-18/34/50, VGG-16, GoogLeNet) need
-the ``vision`` extra; their pretrained weights come only from a local file the user names.
+the ``vision`` extra; their pretrained weights come only from a local file the user names. Every one of
+them comes with Walch et al.'s spatial LSTMs (``<name>-lstm``, :class:`SpatialLSTM`) at the end of the tail.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
@@ -181,10 +184,71 @@ def torchvision_backbone(config: ModelConfig) -> Backbone:
     return Backbone(stem, tail, config.feature_dim)
 
 
+class SpatialLSTM(nn.Module):
+    """Walch et al.'s (ICCV 2017) four LSTMs over a feature vector laid out as a grid.
+
+    features (B, rows·cols) → grid G (B, rows, cols), G[r, c] = features[r·cols + c] → four LSTMs of
+    ``hidden`` units each: ``left_to_right`` and ``right_to_left`` step over the columns (one column,
+    ``rows`` values, per step), ``top_to_bottom`` and ``bottom_to_top`` over the rows (one row, ``cols``
+    values, per step) → their final hidden states concatenated in that order, (B, 4·hidden).
+    """
+
+    def __init__(self, rows: int, cols: int, hidden: int) -> None:
+        super().__init__()
+        self.rows, self.cols, self.hidden = rows, cols, hidden
+        self.left_to_right = nn.LSTM(rows, hidden, batch_first=True)
+        self.right_to_left = nn.LSTM(rows, hidden, batch_first=True)
+        self.top_to_bottom = nn.LSTM(cols, hidden, batch_first=True)
+        self.bottom_to_top = nn.LSTM(cols, hidden, batch_first=True)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        grid = features.reshape(features.shape[0], self.rows, self.cols)
+        columns = grid.transpose(1, 2).contiguous()  # (B, cols, rows): step c is column c
+        sweeps = (
+            (self.left_to_right, columns),
+            (self.right_to_left, columns.flip(1)),
+            (self.top_to_bottom, grid),
+            (self.bottom_to_top, grid.flip(1)),
+        )
+        return torch.cat([last_hidden_state(lstm, seq) for lstm, seq in sweeps], dim=1)
+
+
+def last_hidden_state(lstm: nn.LSTM, sequence: torch.Tensor) -> torch.Tensor:
+    """(B, T, input) → the hidden state (B, hidden) of a one-layer ``lstm`` after the last step."""
+    _, (h, _) = lstm(sequence)
+    return h[-1]
+
+
+def lstm_grid(feature_dim: int, rows: int) -> tuple[int, int]:
+    """(rows, cols) of the grid a ``feature_dim`` vector is laid out in; ``rows`` 0 picks the largest
+    divisor of feature_dim not above √(feature_dim / 2), Walch et al.'s 32 × 64 for 2048 features."""
+    if rows == 0:
+        rows = max(d for d in range(1, math.isqrt(feature_dim // 2) + 1) if feature_dim % d == 0)
+    if rows < 1 or feature_dim % rows:
+        raise ModelError(
+            f"model.lstm_grid_rows = {rows} does not divide model.feature_dim = {feature_dim} into a grid"
+        )
+    return rows, feature_dim // rows
+
+
+def with_spatial_lstm(backbone: Backbone, config: ModelConfig) -> Backbone:
+    """``backbone`` with :class:`SpatialLSTM` appended to its tail: after the last dropout, so MC
+    dropout's stem / tail split is unchanged; the heads then see 4 × ``lstm_hidden`` features."""
+    if config.lstm_hidden < 1:
+        raise ModelError(f"model.lstm_hidden must be at least 1, got {config.lstm_hidden}")
+    rows, cols = lstm_grid(backbone.feature_dim, config.lstm_grid_rows)
+    tail = nn.Sequential(*backbone.tail.children(), SpatialLSTM(rows, cols, config.lstm_hidden))
+    return Backbone(backbone.stem, tail, 4 * config.lstm_hidden)
+
+
 def build_backbone(config: ModelConfig) -> Backbone:
-    """The configured backbone (``small`` or a torchvision architecture)."""
-    if config.backbone == "small":
+    """The configured backbone (``small`` or a torchvision architecture, ``-lstm``: with spatial LSTMs)."""
+    base = config.backbone.removesuffix("-lstm")
+    plain = dataclasses.replace(config, backbone=base)  # type: ignore[arg-type]
+    if base == "small":
         if config.pretrained_weights:
             raise ModelError("model.pretrained_weights applies to torchvision backbones, not 'small'")
-        return small_cnn(config)
-    return torchvision_backbone(config)
+        backbone = small_cnn(plain)
+    else:
+        backbone = torchvision_backbone(plain)
+    return with_spatial_lstm(backbone, config) if config.backbone != base else backbone

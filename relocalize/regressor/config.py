@@ -5,7 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-BackboneName = Literal["small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet"]
+BackboneName = Literal[
+    "small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet",
+    "small-lstm", "resnet18-lstm", "resnet34-lstm", "resnet50-lstm", "vgg16-lstm", "googlenet-lstm",
+]  # fmt: skip
 HeadName = Literal["fixed", "mc-dropout", "svgp", "heteroscedastic", "mixture"]
 LossName = Literal["posenet", "kendall"]
 CalibrationStatistic = Literal["auto", "median", "winsorized", "likelihood"]
@@ -14,6 +17,8 @@ DeviceName = Literal["auto", "cpu", "cuda"]
 
 HEADS: tuple[str, ...] = ("fixed", "mc-dropout", "svgp", "heteroscedastic", "mixture")
 BACKBONES: tuple[str, ...] = ("small", "resnet18", "resnet34", "resnet50", "vgg16", "googlenet")
+#: Every backbone also comes with Walch et al.'s spatial LSTMs after its feature layer.
+SPATIAL_LSTM_BACKBONES: tuple[str, ...] = tuple(f"{name}-lstm" for name in BACKBONES)
 
 
 @dataclass(frozen=True)
@@ -53,12 +58,21 @@ class ModelConfig:
     """Backbone, head and head-specific sizes.
 
     Attributes:
-        backbone: ``small`` (the CPU default) or a torchvision architecture (needs the ``vision`` extra).
+        backbone: ``small`` (the CPU default) or a torchvision architecture (needs the ``vision`` extra);
+            ``<name>-lstm`` (e.g. ``small-lstm``, ``resnet34-lstm``) adds Walch et al.'s spatial LSTMs
+            (ICCV 2017): the ``feature_dim`` features, after the last dropout, are laid out as a grid
+            and four LSTMs (left→right, right→left over its columns; top→bottom, bottom→top over its
+            rows) summarise it; their final hidden states, concatenated, are what the heads see.
         pretrained_weights: a local ``.pth`` state dict for a torchvision backbone; nothing is downloaded.
         width: channels of the small CNN's second block (the others scale with it).
         first_stride: stride of the small CNN's first conv block (2; 1 keeps full resolution for small
             inputs such as 16×64 frames).
-        feature_dim: width of the feature vector the heads see.
+        feature_dim: width of the feature vector the heads see (with ``-lstm``: the vector laid out as
+            the LSTMs' grid; the heads see 4 × ``lstm_hidden``).
+        lstm_hidden: ``-lstm`` backbones: hidden units of each of the four LSTMs.
+        lstm_grid_rows: ``-lstm`` backbones: rows of the grid (a divisor of ``feature_dim``; the columns
+            are the rest); 0 picks the largest divisor not above √(feature_dim / 2), the 32 × 64 grid of
+            Walch et al.'s 2048 features, 8 × 32 for 256.
         dropout: dropout probability before the last conv block and after the FC layer; active in
             training for every head (as in PoseNet) and kept on at test time by ``mc-dropout``.
         mc_samples: MC-dropout samples per image at test time.
@@ -86,6 +100,8 @@ class ModelConfig:
     width: int = 32
     first_stride: int = 2
     feature_dim: int = 256
+    lstm_hidden: int = 64
+    lstm_grid_rows: int = 0
     dropout: float = 0.2
     mc_samples: int = 40
     mc_mode: McMode = "full"
