@@ -7,10 +7,12 @@ rotated to world axes here); the squared Mahalanobis distance is the NIS, with t
 dimension (3 or 2), and the gate rejects it above the χ² quantile ``gate_probability``. Conventions:
 docs/backend.md ("Measurement handling").
 
-A measurement with weighted modes (:class:`~relocalize.backend.factors.FrameModes`) becomes one
-max-mixture factor (:class:`~relocalize.backend.factors.MaxMixture`) instead: the gate is then its null
-component (at the same χ² quantile, judged on the chosen mode at the estimate, not before the update),
-and the kernel, the down-weighting and the status are those of the mode chosen at the estimate.
+A measurement with weighted modes (:class:`~relocalize.backend.kidnap.FrameModes`) becomes one
+max-mixture (:class:`~relocalize.backend.factors.MaxMixture`) instead — the chosen mode's compiled
+factor, re-chosen from the estimate (:mod:`~relocalize.backend.mixtures`), or with
+``mixture_factor = "custom"`` one Python factor —: the gate is then its null component (at the same χ²
+quantile, judged on the chosen mode at the estimate, not before the update), and the kernel, the
+down-weighting and the status are those of the mode chosen at the estimate.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from relocalize.backend.factors import (
     position_prior_factor,
 )
 from relocalize.backend.kidnap import FrameModes
+from relocalize.backend.mixtures import MixtureTerm, TermGraph
 from relocalize.backend.strategies import BackendConfig
 from relocalize.errors import ConfigError, DataError
 from relocalize.stats import chi2_quantile
@@ -102,40 +105,74 @@ class MeasurementModel:
             self.kernels = {d: kernel_for(config, d) for d in (2, 3)}
         self.kernel = self.kernels[3]
         self.gate_thresholds = {d: chi2_quantile(config.gate_probability, d) for d in (2, 3)}
+        self._mixtures: dict[int, tuple[FrameModes, MaxMixture]] = {}
 
     def mixture(self, modes: FrameModes) -> MaxMixture:
         """The max-mixture of a measurement's modes, with the null component at the gate's χ² quantile
         when gating is on (none when it is off)."""
+        cached = self._mixtures.get(id(modes))
+        if cached is not None and cached[0] is modes:
+            return cached[1]
         dim = 3 if math.isfinite(float(modes.pose[0, 2])) else 2
         null = 0.5 * self.gate_thresholds[dim] if self.config.gate else None
-        return MaxMixture(modes.pose, modes.covariance, modes.weight, null)
+        mixture = MaxMixture(modes.pose, modes.covariance, modes.weight, null)
+        if len(self._mixtures) >= 8:  # the frames in flight; a frame's modes are asked for several times
+            self._mixtures.pop(next(iter(self._mixtures)))
+        self._mixtures[id(modes)] = (modes, mixture)
+        return mixture
+
+    def _kernel(
+        self, dim: int, cov: FloatArray, state_cov_world: FloatArray | None
+    ) -> gtsam.noiseModel.mEstimator.Base | None:
+        """The kernel of a measurement factor of dimension ``dim``: none while ``state_cov_world`` (the
+        predicted pose's covariance) is far less certain than the measurement ``cov``
+        (``kernel_state_ratio``)."""
+        if state_cov_world is not None and float(np.trace(state_cov_world[:2, :2])) > (
+            self.config.kernel_state_ratio * float(np.trace(cov[:2, :2]))
+        ):
+            return None
+        return self.kernels[dim]
 
     def factor(
+        self, k: int, m: FloatArray, cov: FloatArray, state_cov_world: FloatArray | None = None
+    ) -> gtsam.NonlinearFactor:
+        """A single-mode measurement's factor on X(k) (kernel as :meth:`_kernel`)."""
+        if math.isfinite(m[2]):
+            return pose_prior_factor(X(k), m, cov, self._kernel(3, cov, state_cov_world))
+        return position_prior_factor(X(k), m[:2], cov[:2, :2], self._kernel(2, cov, state_cov_world))
+
+    def mixture_term(
+        self, k: int, modes: FrameModes, state_cov_world: FloatArray | None = None
+    ) -> MixtureTerm:
+        """A multimodal measurement on X(k); its kernel as :meth:`_kernel` with the covariance of the mode
+        of the smallest constant."""
+        mixture = self.mixture(modes)
+        kernel = self._kernel(mixture.dim, modes.covariance[mixture.best], state_cov_world)
+        return MixtureTerm(k, mixture, kernel, modes.pose, modes.covariance)
+
+    def add_measurement(
         self,
+        graph: TermGraph,
         k: int,
         m: FloatArray,
         cov: FloatArray,
         state_cov_world: FloatArray | None = None,
         modes: FrameModes | None = None,
-    ) -> gtsam.NonlinearFactor:
-        """The measurement's factor on X(k) — a max-mixture factor when it has ``modes`` —; without the
-        kernel while ``state_cov_world`` (the predicted pose's covariance) is far less certain than the
-        measurement (``kernel_state_ratio``; for modes, the mode of the smallest constant)."""
-        mixture = self.mixture(modes) if modes is not None else None
-        if mixture is not None:
-            cov = modes.covariance[mixture.best]  # type: ignore[union-attr]
-            kernel = self.kernels[3 if math.isfinite(float(modes.pose[0, 2])) else 2]  # type: ignore[union-attr]
-        else:
-            kernel = self.kernels[3 if math.isfinite(m[2]) else 2]
-        if state_cov_world is not None and float(np.trace(state_cov_world[:2, :2])) > (
-            self.config.kernel_state_ratio * float(np.trace(cov[:2, :2]))
-        ):
-            kernel = None
-        if mixture is not None:
-            return max_mixture_factor(X(k), mixture, kernel)
-        if math.isfinite(m[2]):
-            return pose_prior_factor(X(k), m, cov, kernel)
-        return position_prior_factor(X(k), m[:2], cov[:2, :2], kernel)
+        at: FloatArray | None = None,
+    ) -> None:
+        """Add the measurement's factor on X(k) to ``graph``: a single-mode one's (:meth:`factor`), or a
+        multimodal one's max-mixture — the factor of the component active at ``at`` (the value X(k)
+        starts from; None: the mode of the smallest constant), or the Python max-mixture factor with
+        ``mixture_factor = "custom"``."""
+        if modes is None:
+            graph.add(self.factor(k, m, cov, state_cov_world))
+            return
+        term = self.mixture_term(k, modes, state_cov_world)
+        if self.config.mixture_factor == "custom":
+            graph.add(max_mixture_factor(X(k), term.mixture, term.kernel))
+            return
+        start = term.pose[term.mixture.best] if at is None else at
+        graph.add_term(term, term.choose(np.where(np.isfinite(start), start, 0.0)))
 
     def passes_gate(self, nis: float, dim: int) -> bool:
         """Whether a measurement with this NIS (of dimension ``dim``) passes the χ² gate (always, ungated)."""
@@ -172,13 +209,15 @@ class MeasurementModel:
         return best, best_dim
 
     def mode_at(self, pose: FloatArray, modes: FrameModes) -> tuple[int, float]:
-        """(the mode a max-mixture factor chooses at ``pose``, −1 for the null component; the kernel's
-        weight of its whole whitened residual there, 0 for the null)."""
+        """(the mode a max-mixture chooses at ``pose``, −1 for the null component; the kernel's weight
+        there, 0 for the null). The kernel weighs the chosen mode's Mahalanobis distance for the switched
+        factor, and its whole whitened residual (the mode's constant included) for the custom one."""
         mixture = self.mixture(modes)
         i, w = mixture.active(gtsam.Pose2(float(pose[0]), float(pose[1]), float(pose[2])))
         if i < 0:
             return -1, 0.0
-        distance = math.sqrt(float(w @ w) + 2.0 * float(mixture.constants[i]))
+        offset = 2.0 * float(mixture.constants[i]) if self.config.mixture_factor == "custom" else 0.0
+        distance = math.sqrt(float(w @ w) + offset)
         return i, kernel_weight(self.kernels[3 if math.isfinite(float(modes.pose[0, 2])) else 2], distance)
 
     def weight_at(self, pose: FloatArray, m: FloatArray, m_cov: FloatArray) -> float:
@@ -204,20 +243,20 @@ class MeasurementModel:
         m: FloatArray | None,
         m_cov: FloatArray | None,
         modes: FrameModes | None = None,
-    ) -> tuple[gtsam.NonlinearFactorGraph, tuple[float, int] | None, bool]:
+    ) -> tuple[TermGraph, tuple[float, int] | None, bool]:
         """Frame k's new factors given its odometry prediction (pose, body-axes covariance): the odometry
         link, and the measurement when it passes the gate. Returns the factors, the measurement's (NIS,
         dimension) (None without one) and whether it is used. A measurement with ``modes`` always enters
-        (as a max-mixture factor, whose null component is the gate), with the NIS of the mode most
-        likely under the prediction."""
-        graph = gtsam.NonlinearFactorGraph()
+        (as a max-mixture, whose null component is the gate; its component chosen at the prediction),
+        with the NIS of the mode most likely under the prediction."""
+        graph = TermGraph()
         graph.add(between_factor(X(k - 1), X(k), delta, delta_cov))
         if m is None:
             return graph, None, False
         assert m_cov is not None
         if modes is not None:
             pred_world = scalar.covariance_body_to_world(pred_cov, pred[2])
-            graph.add(self.factor(k, m, m_cov, pred_world, modes))
+            self.add_measurement(graph, k, m, m_cov, pred_world, modes, at=pred)
             return graph, self.mixture_innovation(pred, pred_cov, modes), True
         nis, dim = self.innovation(pred, pred_cov, m, m_cov)
         use = self.passes_gate(nis, dim)

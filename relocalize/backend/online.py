@@ -7,6 +7,10 @@ While an uninformative initial heading is still unobservable the fixed-lag windo
 ``hold_max_frames``), so that no frame is marginalized at an undetermined linearization point
 (:meth:`OnlineSmoother.hold_window`).
 
+Multimodal measurements enter as switched compiled factors (:mod:`~relocalize.backend.mixtures`): after
+every update the smoother re-chooses the component of each one still in the window at the updated
+estimate and swaps the factors whose choice changed, in one more update.
+
 A fresh smoother can be seeded at a known pose and marginal (:func:`anchor_seed`): the back end does so to
 retry a failed update (QR factorization) and to restore a kidnap declaration's abandoned track.
 """
@@ -22,6 +26,7 @@ from gtsam.symbol_shorthand import X
 from numpy.typing import NDArray
 
 from relocalize.backend.factors import checked_covariance, gaussian, pose2, pose_array
+from relocalize.backend.mixtures import OnlineMixtures, TermGraph, changed
 from relocalize.backend.strategies import BackendConfig
 
 FloatArray = NDArray[np.float64]
@@ -55,17 +60,72 @@ class OnlineSmoother:
         else:
             self.isam2 = gtsam.ISAM2(params)
             self.smoother = self.isam2
+        self.lag_frames = config.lag_frames
+        self.mixtures = OnlineMixtures()
+        #: Factor swaps made by re-choosing a mixture's component (each a removal plus an addition).
+        self.swaps = 0
 
-    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, frames: list[int]) -> None:
-        """Add new factors and the new values of ``frames`` (the keys X(k) of the new values)."""
+    def update(
+        self, graph: TermGraph | gtsam.NonlinearFactorGraph, values: gtsam.Values, frames: list[int]
+    ) -> None:
+        """Add new factors and the new values of ``frames`` (the keys X(k) of the new values); then
+        re-choose the components of the mixture measurements in the window."""
+        if isinstance(graph, TermGraph):
+            indices = self._update(graph.graph, values, frames)
+            self.mixtures.added(graph.terms, indices)
+        else:
+            self._update(graph, values, frames)
+        if self.mixtures.placed and frames:
+            self._rechoose(max(frames))
+
+    def _update(
+        self,
+        graph: gtsam.NonlinearFactorGraph,
+        values: gtsam.Values,
+        frames: list[int],
+        remove: list[int] | None = None,
+    ) -> list[int]:
+        """One smoother update; the smoother's indices of the new factors."""
         if self.fixed_lag is not None:
             stamps = gtsam.FixedLagSmootherKeyTimestampMap()
             for k in frames:
                 stamps.insert((X(k), float(k)))  # type: ignore[no-untyped-call]
-            self.fixed_lag.update(graph, values, stamps)
+            self.fixed_lag.update(graph, values, stamps, remove or [])
+            result = self.fixed_lag.getISAM2Result()
         else:
             assert self.isam2 is not None
-            self.isam2.update(graph, values)
+            result = self.isam2.update(graph, values, remove or [])
+        return [int(i) for i in result.getNewFactorsIndices()]
+
+    def _rechoose(self, newest: int) -> None:
+        """Re-choose each window mixture's component at the estimate; swap the factors that changed."""
+        window = max(self.lag, float(self.lag_frames))
+        self.mixtures.forget_before(newest - int(window) + 1)
+        placed = self.mixtures.placed
+        if not placed:
+            return
+        wanted = np.array([p.term.frame for p in placed])
+        if self.fixed_lag is not None:
+            values = self.fixed_lag.calculateEstimate()
+            frames = np.asarray(values.keys(), dtype=np.int64) - X(0)
+            rows = np.minimum(np.searchsorted(frames, wanted), len(frames) - 1)
+            present = frames[rows] == wanted
+            if not present.all():  # marginalized already: the choice is final
+                self.mixtures.keep(present)
+                rows = rows[present]
+            at = gtsam.utilities.extractPose2(values)[rows]
+        else:
+            at = np.array([pose_array(self.smoother.calculateEstimatePose2(X(int(k)))) for k in wanted])
+        swaps = changed(self.mixtures.placed, self.mixtures.stack.choose(at.reshape(-1, 3)))
+        if not swaps:
+            return
+        graph = gtsam.NonlinearFactorGraph()
+        for p, mode in swaps:
+            graph.add(p.term.factor(mode))
+        indices = self._update(graph, gtsam.Values(), [], [p.index for p, _ in swaps])
+        for (p, mode), index in zip(swaps, indices, strict=True):
+            p.mode, p.index = mode, index
+        self.swaps += len(swaps)
 
     def set_lag(self, frames: float) -> None:
         """Change the fixed-lag window (frames); no effect on plain iSAM2."""

@@ -22,6 +22,7 @@ from relocalize.backend import scalar
 from relocalize.backend.factors import pose2
 from relocalize.backend.kidnap import FrameModes
 from relocalize.backend.measurement import MeasurementModel
+from relocalize.backend.mixtures import TermGraph
 from relocalize.backend.online import OnlineSmoother, anchor_seed
 from relocalize.backend.session import FrameLog, SessionGraph
 from relocalize.backend.strategies import BackendConfig
@@ -78,7 +79,7 @@ class AbandonedTrack:
             self.anchor, self.pose, self.covariance_body, min_variance=config.min_variance
         )
         online.update(seed, seed_values, [self.anchor])
-        restored = gtsam.NonlinearFactorGraph()
+        restored = TermGraph()
         pose, cov_body, used_k = self.pose, self.covariance_body, False
         for j, _utime, delta, delta_cov, m, m_cov, modes in self.frames:
             pred, pred_cov = scalar.predict(pose, cov_body, delta, delta_cov)
@@ -102,5 +103,5 @@ class RestoredTrack:
     the whole-session graph) and whether the newest frame's measurement was used."""
 
     online: OnlineSmoother
-    factors: gtsam.NonlinearFactorGraph
+    factors: TermGraph
     used_newest: bool

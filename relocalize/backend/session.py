@@ -4,6 +4,8 @@
 Every factor that entered the online smoother is also kept in the whole-session graph (less those a
 recovery takes back: a refuted prior, a retracted declaration's track); at the end one Levenberg–Marquardt
 solve of that graph, started from the online estimates, gives the smoothed trajectory at every frame.
+Multimodal measurements are re-chosen at its solution and the solve repeated until no choice changes
+(:mod:`~relocalize.backend.mixtures`).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from gtsam.symbol_shorthand import X
 from numpy.typing import NDArray
 
 from relocalize.backend.factors import pose2, pose_array
+from relocalize.backend.mixtures import MAX_SMOOTHING_ROUNDS, PlacedTerm, TermGraph, rechoose
 from relocalize.backend.strategies import BackendConfig
 from relocalize.errors import SolverError
 
@@ -54,12 +57,25 @@ class SessionGraph:
         values: each pose's initial value as it entered the online smoother.
         smoothing_start: initial values of the final smoothing that differ from the online estimates
             (a retraction's restored track), by frame.
+        terms: the multimodal measurements among the factors, by slot.
+        rounds: solves the last final smoothing took (more than one when a mixture's choice changed).
     """
 
     def __init__(self) -> None:
         self.factors = gtsam.NonlinearFactorGraph()
         self.values = gtsam.Values()
         self.smoothing_start: dict[int, FloatArray] = {}
+        self.terms: dict[int, PlacedTerm] = {}
+        self.rounds = 0
+
+    def push_back(self, graph: TermGraph | gtsam.NonlinearFactorGraph) -> None:
+        """Append factors (and record the mixture terms among them)."""
+        if isinstance(graph, TermGraph):
+            offset = self.size()
+            for i, term, mode in graph.terms:
+                self.terms[offset + i] = PlacedTerm(term, offset + i, mode)
+            graph = graph.graph
+        self.factors.push_back(graph)
 
     def size(self) -> int:
         """The number of factor slots (removed ones included): the index the next factor gets."""
@@ -69,6 +85,7 @@ class SessionGraph:
         """Take back the factors in these slots."""
         for slot in slots:
             self.factors.remove(slot)
+            self.terms.pop(slot, None)
 
     def copy(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         """Copies of the factors and the initial values."""
@@ -90,11 +107,21 @@ class SessionGraph:
         for k in range(n):
             pose = self.smoothing_start.get(k, online_pose[k])
             initial.insert(X(k), pose2(pose) if np.all(np.isfinite(pose)) else self.values.atPose2(X(k)))
-        try:
-            values = gtsam.LevenbergMarquardtOptimizer(self.factors, initial, params).optimize()
-        except RuntimeError as e:
-            raise SolverError(f"final smoothing of {n} frames failed: {e}") from None
-        out = np.empty((n, 3))
-        for k in range(n):
-            out[k] = pose_array(values.atPose2(X(k)))
-        return out
+        values = initial
+        self.rounds = 0
+        while True:
+            try:
+                values = gtsam.LevenbergMarquardtOptimizer(self.factors, values, params).optimize()
+            except RuntimeError as e:
+                raise SolverError(f"final smoothing of {n} frames failed: {e}") from None
+            self.rounds += 1
+            out = np.empty((n, 3))
+            for k in range(n):
+                out[k] = pose_array(values.atPose2(X(k)))
+            placed = list(self.terms.values())
+            changed = rechoose(placed, out[[p.term.frame for p in placed]]) if placed else []
+            if not changed or self.rounds >= MAX_SMOOTHING_ROUNDS:
+                return out
+            for p, mode in changed:
+                self.factors.replace(p.index, p.term.factor(mode))
+                p.mode = mode

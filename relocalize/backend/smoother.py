@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
 
 import gtsam
 import numpy as np
@@ -58,8 +57,10 @@ from relocalize.backend.factors import (
 )
 from relocalize.backend.kidnap import FrameModes, KidnapDeclaration, KidnapDetector
 from relocalize.backend.measurement import MeasurementModel, checked_modes
+from relocalize.backend.mixtures import TermGraph
 from relocalize.backend.online import OnlineSmoother, anchor_seed
 from relocalize.backend.recovery import AbandonedTrack
+from relocalize.backend.results import BackendCounts, BackendResult, InitialPrior
 from relocalize.backend.session import FrameLog, SessionGraph
 from relocalize.backend.strategies import BackendConfig
 from relocalize.errors import ConfigError, DataError, SolverError
@@ -71,79 +72,6 @@ logger = logging.getLogger(__name__)
 _NAN3 = np.full(3, np.nan)
 _NAN33 = np.full((3, 3), np.nan)
 Modes = FrameModes | None
-
-
-@dataclass(frozen=True)
-class InitialPrior:
-    """The prior on the first frame's pose.
-
-    Attributes:
-        pose: (3,) world_T_body (x, y, θ); θ is ignored when ``heading_known`` is False.
-        covariance: (3, 3) in **world axes**.
-        heading_known: False: the heading is uninformative — the prior is a world-axes position prior plus
-            a heading prior of standard deviation ``sqrt(covariance[2, 2])`` around ``pose[2]``, never a
-            Pose2 prior (whose Logmap error would couple a wrong heading into the position).
-        consumes_first_measurement: the prior *is* the first frame's measurement (``--prior first``); that
-            measurement then adds no factor of its own (no double counting).
-    """
-
-    pose: FloatArray
-    covariance: FloatArray
-    heading_known: bool = True
-    consumes_first_measurement: bool = False
-
-
-@dataclass
-class BackendCounts:
-    """What happened to the measurements and the solver, counted."""
-
-    frames: int = 0
-    measurements: int = 0
-    used: int = 0
-    down_weighted: int = 0
-    rejected: int = 0
-    missing: int = 0
-    rejected_before_initialization: int = 0
-    recoveries: int = 0
-    initialized_at_frame: int | None = None
-    window_held_frames: int | None = None
-    kidnaps_declared: int = 0
-    kidnaps_retracted: int = 0
-    priors_refuted: int = 0
-    multimodal_measurements: int = 0
-    secondary_mode_chosen: int = 0
-
-    def as_dict(self) -> dict[str, int | None]:
-        return dict(self.__dict__)
-
-
-@dataclass(frozen=True)
-class BackendResult:
-    """Everything the back end produced, one row per frame.
-
-    Attributes:
-        utime: (N,) int64 µs.
-        online_pose: (N, 3) online estimate of each frame right after its update; NaN before the first
-            estimate (global localization still collecting).
-        online_covariance: (N, 3, 3) its marginal covariance, **world axes**; NaN where the pose is NaN.
-        status: (N,) measurement status of each frame (types.MEASUREMENT_STATUSES).
-        nis: (N,) squared Mahalanobis distance of each measurement's innovation; NaN without one.
-        nis_dimension: (N,) its dimension (3 full pose, 2 position-only, 0 without a measurement).
-        mode: (N,) the mode of each frame's measurement that the online estimate used (0 for a
-            single-mode measurement), −1 where none was (the null component, rejected, missing, kidnap).
-        smoothed_pose: (N, 3) whole-session smoothing; NaN where no smoothing was run.
-        counts: what happened, counted.
-    """
-
-    utime: NDArray[np.int64]
-    online_pose: FloatArray
-    online_covariance: FloatArray
-    status: tuple[str, ...]
-    nis: FloatArray
-    nis_dimension: NDArray[np.int64]
-    smoothed_pose: FloatArray
-    counts: dict[str, int | None]
-    mode: NDArray[np.int64] | None = None
 
 
 class Backend:
@@ -415,7 +343,7 @@ class Backend:
             )
             return False
         self._session.remove(range(track.graph_size, self._session.size()))
-        self._session.factors.push_back(restored.factors)
+        self._session.push_back(restored.factors)
         self._online = restored.online
         self._store(k)
         m_k, m_cov_k, modes_k = track.frames[-1][4], track.frames[-1][5], track.frames[-1][6]
@@ -441,10 +369,12 @@ class Backend:
         logger.info("frame %d: the initial prior is refuted by the first consistent measurements", k)
         self._session.remove(self._prior_slots)
         self._prior_slots = []
-        self._session.factors.add(between_factor(X(k - 1), X(k), delta, delta_cov))
+        graph = TermGraph()
+        graph.add(between_factor(X(k - 1), X(k), delta, delta_cov))
         for factor in self._rejected_before_agreement:
-            self._session.factors.add(factor)
-        self._session.factors.add(self._model.factor(k, m, m_cov, modes=modes))
+            graph.add(factor)
+        self._model.add_measurement(graph, k, m, m_cov, modes=modes)
+        self._session.push_back(graph)
         self._rejected_before_agreement = []
         self.counts.priors_refuted += 1
         self._keep_next_in_final_graph = False
@@ -461,7 +391,7 @@ class Backend:
             declared.dof,
         )
         cov = checked_covariance(declared.covariance, "kidnap fit", min_variance=self.config.min_variance)
-        graph = gtsam.NonlinearFactorGraph()
+        graph = TermGraph()
         graph.add(pose_prior_factor(X(k), declared.pose, cov, None))
         values = gtsam.Values()
         values.insert(X(k), pose2(declared.pose))
@@ -507,7 +437,7 @@ class Backend:
         self,
         k: int,
         utime: int,
-        graph: gtsam.NonlinearFactorGraph,
+        graph: TermGraph,
         values: gtsam.Values,
         keys: list[int],
         *,
@@ -520,14 +450,14 @@ class Backend:
         except RuntimeError as e:
             self._recover(k, utime, graph, values, keys, e)
         if keep_factors:
-            self._session.factors.push_back(graph)
+            self._session.push_back(graph)
         self._session.values.insert(values)
 
     def _recover(
         self,
         k: int,
         utime: int,
-        graph: gtsam.NonlinearFactorGraph,
+        graph: TermGraph,
         values: gtsam.Values,
         keys: list[int],
         error: RuntimeError,
@@ -549,10 +479,11 @@ class Backend:
         seed, seed_values = anchor_seed(
             anchor, self._last_pose, self._last_covariance_body, min_variance=self.config.min_variance
         )
-        seed.push_back(graph)
+        seeded = TermGraph(seed)
+        seeded.push_back(graph)
         seed_values.insert(values)
         try:
-            online.update(seed, seed_values, [anchor, *keys])
+            online.update(seeded, seed_values, [anchor, *keys])
         except RuntimeError as e:
             raise SolverError(
                 f"GTSAM update failed and re-anchoring did not help: {e}", frame=k, utime=utime
@@ -597,8 +528,8 @@ class Backend:
         assert self.prior is not None and len(self._pending) == 1
         first = self._pending.pop()
         prior = self.prior
-        graph = self._prior_factors(X(0), prior)
-        self._prior_slots = list(range(self._session.size(), self._session.size() + graph.size()))
+        graph = TermGraph(self._prior_factors(X(0), prior))
+        self._prior_slots = list(range(self._session.size(), self._session.size() + graph.graph.size()))
         m, m_cov = first.measurement, first.measurement_covariance
         modes = self._pending_modes.pop(0, None)
         used = False
@@ -613,7 +544,7 @@ class Backend:
                 used = self._model.passes_gate(nis, dim)
             self._frames.nis[0], self._frames.dimension[0] = nis, dim
             if used:
-                graph.add(self._model.factor(0, m, m_cov, prior.covariance, modes))
+                self._model.add_measurement(graph, 0, m, m_cov, prior.covariance, modes, at=prior.pose)
         values = gtsam.Values()
         start = np.array(prior.pose, dtype=np.float64)
         if not prior.heading_known and m is not None and np.isfinite(m[2]):
@@ -660,7 +591,6 @@ class Backend:
         modes, self._pending_modes = self._pending_modes, {}
         first_key = self.counts.frames - len(pending)
         poses = compose(world_T_odo, odo)
-        graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
         w0 = window[0]
         mean_pos_cov = np.mean([pending[i].measurement_covariance[:2, :2] for i in window], axis=0)  # type: ignore[index]
@@ -669,7 +599,7 @@ class Backend:
         # update determined (e.g. the heading of a short, straight position-only window).
         anchor_cov[:2, :2] = 100.0 * mean_pos_cov
         anchor_cov[2, 2] = (math.pi / 2) ** 2
-        graph.push_back(self._prior_factors(X(first_key + w0), InitialPrior(poses[w0], anchor_cov)))
+        graph = TermGraph(self._prior_factors(X(first_key + w0), InitialPrior(poses[w0], anchor_cov)))
         for i, p in enumerate(pending):
             k = first_key + i
             if i > 0:
@@ -678,7 +608,8 @@ class Backend:
             values.insert(X(k), pose2(poses[i]))
             if p.measurement is not None and i in window:
                 assert p.measurement_covariance is not None
-                graph.add(self._model.factor(k, p.measurement, p.measurement_covariance, modes=modes.get(k)))
+                m_k, m_cov_k = p.measurement, p.measurement_covariance
+                self._model.add_measurement(graph, k, m_k, m_cov_k, modes=modes.get(k), at=poses[i])
         last = first_key + len(pending) - 1
         self._update(last, self._frames.utime[last], graph, values, list(range(first_key, last + 1)))
         self._store(last)

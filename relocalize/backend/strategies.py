@@ -41,6 +41,7 @@ from relocalize.errors import ConfigError, quoted
 
 SmootherKind = Literal["fixed-lag", "isam2"]
 FinalSmoothing = Literal["batch", "none"]
+MixtureFactor = Literal["switched", "custom"]
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,11 @@ class BackendConfig:
         barron_alpha: the shape α of the ``barron`` kernel (2: Gaussian, 0: Cauchy, −2: Geman–McClure),
             and the shape ``adaptive-barron`` starts from before its first fit.
         barron_alpha_min: the lowest shape ``adaptive-barron`` fits (its α grid is [this, 2]).
+        mixture_factor: how a multimodal measurement's max-mixture enters the graph: ``switched``
+            (the chosen mode's compiled factor, re-chosen from the estimate after every update and between
+            rounds of the final smoothing, :mod:`~relocalize.backend.mixtures`) or ``custom`` (one Python
+            ``gtsam.CustomFactor`` re-choosing at every linearization: the reference, several times
+            slower; its kernel weighs the whole residual, the mode's constant included).
         detect_kidnaps: run the kidnap detector (None: the strategy's; only ``detect`` turns it on).
         kidnap: the detector's thresholds (:class:`~relocalize.backend.kidnap.KidnapConfig`).
     """
@@ -122,6 +128,7 @@ class BackendConfig:
     kernel_probability: float | None = None
     barron_alpha: float = 0.0
     barron_alpha_min: float = -10.0
+    mixture_factor: MixtureFactor = "switched"
     detect_kidnaps: bool | None = None
     kidnap: KidnapConfig = field(default_factory=KidnapConfig)
 
@@ -192,6 +199,9 @@ def _check(c: BackendConfig) -> None:
         raise ConfigError(f"backend.smoother must be fixed-lag or isam2, got {quoted(c.smoother)}")
     if c.final_smoothing not in ("batch", "none"):
         raise ConfigError(f"backend.final_smoothing must be batch or none, got {quoted(c.final_smoothing)}")
+    if c.mixture_factor not in ("switched", "custom"):
+        kind = quoted(c.mixture_factor)
+        raise ConfigError(f"backend.mixture_factor must be switched or custom, got {kind}")
     if not c.kernel_state_ratio > 0:
         raise ConfigError(f"backend.kernel_state_ratio must be > 0, got {quoted(c.kernel_state_ratio)}")
     if c.kernel_probability is not None and not 0.0 < c.kernel_probability < 1.0:
