@@ -8,6 +8,10 @@ Measures, on one core:
   updates 1,000–2,000: flat means ≤ 1.5×);
 - the final whole-session smoothing;
 - writing the outputs (TUM, estimates, metrics), separately;
+- in the same run, gtsam's own ``IncrementalFixedLagSmoother`` on the same frames (the same lag, one
+  compiled between and prior factor per frame — the measurement's single Gaussian, no gate, no kernel —,
+  the newest estimate and marginal read after every update): the reference the frames/s target is a
+  ratio to (this back end ≥ 0.8× of it), since machines differ;
 - in the same run, a straightforward Python implementation of PoseNet++'s loop (one gtsam compose per
   odometry increment, covariances summed, plain iSAM2, the full estimate read back every frame) on the
   first ``--compare-frames`` frames, against this back end on the same frames.
@@ -40,10 +44,10 @@ from typing import Any
 
 import numpy as np
 
-from relocalize.backend import Backend, BackendConfig, InitialPrior, resolve_backend
+from relocalize.backend import DEFAULT_STRATEGY, Backend, BackendConfig, InitialPrior, resolve_backend
 from relocalize.backend.kidnap import FrameModes
 from relocalize.config import from_dict, resolve, to_dict
-from relocalize.geometry import compose, wrap_angle
+from relocalize.geometry import compose, covariance_world_to_body, wrap_angle
 from relocalize.io.atomic import write_text_atomic
 from relocalize.odometry import AccumulatorConfig, accumulate
 from relocalize.provenance import write_run_record
@@ -160,6 +164,58 @@ def bench_online(workload: Workload, config: BackendConfig, frames: int) -> dict
             out[f"p99_{name}_updates_1000_2000_ms"] = early * 1e3
             out[f"p99_{name}_last_1000_ms"] = late * 1e3
             out[f"p99_{name}_ratio"] = late / early
+    return out
+
+
+def bench_fixed_lag(workload: Workload, config: BackendConfig, frames: int) -> dict[str, Any]:
+    """gtsam's IncrementalFixedLagSmoother on the same frames, with the back end's lag and iSAM2
+    relinearization settings: compiled factors, no gate or kernel, the newest estimate and marginal read
+    after every update."""
+    import gtsam
+    from gtsam.symbol_shorthand import X
+
+    m = workload.measurements.slice(slice(0, frames))
+    rel = accumulate(workload.session.odometry["odometry_rel"], m.utime, AccumulatorConfig())
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(config.relinearize_threshold)
+    params.relinearizeSkip = config.relinearize_skip
+    smoother = gtsam.IncrementalFixedLagSmoother(float(config.lag_frames), params)
+    latency = np.empty(frames)
+    last = gtsam.Pose2(*m.pose[0])
+    t0, c0 = time.perf_counter(), time.process_time()
+    for k in range(frames):
+        a = time.perf_counter()
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        stamps = gtsam.FixedLagSmootherKeyTimestampMap()
+        if k == 0:
+            noise = gtsam.noiseModel.Gaussian.Covariance(m.covariance[0] * 4.0)
+            graph.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(*m.pose[0]), noise))
+            values.insert(X(0), last)
+        else:
+            delta = gtsam.Pose2(*rel.delta[k - 1])
+            noise = gtsam.noiseModel.Gaussian.Covariance(rel.covariance[k - 1])
+            graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), delta, noise))
+            values.insert(X(k), last.compose(delta))
+            mk = m.pose[k]
+            body = covariance_world_to_body(m.covariance[k], float(mk[2]))
+            noise = gtsam.noiseModel.Gaussian.Covariance(body)
+            graph.add(gtsam.PriorFactorPose2(X(k), gtsam.Pose2(*mk), noise))
+        stamps.insert((X(k), float(k)))  # type: ignore[no-untyped-call]
+        smoother.update(graph, values, stamps)
+        last = smoother.calculateEstimatePose2(X(k))
+        smoother.marginalCovariance(X(k))
+        latency[k] = time.perf_counter() - a
+    t, c = time.perf_counter() - t0, time.process_time() - c0
+    out: dict[str, Any] = {
+        "frames": frames,
+        "online_s": t,
+        "online_frames_per_s": frames / t,
+        "online_frames_per_cpu_s": frames / c,
+    }
+    if frames >= 3000:
+        early, late = np.percentile(latency[1000:2000], 99), np.percentile(latency[-1000:], 99)
+        out["p99_wall_ratio"] = float(late / early)
     return out
 
 
@@ -312,6 +368,8 @@ class BenchBackendConfig:
         seed: workload seed.
         accuracy: compare strategies instead of timing.
         modes: modes per measurement (1: single Gaussians; K > 1: the true place and K − 1 look-alikes).
+        strategy: the back end's strategy timed (the default strategy unless set).
+        mixture_factor: ``backend.mixture_factor`` of the timed back end (``switched`` or ``custom``).
         nclt_root: the NCLT fixture of the accuracy comparison.
     """
 
@@ -320,6 +378,8 @@ class BenchBackendConfig:
     compare_frames: int = 5000
     seed: int = 0
     modes: int = 1
+    strategy: str = DEFAULT_STRATEGY
+    mixture_factor: str = "switched"
     accuracy: bool = False
     nclt_root: str = "../shared/fixtures/nclt_2012-01-08"
 
@@ -335,8 +395,9 @@ def run(cfg: BenchBackendConfig) -> Path:
         write_text_atomic(out / "accuracy.md", table + "\n")
         return out
     workload = make_workload(cfg.frames, cfg.seed, cfg.modes)
-    config = resolve_backend("robust", BackendConfig())
+    config = resolve_backend(cfg.strategy, BackendConfig(mixture_factor=cfg.mixture_factor))  # type: ignore[arg-type]
     ours = bench_online(workload, config, cfg.frames)
+    fixed_lag = bench_fixed_lag(workload, config, cfg.frames)
     ours_cmp = bench_online(workload, config, cfg.compare_frames)
     theirs = bench_posenetpp(workload, cfg.compare_frames)
     io = bench_outputs(workload, cfg.frames)
@@ -345,7 +406,12 @@ def run(cfg: BenchBackendConfig) -> Path:
         "python": platform.python_version(),
         "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
         "load_average_1min": os.getloadavg()[0],
+        "strategy": cfg.strategy,
+        "modes": cfg.modes,
+        "mixture_factor": cfg.mixture_factor,
         "backend": ours,
+        "gtsam_fixed_lag": fixed_lag,
+        "ratio_to_gtsam_fixed_lag": ours["online_frames_per_s"] / fixed_lag["online_frames_per_s"],
         "compare": {
             "frames": cfg.compare_frames,
             "this_backend_frames_per_s": ours_cmp["online_frames_per_s"],
