@@ -53,6 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from relocalize.backend import scalar
 from relocalize.backend.alignment import (
     PendingFrame,
     chain_covariance,
@@ -246,6 +247,7 @@ class KidnapDetector:
         self._mode_agree = {d: chi2_quantile(config.mode_agree_probability, d) for d in (2, 3)}
         self._consistent = chi2_quantile(config.consistency_probability, 3)
         self._hist: list[_Frame] = []
+        self._hist_measured = 0  # frames of _hist with a measurement
         # The track abandoned by the last provisional declaration: (frame, predicted pose, its world-axes
         # covariance, measurement count at the declaration); None outside a probation.
         self._shadow: tuple[int, FloatArray, FloatArray, int] | None = None
@@ -258,6 +260,7 @@ class KidnapDetector:
     def reset(self) -> None:
         """Forget everything (after a re-initialization of the track)."""
         self._hist, self._shadow, self._refused_run_start, self._floor = [], None, None, -1
+        self._hist_measured = 0
 
     @property
     def on_probation(self) -> bool:
@@ -313,7 +316,7 @@ class KidnapDetector:
             disagreed = all(mode_disagreed)
         if not self._hist:
             delta, delta_covariance = None, None  # the chain starts here
-        odo = np.zeros(3) if not self._hist or delta is None else compose(self._hist[-1].odo, delta)
+        odo = np.zeros(3) if not self._hist or delta is None else scalar.compose(self._hist[-1].odo, delta)
         self._hist.append(
             _Frame(
                 k,
@@ -330,6 +333,7 @@ class KidnapDetector:
         )
         if measurement is not None:
             self._measured += 1
+            self._hist_measured += 1
         self._trim()
         if self._shadow is not None and self._measured - self._shadow[3] > self.config.probation:
             self._shadow = None  # probation over: the declaration stands
@@ -346,11 +350,18 @@ class KidnapDetector:
         return found
 
     def _trim(self) -> None:
-        measured = [i for i, f in enumerate(self._hist) if f.measurement is not None]
-        if len(measured) > self.config.history:
-            start = measured[len(measured) - self.config.history]
+        excess = self._hist_measured - self.config.history
+        if excess > 0:
+            # Start at the measured frame after the ``excess`` oldest ones (once full, one per frame).
+            start = dropped = 0
+            while dropped < excess:
+                dropped += self._hist[start].measurement is not None
+                start += 1
+            while self._hist[start].measurement is None:
+                start += 1
             self._hist = self._hist[start:]
             self._hist[0].delta = self._hist[0].delta_covariance = None
+            self._hist_measured = self.config.history
         if self._shadow is not None and not any(f.frame == self._shadow[0] for f in self._hist):
             self._shadow = None
 

@@ -115,7 +115,10 @@ def test_position_only_uses_two_degrees_of_freedom() -> None:
     travelled = np.linalg.norm(truth[:, :2] - truth[0, :2], axis=1)
     assert found and found[0].frame == int(np.flatnonzero(travelled >= 5.0)[0])
     assert found[0].dof == 2 * len(found[0].run_frames) - 3
-    assert abs(float(np.angle(np.exp(1j * (found[0].pose[2] - carried[5, 2]))))) < 0.05
+    # Noise-free measurements: the declared pose is the carried pose at the declaration frame.
+    at = carried[found[0].frame]
+    assert np.allclose(found[0].pose[:2], at[:2], atol=1e-6)
+    assert abs(float(np.angle(np.exp(1j * (found[0].pose[2] - at[2]))))) < 1e-6
 
 
 def test_config_is_checked() -> None:
