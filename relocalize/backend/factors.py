@@ -198,29 +198,42 @@ class MaxMixture:
         null_half_chi2: float | None,
     ) -> None:
         self.full = bool(math.isfinite(float(pose[0, 2])))
-        self.dim = 3 if self.full else 2
-        self.means = [pose2(p) for p in pose] if self.full else []
-        self.positions = np.ascontiguousarray(pose[:, :2], dtype=np.float64)
-        whiteners, constants, covariances = [], [], []
-        for p, c in zip(pose, covariance_world, strict=True):
-            cov = scalar.covariance_world_to_body(c, float(p[2])) if self.full else c[:2, :2]
-            cov = 0.5 * (cov + cov.T)
-            chol = np.linalg.cholesky(cov)
-            whiteners.append(np.linalg.inv(chol))
-            covariances.append(cov)
-            constants.append(float(np.sum(np.log(np.diag(chol)))))  # ½ log det Σ
-        self.covariances = covariances
+        self.dim = d = 3 if self.full else 2
+        #: (K, 3) the modes' means (θ NaN for position-only modes).
+        self.pose = np.array(pose, dtype=np.float64).reshape(-1, 3)
+        self.positions = np.ascontiguousarray(self.pose[:, :2])
+        cov = np.asarray(covariance_world, dtype=np.float64).reshape(-1, 3, 3)
+        if self.full:  # A Σ Aᵀ per mode, A = diag(R(θᵢ)ᵀ, 1): each covariance in its mode's own axes
+            c, s = np.cos(self.pose[:, 2]), np.sin(self.pose[:, 2])
+            a = np.zeros_like(cov)
+            a[:, 0, 0], a[:, 0, 1], a[:, 1, 0], a[:, 1, 1], a[:, 2, 2] = c, s, -s, c, 1.0
+            cov = a @ cov @ np.swapaxes(a, 1, 2)
+        else:
+            cov = np.array(cov[:, :2, :2])
+        cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+        chol = np.linalg.cholesky(cov)
+        #: (K, d, d) the modes' covariances on their own axes (world axes for position-only modes).
+        self.covariances = cov
         #: (K, d, d) whiteners Lᵢ; Lᵢ rᵢ is the mode's whitened residual.
-        self.whiteners = np.array(whiteners)
-        c = np.array(constants) - np.log(np.asarray(weight, dtype=np.float64))
+        self.whiteners = np.linalg.inv(chol)
+        half_log_det = np.sum(np.log(np.diagonal(chol, axis1=1, axis2=2)), axis=1)  # ½ log det Σᵢ
+        c_ = half_log_det - np.log(np.asarray(weight, dtype=np.float64))
         #: (K,) cᵢ − minⱼ cⱼ ≥ 0; ``best`` the mode of the smallest constant.
-        self.best = int(np.argmin(c))
-        self.constants = c - c[self.best]
+        self.best = int(np.argmin(c_))
+        self.constants = c_ - c_[self.best]
         self.offsets = np.sqrt(2.0 * self.constants)
         self.null_half_chi2 = null_half_chi2
-        self._null_residual = np.zeros(self.dim + 1)
+        self._null_residual = np.zeros(d + 1)
         if null_half_chi2 is not None:
             self._null_residual[-1] = math.sqrt(2.0 * null_half_chi2)
+        self._means: list[gtsam.Pose2] | None = None
+
+    @property
+    def means(self) -> list[gtsam.Pose2]:
+        """The full-pose modes' means as ``gtsam.Pose2`` (empty for position-only modes)."""
+        if self._means is None:
+            self._means = [pose2(p) for p in self.pose] if self.full else []
+        return self._means
 
     def __len__(self) -> int:
         return len(self.constants)
@@ -232,16 +245,32 @@ class MaxMixture:
             e = np.array([x.x() - self.positions[i, 0], x.y() - self.positions[i, 1]])
         return np.asarray(self.whiteners[i] @ e)
 
+    def active_at(self, x: FloatArray) -> tuple[int, FloatArray]:
+        """:meth:`active` at a (3,) pose array, with the scalar SE(2) formulas (the per-frame path)."""
+        best_i, best_cost, best_w = -1, math.inf, np.zeros(self.dim)
+        for i in range(len(self.constants)):
+            if self.full:
+                e = scalar.local_coordinates(self.pose[i], x)
+            else:
+                e = np.array([x[0] - self.positions[i, 0], x[1] - self.positions[i, 1]])
+            w = self.whiteners[i] @ e
+            cost = float(self.constants[i]) + 0.5 * float(w @ w)
+            if cost < best_cost:
+                best_i, best_cost, best_w = i, cost, w
+        if self.null_half_chi2 is not None and self.null_half_chi2 < best_cost:
+            return -1, np.zeros(self.dim)
+        return best_i, best_w
+
     def active(self, x: gtsam.Pose2) -> tuple[int, FloatArray]:
         """(active component, its whitened (d,) mode residual) at x; −1 and zeros for the null."""
         best_i, best_cost, best_w = -1, math.inf, np.zeros(self.dim)
-        if self.null_half_chi2 is not None:
-            best_cost = self.null_half_chi2
         for i in range(len(self.constants)):
             w = self._mode_residual(i, x)
             cost = float(self.constants[i]) + 0.5 * float(w @ w)
             if cost < best_cost:
                 best_i, best_cost, best_w = i, cost, w
+        if self.null_half_chi2 is not None and self.null_half_chi2 < best_cost:
+            return -1, np.zeros(self.dim)
         return best_i, best_w
 
     def residual(self, x: gtsam.Pose2, with_jacobian: bool) -> tuple[FloatArray, FloatArray | None]:

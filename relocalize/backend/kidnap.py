@@ -431,11 +431,11 @@ class KidnapDetector:
         """NIS of measurement m (covariance r) against a pose (its covariance), within the quantile of
         the measurement's dimension."""
         if math.isfinite(float(m[2])):
-            nu = np.array([m[0] - pose[0], m[1] - pose[1], float(wrap_angle(m[2] - pose[2]))])
+            nu = np.array([m[0] - pose[0], m[1] - pose[1], scalar.wrap(float(m[2] - pose[2]))])
             s, dim = r + pose_covariance, 3
         else:
             nu, s, dim = m[:2] - pose[:2], r[:2, :2] + pose_covariance[:2, :2], 2
-        return float(nu @ np.linalg.solve(s, nu)) <= quantile[dim]
+        return scalar.mahalanobis2(nu, s) <= quantile[dim]
 
     def _declare(self, k: int, fit: _Hypothesis, *, revert: bool) -> KidnapDeclaration:
         # Its frames keep their flag (the track rejected them), so that a look-alike that comes back is

@@ -198,22 +198,29 @@ class MeasurementModel:
     ) -> tuple[float, int]:
         """(NIS, dimension) of the mode most likely under the prediction: argminᵢ −log wᵢ + ½ log det Sᵢ
         + ½ NISᵢ, with Sᵢ the innovation covariance of mode i."""
-        best, best_score, best_dim = math.nan, math.inf, 0
+        p_world = scalar.covariance_body_to_world(pred_cov_body, pred[2])
+        full = math.isfinite(float(modes.pose[0, 2]))
+        dim = 3 if full else 2
+        best, best_score = math.nan, math.inf
         for i in range(len(modes.weight)):
             m, m_cov = modes.pose[i], modes.covariance[i]
-            nis, dim = self.innovation(pred, pred_cov_body, m, m_cov)
-            s = scalar.covariance_body_to_world(pred_cov_body, pred[2])[:dim, :dim] + m_cov[:dim, :dim]
-            score = -math.log(float(modes.weight[i])) + 0.5 * math.log(float(np.linalg.det(s))) + 0.5 * nis
+            if full:
+                nu = np.array([m[0] - pred[0], m[1] - pred[1], scalar.wrap(m[2] - pred[2])])
+            else:
+                nu = m[:2] - pred[:2]
+            s = p_world[:dim, :dim] + m_cov[:dim, :dim]
+            nis = scalar.mahalanobis2(nu, s)
+            score = -math.log(float(modes.weight[i])) + 0.5 * math.log(scalar.determinant(s)) + 0.5 * nis
             if score < best_score:
-                best, best_score, best_dim = nis, score, dim
-        return best, best_dim
+                best, best_score = nis, score
+        return best, dim
 
     def mode_at(self, pose: FloatArray, modes: FrameModes) -> tuple[int, float]:
         """(the mode a max-mixture chooses at ``pose``, −1 for the null component; the kernel's weight
         there, 0 for the null). The kernel weighs the chosen mode's Mahalanobis distance for the switched
         factor, and its whole whitened residual (the mode's constant included) for the custom one."""
         mixture = self.mixture(modes)
-        i, w = mixture.active(gtsam.Pose2(float(pose[0]), float(pose[1]), float(pose[2])))
+        i, w = mixture.active_at(np.asarray(pose, dtype=np.float64))
         if i < 0:
             return -1, 0.0
         offset = 2.0 * float(mixture.constants[i]) if self.config.mixture_factor == "custom" else 0.0

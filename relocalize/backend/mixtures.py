@@ -33,7 +33,6 @@ from gtsam.symbol_shorthand import X
 from numpy.typing import NDArray
 
 from relocalize.backend.factors import MaxMixture, pose_prior_factor, position_prior_factor
-from relocalize.geometry import local_coordinates
 
 FloatArray = NDArray[np.float64]
 
@@ -86,7 +85,7 @@ class MixtureTerm:
 
     def choose(self, pose: FloatArray) -> int:
         """The active component at ``pose`` (3,): a mode index, or −1 for the null component."""
-        return int(choose([self], np.asarray(pose, dtype=np.float64).reshape(1, 3))[0])
+        return self.mixture.active_at(np.asarray(pose, dtype=np.float64).reshape(3))[0]
 
 
 def choose(terms: Sequence[MixtureTerm], poses: FloatArray) -> NDArray[np.int64]:
@@ -163,10 +162,9 @@ class TermStack:
         """The active component of each row at its pose (``poses`` (rows, 3))."""
         live = slice(self._start, self._n)
         means, full = self._means[live], self._full[live]
-        x = np.broadcast_to(poses[:, None, :], means.shape)
-        e = local_coordinates(means, x)
+        e = _local_coordinates(means, poses)
         if not full.all():
-            position = x - means
+            position = poses[:, None, :] - means
             position[..., 2] = 0.0
             e = np.where(full[:, None, None], e, position)
         w = np.einsum("nkij,nkj->nki", self._whiteners[live], e)
@@ -174,6 +172,24 @@ class TermStack:
         best = np.argmin(cost, axis=1)
         best_cost = np.take_along_axis(cost, best[:, None], axis=1)[:, 0]
         return np.where(self._null[live] < best_cost, -1, best).astype(np.int64)
+
+
+def _local_coordinates(means: FloatArray, poses: FloatArray) -> FloatArray:
+    """Log(meansᵢⱼ⁻¹ ∘ posesᵢ) (n, k, 3) for means (n, k, 3) and poses (n, 3): GTSAM's localCoordinates
+    (relocalize.geometry.local_coordinates) in fewer array operations, for the per-update choice."""
+    dx = poses[:, None, 0] - means[..., 0]
+    dy = poses[:, None, 1] - means[..., 1]
+    c, s = np.cos(means[..., 2]), np.sin(means[..., 2])
+    tx, ty = c * dx + s * dy, c * dy - s * dx
+    w = math.pi - np.remainder(math.pi - (poses[:, None, 2] - means[..., 2]), 2.0 * math.pi)  # (−π, π]
+    cw, sw = np.cos(w), np.sin(w)
+    small = np.abs(w) < 1e-10
+    scale = w / np.where(small, 1.0, (cw - 1.0) ** 2 + sw * sw)
+    out = np.empty(means.shape)
+    out[..., 0] = np.where(small, tx, scale * (sw * tx - (cw - 1.0) * ty))
+    out[..., 1] = np.where(small, ty, scale * ((cw - 1.0) * tx + sw * ty))
+    out[..., 2] = w
+    return out
 
 
 @dataclass

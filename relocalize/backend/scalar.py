@@ -94,6 +94,15 @@ def mahalanobis2(e: FloatArray, covariance: FloatArray) -> float:
     return q / det
 
 
+def determinant(covariance: FloatArray) -> float:
+    """det of a (2, 2) or (3, 3) matrix."""
+    rows = covariance.tolist()
+    if len(rows) == 2:
+        return float(rows[0][0] * rows[1][1] - rows[0][1] * rows[1][0])
+    (a, b, c), (d, e, f), (g, h, i) = rows
+    return float(a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g))
+
+
 def positive_definite_above(covariance: FloatArray, floor: float) -> bool:
     """Whether a (2, 2) or (3, 3) matrix is finite, exactly symmetric and Σ − floor·I is positive
     definite (Sylvester's criterion on the leading minors)."""

@@ -51,6 +51,12 @@ def test_vectorized_choice_is_the_scalar_max_mixture_choice() -> None:
     assert chosen.tolist() == expected
     # every kind of outcome is exercised: the null, the first and a later mode
     assert {-1, 0} <= set(expected) and max(expected) >= 2
+    # the single-term choice (scalar formulas on arrays) agrees too, whitened residual included
+    for t, p in zip(terms, poses, strict=True):
+        i, w = t.mixture.active(gtsam.Pose2(*p))
+        assert t.choose(p) == i
+        i_at, w_at = t.mixture.active_at(p)
+        assert i_at == i and np.allclose(w_at, w, rtol=1e-9, atol=1e-9)
 
 
 def test_term_stack_appended_dropped_and_filtered_keeps_its_rows_aligned() -> None:

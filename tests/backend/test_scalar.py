@@ -43,7 +43,7 @@ def test_scalar_helpers_match_geometry() -> None:
     assert scalar.wrap(-np.pi) == np.pi
 
 
-def test_mahalanobis_and_definiteness_match_numpy() -> None:
+def test_mahalanobis_determinant_and_definiteness_match_numpy() -> None:
     rng = np.random.default_rng(1)
     for d in (2, 3):
         for _ in range(100):
@@ -53,6 +53,9 @@ def test_mahalanobis_and_definiteness_match_numpy() -> None:
             assert abs(scalar.mahalanobis2(e, cov) - e @ np.linalg.solve(cov, e)) < 1e-8 * (
                 1 + e @ np.linalg.solve(cov, e)
             )
+            general = rng.normal(size=(d, d))  # not symmetric: every entry of the formula counts
+            assert abs(scalar.determinant(general) - np.linalg.det(general)) < 1e-10
+            assert abs(scalar.determinant(cov) - np.linalg.det(cov)) < 1e-10 * (1 + np.linalg.det(cov))
             w = np.linalg.eigvalsh(cov)
             assert scalar.positive_definite_above(cov, 0.0)
             assert scalar.positive_definite_above(cov, 0.5 * w[0])
