@@ -412,6 +412,9 @@ def run(cfg: BenchBackendConfig) -> Path:
         "backend": ours,
         "gtsam_fixed_lag": fixed_lag,
         "ratio_to_gtsam_fixed_lag": ours["online_frames_per_s"] / fixed_lag["online_frames_per_s"],
+        "ratio_to_gtsam_fixed_lag_cpu": (
+            ours["online_frames_per_cpu_s"] / fixed_lag["online_frames_per_cpu_s"]
+        ),
         "compare": {
             "frames": cfg.compare_frames,
             "this_backend_frames_per_s": ours_cmp["online_frames_per_s"],
