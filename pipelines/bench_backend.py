@@ -33,6 +33,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 import os
 import platform
 import tempfile
@@ -43,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from relocalize.backend import DEFAULT_STRATEGY, Backend, BackendConfig, InitialPrior, resolve_backend
 from relocalize.backend.kidnap import FrameModes
@@ -58,6 +60,10 @@ logger = logging.getLogger("bench_backend")
 
 ODOMETRY_HZ = 100
 STEPS_PER_FRAME = 20  # 5 Hz frames
+#: Leaves the hybrid smoother's discrete tree is pruned to after every update (the comparison's).
+HYBRID_MAX_LEAVES = 10
+#: A mode whose marginal passes this is fixed by the hybrid smoother (its choice made final).
+HYBRID_MARGINAL_THRESHOLD = 0.99
 
 
 @dataclass(frozen=True)
@@ -219,6 +225,108 @@ def bench_fixed_lag(workload: Workload, config: BackendConfig, frames: int) -> d
     return out
 
 
+def _latency_summary(
+    latency: NDArray[np.float64], errors: NDArray[np.float64], frames: int, seconds: float
+) -> dict[str, Any]:
+    n = min(500, frames // 4)
+    return {
+        "frames": frames,
+        "online_s": seconds,
+        "online_frames_per_s": frames / seconds,
+        f"mean_ms_updates_1_{n}": float(np.mean(latency[1 : n + 1]) * 1e3),
+        f"mean_ms_last_{n}": float(np.mean(latency[-n:]) * 1e3),
+        f"p99_ms_updates_1_{n}": float(np.percentile(latency[1 : n + 1], 99) * 1e3),
+        f"p99_ms_last_{n}": float(np.percentile(latency[-n:], 99) * 1e3),
+        "p99_ratio_last_to_first": float(
+            np.percentile(latency[-n:], 99) / np.percentile(latency[1 : n + 1], 99)
+        ),
+        "online_ate_mean_m": float(np.mean(errors)),
+    }
+
+
+def bench_hybrid(workload: Workload, frames: int) -> dict[str, Any]:
+    """gtsam's hybrid module on the same multimodal frames: a ``HybridNonlinearFactor`` per measurement
+    (one compiled prior per mode, its scalar cᵢ = −log wᵢ + ½ log det Σᵢ; no null component), the odometry
+    links, ``HybridSmoother.update`` (pruned to ``HYBRID_MAX_LEAVES`` leaves, a mode fixed once its marginal passes
+    ``HYBRID_MARGINAL_THRESHOLD``) and ``optimize`` for the
+    newest estimate after every frame; against this back end on the same frames. The hybrid smoother has
+    no fixed-lag marginalization: the figures show whether its work per update stays bounded."""
+    import gtsam
+    from gtsam.symbol_shorthand import M, X
+
+    m = workload.measurements.slice(slice(0, frames))
+    if m.modes is None:
+        raise ValueError("the hybrid comparison needs multimodal measurements (--modes K, K > 1)")
+    rel = accumulate(workload.session.odometry["odometry_rel"], m.utime, AccumulatorConfig())
+    gt = workload.session.groundtruth
+    assert gt is not None
+    truth = gt.pose[np.searchsorted(gt.utime, m.utime)]
+    smoother = gtsam.HybridSmoother(HYBRID_MARGINAL_THRESHOLD)
+    latency = np.empty(frames)
+    errors = np.empty(frames)
+    linearized = estimate = gtsam.Pose2(*m.pose[0])
+    t0 = time.perf_counter()
+    for k in range(frames):
+        a = time.perf_counter()
+        graph = gtsam.HybridNonlinearFactorGraph()
+        values = gtsam.Values()
+        if k == 0:
+            noise = gtsam.noiseModel.Gaussian.Covariance(m.covariance[0] * 4.0)
+            graph.add(gtsam.PriorFactorPose2(X(0), linearized, noise))
+            values.insert(X(0), linearized)
+        else:
+            delta = gtsam.Pose2(*rel.delta[k - 1])
+            noise = gtsam.noiseModel.Gaussian.Covariance(rel.covariance[k - 1])
+            graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), delta, noise))
+            values.insert(X(k - 1), linearized)
+            linearized = estimate.compose(delta)
+            values.insert(X(k), linearized)
+            modes = FrameModes.of(m.modes, k)
+            assert modes is not None
+            components = []
+            for pose, cov, weight in zip(modes.pose, modes.covariance, modes.weight, strict=True):
+                body = covariance_world_to_body(cov, float(pose[2]))
+                factor = gtsam.PriorFactorPose2(
+                    X(k), gtsam.Pose2(*pose), gtsam.noiseModel.Gaussian.Covariance(body)
+                )
+                constant = -math.log(float(weight)) + 0.5 * math.log(float(np.linalg.det(body)))
+                components.append((factor, constant))
+            graph.add(gtsam.HybridNonlinearFactor((M(k), len(components)), components))
+        smoother.update(graph, values, HYBRID_MAX_LEAVES)
+        delta_k = smoother.optimize().continuous().at(X(k))
+        estimate = linearized.retract(delta_k)
+        latency[k] = time.perf_counter() - a
+        errors[k] = math.hypot(estimate.x() - truth[k, 0], estimate.y() - truth[k, 1])
+    return _latency_summary(latency, errors, frames, time.perf_counter() - t0)
+
+
+def bench_online_errors(workload: Workload, config: BackendConfig, frames: int) -> dict[str, Any]:
+    """This back end on the same frames as :func:`bench_hybrid`, summarized the same way."""
+    m = workload.measurements.slice(slice(0, frames))
+    rel = accumulate(workload.session.odometry["odometry_rel"], m.utime, AccumulatorConfig())
+    gt = workload.session.groundtruth
+    assert gt is not None
+    truth = gt.pose[np.searchsorted(gt.utime, m.utime)]
+    backend = Backend(config, InitialPrior(m.pose[0], m.covariance[0] * 4.0, consumes_first_measurement=True))
+    latency = np.empty(frames)
+    errors = np.empty(frames)
+    t0 = time.perf_counter()
+    for k in range(frames):
+        a = time.perf_counter()
+        backend.add_frame(
+            int(m.utime[k]),
+            rel.delta[k - 1] if k else None,
+            rel.covariance[k - 1] if k else None,
+            m.pose[k],
+            m.covariance[k],
+            FrameModes.of(m.modes, k),
+        )
+        pose = backend.latest()[0]
+        latency[k] = time.perf_counter() - a
+        errors[k] = math.hypot(pose[0] - truth[k, 0], pose[1] - truth[k, 1])
+    return _latency_summary(latency, errors, frames, time.perf_counter() - t0)
+
+
 def bench_posenetpp(workload: Workload, frames: int) -> dict[str, Any]:
     """PoseNet++'s loop, straightforwardly in Python: compose per increment, plain iSAM2, full estimate."""
     import gtsam
@@ -370,6 +478,7 @@ class BenchBackendConfig:
         modes: modes per measurement (1: single Gaussians; K > 1: the true place and K − 1 look-alikes).
         strategy: the back end's strategy timed (the default strategy unless set).
         mixture_factor: ``backend.mixture_factor`` of the timed back end (``switched`` or ``custom``).
+        hybrid_frames: frames of the comparison with gtsam's hybrid module (0: not run; needs modes > 1).
         nclt_root: the NCLT fixture of the accuracy comparison.
     """
 
@@ -380,6 +489,7 @@ class BenchBackendConfig:
     modes: int = 1
     strategy: str = DEFAULT_STRATEGY
     mixture_factor: str = "switched"
+    hybrid_frames: int = 0
     accuracy: bool = False
     nclt_root: str = "../shared/fixtures/nclt_2012-01-08"
 
@@ -398,6 +508,12 @@ def run(cfg: BenchBackendConfig) -> Path:
     config = resolve_backend(cfg.strategy, BackendConfig(mixture_factor=cfg.mixture_factor))  # type: ignore[arg-type]
     ours = bench_online(workload, config, cfg.frames)
     fixed_lag = bench_fixed_lag(workload, config, cfg.frames)
+    hybrid = None
+    if cfg.hybrid_frames:
+        hybrid = {
+            "gtsam_hybrid_smoother": bench_hybrid(workload, cfg.hybrid_frames),
+            "this_backend": bench_online_errors(workload, config, cfg.hybrid_frames),
+        }
     ours_cmp = bench_online(workload, config, cfg.compare_frames)
     theirs = bench_posenetpp(workload, cfg.compare_frames)
     io = bench_outputs(workload, cfg.frames)
@@ -424,6 +540,8 @@ def run(cfg: BenchBackendConfig) -> Path:
         },
         "replay_and_outputs": io,
     }
+    if hybrid is not None:
+        report["hybrid"] = hybrid
     text = json.dumps(report, indent=2)
     print(text)
     write_text_atomic(out / "bench_backend.json", text + "\n")
