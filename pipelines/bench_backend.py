@@ -247,9 +247,9 @@ def _latency_summary(
 def bench_hybrid(workload: Workload, frames: int) -> dict[str, Any]:
     """gtsam's hybrid module on the same multimodal frames: a ``HybridNonlinearFactor`` per measurement
     (one compiled prior per mode, its scalar cᵢ = −log wᵢ + ½ log det Σᵢ; no null component), the odometry
-    links, ``HybridSmoother.update`` (pruned to ``HYBRID_MAX_LEAVES`` leaves, a mode fixed once its marginal passes
-    ``HYBRID_MARGINAL_THRESHOLD``) and ``optimize`` for the
-    newest estimate after every frame; against this back end on the same frames. The hybrid smoother has
+    links, ``HybridSmoother.update`` (pruned to ``HYBRID_MAX_LEAVES`` leaves, a mode fixed once its
+    marginal passes ``HYBRID_MARGINAL_THRESHOLD``) and ``optimize`` for the newest estimate after every
+    frame; against this back end on the same frames. The hybrid smoother has
     no fixed-lag marginalization: the figures show whether its work per update stays bounded."""
     import gtsam
     from gtsam.symbol_shorthand import M, X
