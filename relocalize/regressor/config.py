@@ -131,8 +131,11 @@ class TrainConfig:
         patience: epochs without validation improvement before stopping early.
         device: ``auto`` picks CUDA when available.
         amp: mixed precision (autocast + gradient scaling) on CUDA; ignored on CPU.
-        heteroscedastic_warmup_epochs: epochs of the plain L2 loss before the Gaussian NLL starts;
-            ``heteroscedastic_l2_weight``: weight of the L2 loss kept beside the NLL (it steadies the mean).
+        heteroscedastic_warmup_epochs: epochs of the plain L2 loss before the Gaussian NLL starts (the
+            backbone and the mean learn by L2 alone; the covariance outputs meanwhile learn the NLL of the
+            mean's residual on detached features, so a warm-up epoch's weights predict a per-image
+            covariance too); ``heteroscedastic_l2_weight``: weight of the L2 loss kept beside the NLL (it
+            steadies the mean).
         gp_l2_weight: weight of PoseNet's L2 on the CNN's own regression beside the GP's negative ELBO.
         calibration: how the covariance is calibrated on the validation split
             (:mod:`relocalize.regressor.calibrate`): ``median`` or ``winsorized`` fit the position and

@@ -439,8 +439,8 @@ class PoseRegressor(nn.Module):
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """Raw outputs for the losses: ``out4`` (B, 4) for every head but ``mixture`` (whose outputs
-        :meth:`_mixture_outputs` lists); ``chol`` (B, 3, 3) for the heteroscedastic head; ``gp_mean``
-        (B, 4) and ``gp_cov`` (B, 4, 4) for the GP head."""
+        :meth:`_mixture_outputs` lists); ``chol`` (B, 3, 3) and the ``features`` (B, F) it was computed
+        from for the heteroscedastic head; ``gp_mean`` (B, 4) and ``gp_cov`` (B, 4, 4) for the GP head."""
         feat = self.features(x)
         raw = self.out(feat)
         if self.head == "mixture":
@@ -448,6 +448,7 @@ class PoseRegressor(nn.Module):
         result = {"out4": raw[:, :4]}
         if self.head == "heteroscedastic":
             result["chol"] = self.cholesky(raw[:, 4:])
+            result["features"] = feat
         if self.gp is not None:
             with torch.autocast(device_type=x.device.type, enabled=False):
                 mean, cov = self.gp(self.gp_input(feat.float()))
@@ -481,6 +482,15 @@ class PoseRegressor(nn.Module):
     def heading_moments(self, heading_logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, H) → heading (B,) and its variance (B,) (:func:`heading_moments` over this head's bins)."""
         return heading_moments(heading_logits, self.bin_centres())
+
+    def cholesky_on_detached(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, F) features → the heteroscedastic head's (B, 3, 3) Cholesky factor with the features
+        detached: its gradient reaches only the output layer's six covariance rows, not the backbone
+        (the warm-up's covariance loss, relocalize.regressor.train). Computed in the layer's dtype,
+        outside autocast, as the losses are (the features of an autocast forward are half precision)."""
+        w = self.out.weight[4:]
+        raw6 = nn.functional.linear(features.detach().to(w.dtype), w, self.out.bias[4:])
+        return self.cholesky(raw6)
 
     @staticmethod
     def cholesky(raw6: torch.Tensor) -> torch.Tensor:

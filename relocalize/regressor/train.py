@@ -215,12 +215,16 @@ def _loss(
         base = posenet_loss(out4, target, t.beta)
     head = config.model.head
     if head == "heteroscedastic":
+        residual = pose_residual(out4, target)
         if epoch < t.heteroscedastic_warmup_epochs:
-            return base
-        return (
-            gaussian_nll(pose_residual(out4, target), out["chol"].float())
-            + t.heteroscedastic_l2_weight * base
-        )
+            # The backbone and the mean learn by L2 alone; the covariance rows of the output layer learn
+            # the NLL of the mean's residual on the features, both detached. Left out of the loss, those
+            # rows would get weight decay as their only gradient, which Adam's normalised steps shrink to
+            # ~0 within a few hundred steps: one covariance for every image, and it is what early
+            # stopping (which validates the mean) keeps when a warm-up epoch validates best.
+            chol = model.cholesky_on_detached(out["features"]).float()
+            return base + gaussian_nll(residual.detach(), chol)
+        return gaussian_nll(residual, out["chol"].float()) + t.heteroscedastic_l2_weight * base
     if head == "svgp":
         assert model.gp is not None
         elbo = svgp_negative_elbo(

@@ -101,6 +101,20 @@ def test_heteroscedastic_covariance_is_scaled_cholesky() -> None:
     assert float(torch.linalg.eigvalsh(cov).min()) > 0
 
 
+def test_heteroscedastic_warm_up_factor_trains_only_the_covariance_rows() -> None:
+    model = _model("heteroscedastic").train()
+    out = model(torch.randn(4, 3, 16, 64))
+    chol = model.cholesky_on_detached(out["features"])
+    torch.testing.assert_close(chol, out["chol"])
+    chol.sum().backward()
+    assert model.out.weight.grad is not None
+    assert float(model.out.weight.grad[:4].abs().max()) == 0.0  # the mean's rows
+    assert float(model.out.weight.grad[4:].abs().max()) > 0.0
+    assert all(p.grad is None for p in model.backbone.parameters())
+    half = model.cholesky_on_detached(out["features"].detach().half())  # an autocast forward's features
+    assert half.dtype == torch.float32
+
+
 def test_mixture_mean_is_the_top_mode_and_covariance_its_spread() -> None:
     model = _model("mixture")  # 16 anchors, 24 heading bins
     model.pos_scale.fill_(10.0)

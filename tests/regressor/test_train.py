@@ -183,8 +183,11 @@ def test_the_calibration_checks_catch_a_wrong_calibration(
     err = pose_errors(mean, toy_test.pose)
     with pytest.raises(AssertionError, match="position"):  # every covariance 4× too large
         check_median_calibrated(err, 4 * cov, len(toy_val))
-    with pytest.raises(AssertionError, match="position"):  # or too small
-        check_median_calibrated(err, cov / 4, len(toy_val))
+    # or too small: 6×, since 96 calibration frames put the band's lower end at 22 of 96 held-out frames,
+    # and a per-image covariance's NEES has more mass near 0 than χ² (some frames' σ is larger than their
+    # error needs), so 4× too small can stay inside it
+    with pytest.raises(AssertionError, match="position"):
+        check_median_calibrated(err, cov / 6, len(toy_val))
 
 
 @pytest.mark.slow
