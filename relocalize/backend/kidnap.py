@@ -103,13 +103,13 @@ class KidnapConfig:
         probation: measurement frames after a declaration during which the abandoned track is kept and
             the declaration is provisional: a revert within it *retracts* the declaration (the back end
             restores the abandoned track; the declaration is counted as retracted, not as a kidnap).
-            The default (50 frames, 10 s at 5 Hz) is the one the kidnap protocol of docs/results.md was
-            measured with; containing a look-alike run of single-Gaussian measurements (15–40 s, its
-            declaration retracted within 5 s of its end) needs a probation longer than the run (250
-            frames) with ``carry_abandoned_covariance`` — not the default until the defaults study
-            weighs it against teleport recovery on every kind of log.
+            The default (250 frames, 50 s at 5 Hz, with ``history`` 250 and
+            ``carry_abandoned_covariance``) outlasts a look-alike run (15–40 s), so that a run declared
+            provisionally is retracted when the true place comes back instead of its return being
+            declared as a second kidnap (docs/kidnap.md; chosen on the kidnap protocol with look-alike
+            runs and the defaults study's 16 logs, docs/results.md).
         carry_abandoned_covariance: propagate the abandoned track's covariance along the odometry chain
-            since the declaration (a long probation needs it); False keeps the fixed slack.
+            since the declaration (a long probation needs it); False keeps a fixed slack.
         mode_agree_probability: χ² probability (the mode's dimension) below whose quantile one mode of a
             multimodal measurement agrees with a pose: the back end's gate (``robust``'s
             ``gate_probability``), so that a mode the max-mixture factor may use explains the frame.
@@ -120,14 +120,14 @@ class KidnapConfig:
     consistency_probability: float = 0.99
     min_travel_m: float = 5.0
     max_run: int = 50
-    history: int = 60
+    history: int = 250
     look_alike_check: bool = True
     revert_window: int = 1
-    probation: int = 50
+    probation: int = 250
     ambiguous_window: int = 25
     run_counts_once: bool = True
     mode_agree_probability: float = 0.9999
-    carry_abandoned_covariance: bool = False
+    carry_abandoned_covariance: bool = True
 
 
 def check_kidnap_config(c: KidnapConfig) -> None:
