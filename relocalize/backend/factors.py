@@ -17,6 +17,7 @@ Gaussian. Violations raise :class:`~relocalize.errors.DataError` naming the fram
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import gtsam
 import numpy as np
@@ -25,7 +26,7 @@ from numpy.typing import NDArray
 from relocalize.backend import scalar
 from relocalize.backend.kernels import KERNELS
 from relocalize.errors import DataError
-from relocalize.geometry import is_psd, nearest_psd
+from relocalize.geometry import covariance_world_to_body, is_psd, nearest_psd
 
 FloatArray = NDArray[np.float64]
 
@@ -203,13 +204,8 @@ class MaxMixture:
         self.pose = np.array(pose, dtype=np.float64).reshape(-1, 3)
         self.positions = np.ascontiguousarray(self.pose[:, :2])
         cov = np.asarray(covariance_world, dtype=np.float64).reshape(-1, 3, 3)
-        if self.full:  # A Σ Aᵀ per mode, A = diag(R(θᵢ)ᵀ, 1): each covariance in its mode's own axes
-            c, s = np.cos(self.pose[:, 2]), np.sin(self.pose[:, 2])
-            a = np.zeros_like(cov)
-            a[:, 0, 0], a[:, 0, 1], a[:, 1, 0], a[:, 1, 1], a[:, 2, 2] = c, s, -s, c, 1.0
-            cov = a @ cov @ np.swapaxes(a, 1, 2)
-        else:
-            cov = np.array(cov[:, :2, :2])
+        # each covariance in its mode's own axes (position-only modes: the world-axes 2×2 block)
+        cov = covariance_world_to_body(cov, self.pose[:, 2]) if self.full else np.array(cov[:, :2, :2])
         cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
         chol = np.linalg.cholesky(cov)
         #: (K, d, d) the modes' covariances on their own axes (world axes for position-only modes).
@@ -245,15 +241,19 @@ class MaxMixture:
             e = np.array([x.x() - self.positions[i, 0], x.y() - self.positions[i, 1]])
         return np.asarray(self.whiteners[i] @ e)
 
-    def active_at(self, x: FloatArray) -> tuple[int, FloatArray]:
-        """:meth:`active` at a (3,) pose array, with the scalar SE(2) formulas (the per-frame path)."""
+    def _mode_residual_at(self, i: int, x: FloatArray) -> FloatArray:
+        """:meth:`_mode_residual` at a (3,) pose array, with the scalar SE(2) formulas."""
+        if self.full:
+            e = scalar.local_coordinates(self.pose[i], x)
+        else:
+            e = np.array([x[0] - self.positions[i, 0], x[1] - self.positions[i, 1]])
+        return np.asarray(self.whiteners[i] @ e)
+
+    def _select(self, residuals: Iterator[FloatArray]) -> tuple[int, FloatArray]:
+        """The component of least cost given each mode's whitened residual, in mode order; −1 and zeros
+        where the null component's constant is smaller."""
         best_i, best_cost, best_w = -1, math.inf, np.zeros(self.dim)
-        for i in range(len(self.constants)):
-            if self.full:
-                e = scalar.local_coordinates(self.pose[i], x)
-            else:
-                e = np.array([x[0] - self.positions[i, 0], x[1] - self.positions[i, 1]])
-            w = self.whiteners[i] @ e
+        for i, w in enumerate(residuals):
             cost = float(self.constants[i]) + 0.5 * float(w @ w)
             if cost < best_cost:
                 best_i, best_cost, best_w = i, cost, w
@@ -261,17 +261,13 @@ class MaxMixture:
             return -1, np.zeros(self.dim)
         return best_i, best_w
 
+    def active_at(self, x: FloatArray) -> tuple[int, FloatArray]:
+        """:meth:`active` at a (3,) pose array, with the scalar SE(2) formulas (the per-frame path)."""
+        return self._select(self._mode_residual_at(i, x) for i in range(len(self.constants)))
+
     def active(self, x: gtsam.Pose2) -> tuple[int, FloatArray]:
         """(active component, its whitened (d,) mode residual) at x; −1 and zeros for the null."""
-        best_i, best_cost, best_w = -1, math.inf, np.zeros(self.dim)
-        for i in range(len(self.constants)):
-            w = self._mode_residual(i, x)
-            cost = float(self.constants[i]) + 0.5 * float(w @ w)
-            if cost < best_cost:
-                best_i, best_cost, best_w = i, cost, w
-        if self.null_half_chi2 is not None and self.null_half_chi2 < best_cost:
-            return -1, np.zeros(self.dim)
-        return best_i, best_w
+        return self._select(self._mode_residual(i, x) for i in range(len(self.constants)))
 
     def residual(self, x: gtsam.Pose2, with_jacobian: bool) -> tuple[FloatArray, FloatArray | None]:
         """The whitened (d + 1,) residual at x and, when asked, its (d + 1, 3) Jacobian with respect to

@@ -46,6 +46,22 @@ from relocalize.stats import chi2_quantile
 FloatArray = NDArray[np.float64]
 
 
+def _innovation(
+    pred: FloatArray, pred_cov_world: FloatArray, m: FloatArray, m_cov: FloatArray
+) -> tuple[float, FloatArray, int]:
+    """(NIS, innovation covariance S, dimension) of a measurement against a predicted pose and its
+    world-axes covariance (position only when the measurement's θ is NaN)."""
+    if math.isfinite(m[2]):
+        nu = np.array([m[0] - pred[0], m[1] - pred[1], scalar.wrap(m[2] - pred[2])])
+        s = pred_cov_world + m_cov
+        dim = 3
+    else:
+        nu = m[:2] - pred[:2]
+        s = pred_cov_world[:2, :2] + m_cov[:2, :2]
+        dim = 2
+    return scalar.mahalanobis2(nu, s), s, dim
+
+
 def checked_modes(
     modes: FrameModes, measurement: FloatArray, *, min_variance: float, frame: int, utime: int
 ) -> FrameModes:
@@ -182,16 +198,8 @@ class MeasurementModel:
         self, pred: FloatArray, pred_cov_body: FloatArray, m: FloatArray, m_cov: FloatArray
     ) -> tuple[float, int]:
         """(NIS, dimension) of a measurement against a predicted pose and its body-axes covariance."""
-        p_world = scalar.covariance_body_to_world(pred_cov_body, pred[2])
-        if math.isfinite(m[2]):
-            nu = np.array([m[0] - pred[0], m[1] - pred[1], scalar.wrap(m[2] - pred[2])])
-            s = p_world + m_cov
-            dim = 3
-        else:
-            nu = m[:2] - pred[:2]
-            s = p_world[:2, :2] + m_cov[:2, :2]
-            dim = 2
-        return scalar.mahalanobis2(nu, s), dim
+        nis, _, dim = _innovation(pred, scalar.covariance_body_to_world(pred_cov_body, pred[2]), m, m_cov)
+        return nis, dim
 
     def mixture_innovation(
         self, pred: FloatArray, pred_cov_body: FloatArray, modes: FrameModes
@@ -199,21 +207,13 @@ class MeasurementModel:
         """(NIS, dimension) of the mode most likely under the prediction: argminᵢ −log wᵢ + ½ log det Sᵢ
         + ½ NISᵢ, with Sᵢ the innovation covariance of mode i."""
         p_world = scalar.covariance_body_to_world(pred_cov_body, pred[2])
-        full = math.isfinite(float(modes.pose[0, 2]))
-        dim = 3 if full else 2
-        best, best_score = math.nan, math.inf
+        best, best_score, best_dim = math.nan, math.inf, 0
         for i in range(len(modes.weight)):
-            m, m_cov = modes.pose[i], modes.covariance[i]
-            if full:
-                nu = np.array([m[0] - pred[0], m[1] - pred[1], scalar.wrap(m[2] - pred[2])])
-            else:
-                nu = m[:2] - pred[:2]
-            s = p_world[:dim, :dim] + m_cov[:dim, :dim]
-            nis = scalar.mahalanobis2(nu, s)
+            nis, s, dim = _innovation(pred, p_world, modes.pose[i], modes.covariance[i])
             score = -math.log(float(modes.weight[i])) + 0.5 * math.log(scalar.determinant(s)) + 0.5 * nis
             if score < best_score:
-                best, best_score = nis, score
-        return best, dim
+                best, best_score, best_dim = nis, score, dim
+        return best, best_dim
 
     def mode_at(self, pose: FloatArray, modes: FrameModes) -> tuple[int, float]:
         """(the mode a max-mixture chooses at ``pose``, −1 for the null component; the kernel's weight
