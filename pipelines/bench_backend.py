@@ -51,7 +51,7 @@ from relocalize.backend.kidnap import FrameModes
 from relocalize.config import from_dict, resolve, to_dict
 from relocalize.geometry import compose, covariance_world_to_body, wrap_angle
 from relocalize.io.atomic import write_text_atomic
-from relocalize.odometry import AccumulatorConfig, accumulate
+from relocalize.odometry import AccumulatorConfig, RelativePoses, accumulate
 from relocalize.provenance import write_run_record
 from relocalize.replay import ReplayConfig, replay, write_outputs
 from relocalize.types import MeasurementModes, Measurements, Odometry, PoseSeries, Session
@@ -117,6 +117,25 @@ def make_workload(frames: int, seed: int, modes: int = 1) -> Workload:
     return Workload(session, Measurements(utime[idx], meas, meas_cov, modes=table))
 
 
+def add_frame(backend: Backend, m: Measurements, rel: RelativePoses, k: int) -> None:
+    """Frame k of the workload: its odometry interval (none for frame 0), measurement and modes."""
+    backend.add_frame(
+        int(m.utime[k]),
+        rel.delta[k - 1] if k else None,
+        rel.covariance[k - 1] if k else None,
+        m.pose[k],
+        m.covariance[k],
+        FrameModes.of(m.modes, k),
+    )
+
+
+def truth_at(workload: Workload, utime: NDArray[np.int64]) -> NDArray[np.float64]:
+    """(N, 3) ground-truth poses at frame times (the workload's frames are odometry samples)."""
+    gt = workload.session.groundtruth
+    assert gt is not None
+    return gt.pose[np.searchsorted(gt.utime, utime)]
+
+
 def bench_online(workload: Workload, config: BackendConfig, frames: int) -> dict[str, Any]:
     """This back end, frame by frame, with the marginal read after every update."""
     m = workload.measurements.slice(slice(0, frames))
@@ -133,14 +152,7 @@ def bench_online(workload: Workload, config: BackendConfig, frames: int) -> dict
     for k in range(frames):
         a = time.perf_counter()
         ca = time.thread_time()
-        backend.add_frame(
-            int(m.utime[k]),
-            rel.delta[k - 1] if k else None,
-            rel.covariance[k - 1] if k else None,
-            m.pose[k],
-            m.covariance[k],
-            FrameModes.of(m.modes, k),
-        )
+        add_frame(backend, m, rel, k)
         backend.latest()
         cpu_latency[k] = time.thread_time() - ca
         latency[k] = time.perf_counter() - a
@@ -258,9 +270,7 @@ def bench_hybrid(workload: Workload, frames: int) -> dict[str, Any]:
     if m.modes is None:
         raise ValueError("the hybrid comparison needs multimodal measurements (--modes K, K > 1)")
     rel = accumulate(workload.session.odometry["odometry_rel"], m.utime, AccumulatorConfig())
-    gt = workload.session.groundtruth
-    assert gt is not None
-    truth = gt.pose[np.searchsorted(gt.utime, m.utime)]
+    truth = truth_at(workload, m.utime)
     smoother = gtsam.HybridSmoother(HYBRID_MARGINAL_THRESHOLD)
     latency = np.empty(frames)
     errors = np.empty(frames)
@@ -304,23 +314,14 @@ def bench_online_errors(workload: Workload, config: BackendConfig, frames: int) 
     """This back end on the same frames as :func:`bench_hybrid`, summarized the same way."""
     m = workload.measurements.slice(slice(0, frames))
     rel = accumulate(workload.session.odometry["odometry_rel"], m.utime, AccumulatorConfig())
-    gt = workload.session.groundtruth
-    assert gt is not None
-    truth = gt.pose[np.searchsorted(gt.utime, m.utime)]
+    truth = truth_at(workload, m.utime)
     backend = Backend(config, InitialPrior(m.pose[0], m.covariance[0] * 4.0, consumes_first_measurement=True))
     latency = np.empty(frames)
     errors = np.empty(frames)
     t0 = time.perf_counter()
     for k in range(frames):
         a = time.perf_counter()
-        backend.add_frame(
-            int(m.utime[k]),
-            rel.delta[k - 1] if k else None,
-            rel.covariance[k - 1] if k else None,
-            m.pose[k],
-            m.covariance[k],
-            FrameModes.of(m.modes, k),
-        )
+        add_frame(backend, m, rel, k)
         pose = backend.latest()[0]
         latency[k] = time.perf_counter() - a
         errors[k] = math.hypot(pose[0] - truth[k, 0], pose[1] - truth[k, 1])
