@@ -31,16 +31,26 @@ def render(pose: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.ui
     return out
 
 
-def make_set(n: int, seed: int, name: str = "toy") -> PoseImageSet:
-    rng = np.random.default_rng(seed)
+def random_frames(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """n random poses in the tiny world (x ∈ [0, 20] m, y ∈ [0, 10] m, any heading) and their images."""
     pose = np.column_stack([rng.uniform(0, 20, n), rng.uniform(0, 10, n), rng.uniform(-np.pi, np.pi, n)])
-    images = render(pose, rng)
+    return pose, render(pose, rng)
+
+
+def image_set(name: str, images: np.ndarray, pose: np.ndarray) -> PoseImageSet:
+    """A set of the given images and poses at 10 Hz."""
+    n = len(pose)
     return PoseImageSet(
         name=name,
         loader=lambda i: images[i],
         pose=pose,
         utime=np.arange(n, dtype=np.int64) * 100_000 + 1_000_000,
     )
+
+
+def make_set(n: int, seed: int, name: str = "toy") -> PoseImageSet:
+    pose, images = random_frames(n, np.random.default_rng(seed))
+    return image_set(name, images, pose)
 
 
 def tiny_config(head: str, **train: object) -> RegressorConfig:

@@ -22,7 +22,7 @@ from relocalize.regressor.datasets import PoseImageSet
 from relocalize.regressor.predict import predict_frames
 from relocalize.regressor.train import train_model
 
-from .conftest import render, tiny_config
+from .conftest import image_set, random_frames, tiny_config
 
 #: σ of the position noise at u = 1, metres: large beside the tiny network's own error (about 1 m).
 NOISE_M = 6.0
@@ -41,14 +41,11 @@ class NoisySet:
 
 def noisy_set(n: int, seed: int, name: str) -> NoisySet:
     rng = np.random.default_rng(seed)
-    pose = np.column_stack([rng.uniform(0, 20, n), rng.uniform(0, 10, n), rng.uniform(-np.pi, np.pi, n)])
-    images = render(pose, rng)
+    pose, images = random_frames(n, rng)
     sigma = noise_sigma(pose[:, 0])
     noisy = pose.copy()
     noisy[:, :2] += sigma[:, None] * rng.standard_normal((n, 2))
-    data = PoseImageSet(name=name, loader=lambda i: images[i], pose=noisy,
-                        utime=np.arange(n, dtype=np.int64) * 100_000 + 1_000_000)  # fmt: skip
-    return NoisySet(data, sigma)
+    return NoisySet(image_set(name, images, noisy), sigma)
 
 
 @pytest.fixture(scope="module")
