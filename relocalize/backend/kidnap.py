@@ -113,6 +113,12 @@ class KidnapConfig:
         mode_agree_probability: χ² probability (the mode's dimension) below whose quantile one mode of a
             multimodal measurement agrees with a pose: the back end's gate (``robust``'s
             ``gate_probability``), so that a mode the max-mixture factor may use explains the frame.
+        min_evidence_weight: a multimodal measurement none of whose modes agrees with the track is
+            evidence of a kidnap only when its most probable mode has at least this weight; below it
+            the image fits no one place with confidence (the rest of its probability is spread over
+            other places or left to the null component) and the frame abstains: it neither starts
+            nor extends a run (a mode that agrees with the track still ends one). 0 turns it off;
+            single-Gaussian measurements are unaffected.
     """
 
     window: int = 5
@@ -128,6 +134,7 @@ class KidnapConfig:
     run_counts_once: bool = True
     mode_agree_probability: float = 0.9999
     carry_abandoned_covariance: bool = True
+    min_evidence_weight: float = 0.5
 
 
 def check_kidnap_config(c: KidnapConfig) -> None:
@@ -152,6 +159,10 @@ def check_kidnap_config(c: KidnapConfig) -> None:
             raise ConfigError(f"backend.kidnap.{name} must be in (0, 1), got {p}")
     if not c.min_travel_m >= 0.0:
         raise ConfigError(f"backend.kidnap.min_travel_m must be >= 0, got {c.min_travel_m}")
+    if not 0.0 <= c.min_evidence_weight <= 1.0:
+        raise ConfigError(
+            f"backend.kidnap.min_evidence_weight must be in [0, 1], got {c.min_evidence_weight}"
+        )
 
 
 @dataclass(frozen=True)
@@ -254,6 +265,9 @@ class KidnapDetector:
         self._measured = 0
         #: Runs refused by the look-alike check (counted once per run).
         self.look_alike_refusals = 0
+        #: Multimodal measurements that disagreed but abstained (most probable mode below
+        #: ``min_evidence_weight``).
+        self.abstentions = 0
         self._refused_run_start: int | None = None
         self._floor = -1
 
@@ -314,6 +328,18 @@ class KidnapDetector:
                 for m, r in hypotheses
             ]
             disagreed = all(mode_disagreed)
+        abstain = (
+            disagreed
+            and multimodal
+            and modes is not None
+            and float(modes.weight[0]) < self.config.min_evidence_weight
+        )
+        if abstain:
+            # no evidence either way: remembered for the odometry chain only, as a frame without one
+            self.abstentions += 1
+            self._measured += 1
+            measurement = measurement_covariance = None
+            hypotheses, mode_disagreed, disagreed, multimodal = [], [], False, False
         if not self._hist:
             delta, delta_covariance = None, None  # the chain starts here
         odo = np.zeros(3) if not self._hist or delta is None else scalar.compose(self._hist[-1].odo, delta)

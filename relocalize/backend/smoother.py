@@ -288,6 +288,7 @@ class Backend:
             declared = self._detector.observe(
                 k, delta, delta_cov, m, m_cov, nis_k, dim_k, pred, pred_world, modes=modes
             )
+            self.counts.kidnap_abstentions = self._detector.abstentions
             if declared is not None and declared.revert and self._abandoned is not None and self._retract(k):
                 return
             if declared is not None:

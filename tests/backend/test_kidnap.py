@@ -403,3 +403,39 @@ def test_single_mode_look_alike_run_is_retracted_within_5_s_of_its_end(
     assert retracted and all(299 < int(k) <= 299 + 5 * 5 for k in retracted)  # type: ignore[index]
     after = range(299 + 5 * 5, n)
     assert np.max(np.linalg.norm(result.online_pose[after, :2] - chain.truth[after, :2], axis=1)) < 3.0
+
+
+def low_confidence_run(
+    chain: Chain, frames: range, rng: np.random.Generator, top_weight: float
+) -> list[list[tuple[np.ndarray, np.ndarray, float]] | None]:
+    """A look-alike run whose modes never include the true place (the trained mixture head's long wrong
+    runs, docs/kidnap.md): mode 0 the look-alike place at ``top_weight``, mode 1 an unrelated place at
+    half that, the rest of the probability left to the null component."""
+    out: list[list[tuple[np.ndarray, np.ndarray, float]] | None] = [None] * len(chain.truth)
+    for k in frames:
+        wrong = compose(LOOK_ALIKE, chain.truth[k]) + rng.normal(0.0, [2.0, 2.0, 0.05])
+        far = chain.truth[k] + np.array([150.0, -160.0, 0.0]) + rng.normal(0.0, [2.0, 2.0, 0.05])
+        out[k] = [(wrong, WRONG_COV, top_weight), (far, WRONG_COV, top_weight / 2)]
+    return out
+
+
+@pytest.mark.parametrize("top_weight", [0.15, 0.6])
+def test_a_run_below_the_evidence_weight_abstains(top_weight: float) -> None:
+    """A consistent 30 s run with no mode near the track: declared when its most probable mode is
+    confident, or with ``min_evidence_weight`` 0; below the evidence weight its frames abstain (counted)
+    and nothing is declared. A teleport with confident modes is declared at the window either way."""
+    chain = slow_chain(300, 16)
+    measured = low_confidence_run(chain, range(100, 250), np.random.default_rng(8), top_weight)
+    gated = KidnapConfig(min_evidence_weight=0.3)
+    detector, found = run_detector(chain, measured, config=gated)
+    if top_weight < 0.3:
+        assert found == [] and detector.abstentions == 150
+    else:
+        assert found and found[0].frame == 100 + gated.window - 1 and detector.abstentions == 0
+    _, found = run_detector(chain, measured, config=KidnapConfig(min_evidence_weight=0.0))
+    assert found and found[0].frame == 100 + gated.window - 1
+
+
+def test_min_evidence_weight_is_checked() -> None:
+    with pytest.raises(ConfigError, match="min_evidence_weight"):
+        KidnapDetector(KidnapConfig(min_evidence_weight=1.5))
