@@ -92,6 +92,8 @@ class KidnapRegressorConfig:
         free_duration_s: length of each kidnap-free session (s).
         strategies: comma-separated back-end strategies.
         seed: world seed (the model's training world).
+        max_modes: a ``mixture`` model's modes per frame given to the back end (0: its single
+            moment-matched Gaussian; ``relocalize predict --max-modes``).
         overrides: ``key=value`` settings of the study's config (KidnapStudyConfig), as ``--set`` gives them.
         command: the command line's arguments, quoted in ``kidnap_regressor.md``.
     """
@@ -107,6 +109,7 @@ class KidnapRegressorConfig:
     free_duration_s: float = 900.0
     strategies: str = "none,kernel,gate,robust,detect"
     seed: int = 0
+    max_modes: int = 4
     overrides: tuple[str, ...] = ()
     command: tuple[str, ...] = ()
 
@@ -146,7 +149,9 @@ def study(args: KidnapRegressorConfig) -> dict[str, Any]:
     for index, (set_name, root, date) in enumerate(jobs):
         session = read_session(root, date)
         cache = out / "measurements"
-        measurements = cached_predict_session(session, args.model, cache_dir=cache, device="cpu")
+        measurements = cached_predict_session(
+            session, args.model, cache_dir=cache, device="cpu", max_modes=args.max_modes
+        )
         task = StudyTask(set_name, index, date, strategies)
         for strategy in strategies:
             t0 = time.perf_counter()
@@ -165,6 +170,7 @@ def study(args: KidnapRegressorConfig) -> dict[str, Any]:
     write_table(out / "runs.csv", RUN_COLUMNS, runs)
     summary = summarize(events, runs, c)
     summary["model"] = str(args.model)
+    summary["max_modes"] = args.max_modes
     summary["config"] = to_dict(c)
     summary["sessions"] = {"kidnap-long": kidnap_dates, "free": free_dates}
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
@@ -178,7 +184,8 @@ def markdown(summary: dict[str, Any], argv: Sequence[str], elapsed_s: float, mac
     return (
         f"### Kidnap recovery with the trained regressor ({when})\n\n"
         f"Command (wall time {elapsed_s / 60:.1f} min):\n\n    {command}\n\n"
-        f"Model `{summary['model']}`; teleport sessions {', '.join(s['kidnap-long'])}; kidnap-free "
+        f"Model `{summary['model']}` ({summary.get('max_modes', 0)} modes per frame; 0: its single "
+        f"Gaussian); teleport sessions {', '.join(s['kidnap-long'])}; kidnap-free "
         f"{', '.join(s['free'])}. Machine: {machine_line(machine)}.\n\n" + markdown_table(summary)
     )
 
@@ -196,6 +203,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--free-duration-s", type=float, default=900.0)
     parser.add_argument("--strategies", default="none,kernel,gate,robust,detect")
     parser.add_argument("--seed", type=int, default=0, help="world seed (the model's training world)")
+    parser.add_argument(
+        "--max-modes", type=int, default=4, help="a mixture model's modes per frame (0: the Gaussian only)"
+    )
     parser.add_argument(
         "--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
         help="a key of the kidnap study's config, e.g. replay.backend.kidnap.window=10",

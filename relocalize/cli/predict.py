@@ -44,8 +44,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         type=int,
         default=None,
         metavar="K",
-        help="a mixture model's modes per frame, written beside --out (0 … 8; 0: none; 4 is the usual "
-        "choice) (default 0: the single Gaussian only)",
+        help="a mixture model's modes per frame, written beside --out (0 … 8; 0: none, the single "
+        "Gaussian only) (default 4)",
     )
     add_progress_argument(parser)
     parser.set_defaults(func=run)
@@ -58,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
     from relocalize.io.source import open_source
     from relocalize.regressor.checkpoint import read_config
     from relocalize.regressor.device import set_threads
+    from relocalize.regressor.heads import MIXTURE_MAX_MODES
     from relocalize.regressor.predict import predict_session
 
     if args.max_modes is not None and not 0 <= args.max_modes <= 8:
@@ -72,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         camera=camera,
         calibrated=not args.uncalibrated,
-        max_modes=0 if args.max_modes is None else args.max_modes,
+        max_modes=MIXTURE_MAX_MODES if args.max_modes is None else args.max_modes,
     )
     write_measurements(args.out, measurements)
     print(f"wrote {args.out}: {len(measurements)} measurements from session {session.name} camera {camera}")

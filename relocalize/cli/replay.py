@@ -50,9 +50,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="a regressor checkpoint, run on the session's images (cached in CKPT.cache/) (default: none)",
     )  # fmt: skip
     parser.add_argument(
-        "--max-modes", type=int, default=0, metavar="K",
+        "--max-modes", type=int, default=4, metavar="K",
         help="with --model: a mixture model's modes per frame, fused by the max-mixture factor (0 … 8; "
-        "4 is the usual choice) (default 0: the single Gaussian only)",
+        "0: the single Gaussian only) (default 4)",
     )  # fmt: skip
     parser.add_argument(
         "--no-model-cache", action="store_true",
@@ -126,7 +126,7 @@ def load_measurements(args: argparse.Namespace, session: Session, config: Replay
     if args.model is not None:
         from relocalize.regressor.predict import cached_predict_session, predict_session
 
-        max_modes = int(getattr(args, "max_modes", 0))
+        max_modes = int(getattr(args, "max_modes", 4))
         if not 0 <= max_modes <= 8:
             from relocalize.errors import ConfigError
 

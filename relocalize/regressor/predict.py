@@ -238,7 +238,7 @@ def predict_session(
     device: str = "auto",
     camera: int | None = None,
     calibrated: bool = True,
-    max_modes: int = 0,
+    max_modes: int = MIXTURE_MAX_MODES,
 ) -> Measurements:
     """Regressor measurements for every frame of one camera of ``session``.
 
@@ -246,9 +246,10 @@ def predict_session(
         session: an NCLT-layout session (ground truth not needed).
         checkpoint_path: a finished checkpoint of :func:`relocalize.regressor.train.train_model`.
         camera: the camera to use; default the one the model was trained on.
-        max_modes: a ``mixture`` model's modes per frame (at most 8; 0, the default: none, the Gaussian
-            only — the back end's max-mixture factor is asked for, not on by default, until the defaults
-            study weighs it; :data:`~relocalize.regressor.heads.MIXTURE_MAX_MODES` (4) is the usual K).
+        max_modes: a ``mixture`` model's modes per frame (at most 8; default
+            :data:`~relocalize.regressor.heads.MIXTURE_MAX_MODES`, 4: fused by the back end's max-mixture
+            factor, which on the trained head's unseen sessions halves the fused error against the
+            single Gaussian, docs/results.md; 0: none, the moment-matched Gaussian only).
 
     Returns:
         Measurements (utime of each frame, pose (x, y, θ) in the session's world frame, covariance in
@@ -292,7 +293,7 @@ def cached_predict_session(
     batch_size: int = 128,
     device: str = "auto",
     camera: int | None = None,
-    max_modes: int = 0,
+    max_modes: int = MIXTURE_MAX_MODES,
 ) -> Measurements:
     """:func:`predict_session`, cached: the measurements of one (checkpoint, session, camera) are written
     once to ``cache_dir`` (default ``<checkpoint>.cache/``) and read back by later calls.

@@ -203,8 +203,10 @@ def test_predicted_measurements_carry_their_modes_through_the_cache(
     session = _session(toy_test)
     meas = predict_session(session, mixture_model, device="cpu", max_modes=K)
     assert meas.modes is not None and np.all(meas.modes.count(len(meas)) >= 1)
-    # the modes are asked for: by default a mixture model gives the single Gaussian, as before
-    assert predict_session(session, mixture_model, device="cpu").modes is None
+    # by default a mixture model gives its top MIXTURE_MAX_MODES modes; 0 asks for the single Gaussian
+    default = predict_session(session, mixture_model, device="cpu")
+    assert default.modes is not None and default.modes.count(len(default)).max() <= MIXTURE_MAX_MODES
+    assert predict_session(session, mixture_model, device="cpu", max_modes=0).modes is None
     cache = tmp_path / "cache"
     first = cached_predict_session(session, mixture_model, cache_dir=cache, device="cpu", max_modes=K)
     assert (cache / "2012-01-08_cam5.modes.csv").is_file()
