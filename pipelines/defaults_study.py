@@ -2,8 +2,10 @@
 
 The logs are of different kinds (:data:`LOGS`): the real NCLT fixture (DSAC* predictions), the nav2 log
 (no ground truth: NIS only, and AMCL uses the same /odom, so it is no independent-error test), synthetic
-sessions with each simulator error source alone and all together, the small CNN's measurements the demo
-produces (``make demo`` writes them: out/demo/regressor/measurements.csv on out/demo/synthetic), a teleport
+sessions with each simulator error source alone and all together, the small CNN's measurements on an
+unseen demo session (the demo trains it when asked: ``pipelines/demo.py --out out/demo-cnn --set
+regressor_model="" --set regressor_date="2012-01-08"`` writes out/demo-cnn/regressor/measurements.csv
+on out/demo-cnn/regressor/session), a teleport
 session of the kidnap protocol and the prior-sweep case (a tight prior 1 km and 180° off, so that no
 procedure wins by never recovering), and logs built on the KITTI 00 route with error models of our own
 (:mod:`relocalize.synth.route_logs`: short-correlated errors with outliers and honest σ; a useless,
@@ -101,7 +103,8 @@ class StudyConfig:
         logs: the logs to replay (names of :data:`LOGS`).
         candidates: the candidate procedures (names of :data:`CANDIDATES`).
         synth_duration_s: length of each synthetic session, seconds.
-        demo: the demo's output folder (its synthetic session and the small CNN's measurements).
+        demo: the output folder of the demo run that trained the small CNN (its ``regressor/session``
+            and ``regressor/measurements.csv``; module docstring).
         fixtures: the folder of the external fixtures (NCLT, nav2, KITTI).
         workers: worker processes (one log per task).
     """
@@ -110,7 +113,7 @@ class StudyConfig:
     logs: tuple[str, ...] = ()
     candidates: tuple[str, ...] = tuple(CANDIDATES)
     synth_duration_s: float = 600.0
-    demo: str = "out/demo"
+    demo: str = "out/demo-cnn"
     fixtures: str = str(FIXTURES)
     workers: int = 2
 
@@ -199,7 +202,7 @@ def _demo_cnn(c: StudyConfig) -> tuple[Session, Measurements]:
     from relocalize.io.nclt import read_session
 
     demo = Path(c.demo)
-    return read_session(demo / "synthetic"), read_measurements(
+    return read_session(demo / "regressor" / "session"), read_measurements(
         demo / "regressor" / "measurements.csv"
     ).measurements
 
@@ -235,7 +238,11 @@ LOGS: dict[str, tuple[LogBuilder, dict[str, Any], str]] = {
         FIRST,
         "every source on, plus confident look-alike runs",
     ),
-    "demo-cnn": (_demo_cnn, TRUTH, "the demo's small CNN on an unseen session (make demo)"),
+    "demo-cnn": (
+        _demo_cnn,
+        TRUTH,
+        "the demo's small CNN on an unseen session (demo.py, regressor_model empty)",
+    ),
     "kidnap": (
         lambda c: _synth_log(c, 9, {"place_dependent": False}, {}, kidnaps=3),
         TRUTH,

@@ -19,24 +19,26 @@ Everything runs from the clone, with no dataset and no network:
    sigma × heading offset × strategy) by the sweep runner with a local process pool
    (``OUT/prior_sweep/results.csv``), and a heatmap of final error and convergence time per strategy
    (``OUT/prior_sweep/heatmap.png``);
-7. ``train``: the small CNN pose regressor (``heteroscedastic`` head: a mean and a full 3×3 covariance
-   per image) trained on other synthetic sessions of the same world in other seasons and light
-   (``OUT/regressor/synthetic``), calibrated on one more, written to ``OUT/regressor/model.pt`` — the
-   same ``relocalize.regressor.train.train_model`` that ``relocalize train`` runs;
-8. ``regressor``: that model's measurements predicted from the demo session's rendered frames
-   (``OUT/regressor/measurements.csv``, an unseen session: winter) and replayed with the default
-   strategy from the ground-truth start pose (``OUT/regressor/replay/``, with its own report): the
-   regressor alone against the fused estimate;
-9. ``extras``: a "Demo extras" section appended to ``OUT/report.md``: the kidnap table and figure, the
+7. ``regressor``: the learned front end. The ``mixture`` pose regressor shipped in ``data/demo/``
+   (``regressor_model``; made by ``make demo-model``: trained on twelve 900 s synthetic sessions of
+   this world, calibrated on three more) is run on every frame of a session it never saw
+   (``regressor_date``, the demo's length and camera, rendered under ``OUT/regressor/synthetic``); its
+   measurements, each frame's top modes with them (``OUT/regressor/measurements.csv`` and the modes
+   file beside it), are replayed with the default strategy from the ground-truth start pose
+   (``OUT/regressor/replay/``, with its own report): the regressor alone and odometry alone against
+   the fused estimate. With ``regressor_model`` empty a ``train`` step first trains the small CNN
+   (``train_*`` settings) on other sessions instead — a minute or two on a CPU, and it generalises
+   poorly to an unseen session;
+8. ``extras``: a "Demo extras" section appended to ``OUT/report.md``: the kidnap table and figure, the
    prior heatmap, the regressor's table, with links to their folders.
 
     .venv/bin/python pipelines/demo.py --out out/demo [--seed 0] [--duration-s 480] [--model CKPT]
                                        [--no-train]
 
 With ``--model CKPT`` (a checkpoint of ``relocalize train``, trained on other synthetic sessions of
-the same seed) the ``train`` step is skipped and a ``predict`` step replaces the simulated
+the same seed) the learned front end's steps are skipped and a ``predict`` step replaces the simulated
 measurements of the main replay with the regressor's predictions from the rendered frames.
-``--no-train`` leaves the regressor steps out.
+``--no-train`` leaves the learned front end out.
 
 Each step takes what it needs and returns what it made, so no step can run before its inputs exist;
 :func:`run` is the chain, read top to bottom. ``--config FILE`` and ``--set key=value`` set any key of
@@ -63,7 +65,7 @@ import numpy as np
 from relocalize.backend import DEFAULT_STRATEGY
 from relocalize.config import from_dict, resolve, to_dict
 from relocalize.describe import describe
-from relocalize.errors import RelocalizeError
+from relocalize.errors import MissingInputError, RelocalizeError
 from relocalize.evaluation import frame_errors, recovery_after_events
 from relocalize.experiments.results import Cell, number
 from relocalize.experiments.runner import RESULTS_NAME, SPEC_NAME, make_executor, read_results, run_sweep
@@ -82,6 +84,9 @@ from relocalize.synth.session import write_synthetic_root
 from relocalize.types import Measurements, Session
 
 logger = logging.getLogger("demo")
+
+#: The clone's root: a relative ``regressor_model`` is found there when not found from the working folder.
+REPO = Path(__file__).resolve().parents[1]
 
 
 @dataclass(frozen=True)
@@ -112,7 +117,14 @@ class DemoConfig:
         sweep_sigma_heading_deg: prior heading sigma of the sweep.
         sweep_strategies: the strategies the sweep compares.
         sweep_workers: worker processes of the sweep.
-        train: whether the demo trains (``train``) and evaluates (``regressor``) the small CNN.
+        learned: whether the demo runs its learned front end (the ``regressor`` step, after ``train``
+            when ``regressor_model`` is empty).
+        regressor_model: the learned front end's checkpoint, relative to the clone (or absolute): the
+            ``mixture`` head shipped in ``data/demo/`` (``make demo-model``); empty: train the small
+            CNN here (the ``train_*`` settings).
+        regressor_date: the session the learned front end is run on: one the checkpoint never saw
+            (``make demo-model`` holds 2012-10-28 out of its training and calibration), of the demo's
+            length and camera.
         train_dates: the regressor's training sessions (other seasons and light than ``date``).
         val_date: the session its covariance is calibrated on (and its early stopping watches).
         train_duration_s: length of each of those sessions (s).
@@ -120,6 +132,9 @@ class DemoConfig:
             nearly alike from one to the next).
         train_overrides: ``key=value`` settings of the regressor (relocalize.regressor.config), as
             ``relocalize train --set`` takes them.
+        regressor_max_modes: a ``mixture`` model's modes per frame that the ``regressor`` step feeds the
+            back end (its max-mixture factor); 0 for the moment-matched Gaussian only. A Gaussian head
+            always gives one.
     """
 
     out: str = "out/demo"
@@ -141,7 +156,9 @@ class DemoConfig:
     sweep_sigma_heading_deg: float = 10.0
     sweep_strategies: tuple[str, ...] = ("robust", "detect")
     sweep_workers: int = 2
-    train: bool = True
+    learned: bool = True
+    regressor_model: str = "data/demo/mixture.pt"
+    regressor_date: str = "2012-10-28"
     train_dates: tuple[str, ...] = ("2012-04-29", "2012-06-15", "2012-09-28")
     val_date: str = "2012-02-04"
     train_duration_s: float = 360.0
@@ -157,6 +174,7 @@ class DemoConfig:
         "train.patience=3",
         "train.heteroscedastic_warmup_epochs=3",
     )
+    regressor_max_modes: int = 4
 
     def synth_config(self) -> SynthConfig:
         """The synthetic world's config: the defaults, with this demo's route length and image size."""
@@ -177,6 +195,10 @@ class DemoConfig:
             dates=(*self.train_dates, self.val_date),
             measurements=False,
         )
+
+    def regressor_synth_config(self) -> SynthConfig:
+        """The learned front end's session: the demo's world, length and camera, ``regressor_date``."""
+        return replace(self.synth_config(), dates=(self.regressor_date,), measurements=False)
 
     def kidnap_synth_config(self) -> SynthConfig:
         """The kidnap example's world: the defaults, with its drive length and teleports (none into the
@@ -540,7 +562,7 @@ def extras(
         "",
     ]
     if trained is not None and trained.get("metrics"):
-        section += ["### The trained regressor", "", *regressor_markdown(trained, c, "regressor/"), ""]
+        section += ["### The learned regressor", "", *regressor_markdown(trained, c, "regressor/"), ""]
     text = report_md.read_text(encoding="utf-8")
     at = text.find("\n## Configuration")
     at = len(text) if at < 0 else at + 1
@@ -589,13 +611,29 @@ def train(c: DemoConfig) -> Trained:
     )
 
 
-def regressor(c: DemoConfig, session: Session, trained: Trained) -> dict[str, Any]:
-    """The trained model's measurements on the demo session, replayed: regressor alone against fused;
-    returns ``OUT/regressor/summary.json``'s content (how it was trained, its ATE, its NIS)."""
+def checkpoint_path(c: DemoConfig) -> Path:
+    """The learned front end's checkpoint (``regressor_model``: as given, or relative to the clone)."""
+    given = Path(c.regressor_model)
+    path = given if given.is_absolute() or given.is_file() else REPO / given
+    if not path.is_file():
+        raise MissingInputError(
+            f"{c.regressor_model}: the demo's regressor checkpoint is missing (`make demo-model` makes "
+            'it; --set regressor_model="" trains the small CNN instead)'
+        )
+    return path
+
+
+def regressor(c: DemoConfig, model: Path, trained: Trained | None) -> dict[str, Any]:
+    """The checkpoint's measurements on an unseen session, replayed: the regressor alone and odometry
+    alone against the fused estimate; returns ``OUT/regressor/summary.json``'s content (the model and
+    where it came from, the session, the ATEs, their ratio, the NIS)."""
     from relocalize.regressor.predict import predict_session  # torch is loaded only by the regressor steps
 
     folder = Path(c.out) / "regressor"
-    measurements = predict_session(session, trained.model)
+    root = folder / "session"
+    write_synthetic_root(root, c.regressor_synth_config(), [c.regressor_date], seed=c.seed)
+    session = read_session(root, c.regressor_date)
+    measurements = predict_session(session, model, max_modes=c.regressor_max_modes)
     write_measurements(folder / "measurements.csv", measurements)
     # from the known start pose (PoseNet++'s good prior): the regressor's first answer may be far off
     config = ReplayConfig(strategy=c.strategy, prior=PriorConfig(mode="truth"))
@@ -603,38 +641,78 @@ def regressor(c: DemoConfig, session: Session, trained: Trained) -> dict[str, An
     write_outputs(result, folder / "replay")
     write_report(
         folder / "replay",
-        title=f"relocalize demo: synthetic session {c.date} with the trained regressor's measurements",
+        title=f"relocalize demo: synthetic session {c.regressor_date}, the learned regressor's measurements",
     )
     metrics = result.metrics  # what metrics.json holds
+    ate = {
+        key: metrics["trajectories"][key]["ate"]
+        for _, key in REGRESSOR_ROWS
+        if key in metrics["trajectories"]
+    }
+    rmse = {key: float(v["translation_m"]["rmse"]) for key, v in ate.items()}
+    shipped = model.with_suffix(".json")
     summary = {
-        **asdict(trained),
-        "model": str(trained.model),
-        "calibration": list(trained.calibration),
-        "metrics": {
-            key: metrics["trajectories"][key]["ate"]
-            for _, key in REGRESSOR_ROWS
-            if key in metrics["trajectories"]
-        },
+        "model": str(model),
+        "source": "trained" if trained is not None else "shipped",
+        "training": asdict(trained) if trained is not None else _shipped_about(shipped),
+        "session": c.regressor_date,
+        "frames": len(measurements),
+        "max_modes": c.regressor_max_modes,
+        "multimodal": measurements.modes is not None,
+        "metrics": ate,
+        "online_over_best_input": rmse["online"] / min(rmse["measurements"], rmse["odometry"]),
+        "kidnaps_declared": metrics["counts"]["kidnaps_declared"],
+        "kidnaps_retracted": metrics["counts"]["kidnaps_retracted"],
         "measurement_nis": metrics["consistency"].get("nis", {}).get("full_pose", {}),
     }
-    write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
-    logger.info("regressor on %s:\n%s", c.date, "\n".join(regressor_markdown(summary, c, "")))
+    write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
+    logger.info("regressor on %s:\n%s", c.regressor_date, "\n".join(regressor_markdown(summary, c, "")))
     return summary
 
 
-def regressor_markdown(trained: dict[str, Any], c: DemoConfig, link_prefix: str) -> list[str]:
-    """The regressor's paragraph and table (ATE of the regressor alone and fused with odometry)."""
-    metrics = trained.get("metrics", {})
+def _shipped_about(path: Path) -> dict[str, Any]:
+    """What a shipped checkpoint's metrics file (``make demo-model``: pipelines/uncertainty.py's
+    ``mixture.json``) says of it; empty when it has none."""
+    if not path.is_file():
+        return {}
+    about = json.loads(path.read_text(encoding="utf-8"))
+    keys = ("head", "data", "training_seconds", "position_error_median_m", "heading_error_median_deg")
+    return {k: about[k] for k in keys if k in about}
+
+
+def regressor_markdown(summary: dict[str, Any], c: DemoConfig, link_prefix: str) -> list[str]:
+    """The regressor's paragraph and table (ATE of the regressor alone, odometry alone and fused)."""
+    metrics = summary.get("metrics", {})
+    training = summary.get("training", {})
+    modes = (
+        f"its top {c.regressor_max_modes} modes per frame"
+        if summary.get("multimodal")
+        else "one Gaussian per frame"
+    )
+    if summary.get("source") == "trained":
+        made = (
+            f"The small CNN trained here on {training['train_frames']} frames of {', '.join(c.train_dates)} "
+            f"({training['epochs']} epochs, {training['seconds']:.0f} s), calibrated on {c.val_date}. A CNN "
+            "trained for a minute or two on a CPU generalises poorly to an unseen session (docs/results.md)."
+        )
+    else:
+        test = training.get("data", "its held-out session")
+        head = training.get("head", "mixture")
+        accuracy = ""
+        if "position_error_median_m" in training:
+            accuracy = (
+                f"; {training['position_error_median_m']:.2f} m / "
+                f"{training['heading_error_median_deg']:.2f}° median error on its 900 s session {test}"
+            )
+        made = (
+            f"The `{head}` head shipped in `{c.regressor_model}` (`make demo-model`: trained on twelve "
+            "900 s synthetic sessions of this world across the seasons, calibrated on three more, never "
+            f"on {c.regressor_date}{accuracy})."
+        )
+    ratio = summary.get("online_over_best_input")
     lines = [
-        f"The small CNN (heteroscedastic head) trained on {trained['train_frames']} frames of "
-        f"{', '.join(c.train_dates)} ({trained['epochs']} epochs, {trained['seconds']:.0f} s), calibrated on "
-        f"{c.val_date}, then run on every frame of {c.date} (another season and light, never seen in "
-        f"training) and replayed with `{c.strategy}` from the known start pose. The synthetic world's "
-        "sessions differ in season and "
-        "lighting, and a small CNN trained for a minute or two on a CPU generalises poorly across them: "
-        "expect errors of tens of metres from the regressor alone, and a fused estimate better than the "
-        "regressor but worse than odometry alone over this short drive (docs/regressor.md, "
-        "docs/results.md).",
+        f"{made} Run on every frame of a {c.duration_s:g} s session on {c.regressor_date} that it never saw, "
+        f"and replayed with `{c.strategy}` from the known start pose, {modes} fused with the odometry.",
         "",
         "| trajectory | ATE RMSE [m] | median [m] | heading RMSE [°] |",
         "|---|---|---|---|",
@@ -643,15 +721,23 @@ def regressor_markdown(trained: dict[str, Any], c: DemoConfig, link_prefix: str)
         if key in metrics:
             t, h = metrics[key]["translation_m"], metrics[key]["heading_rad"]
             lines.append(f"| {label} | {t['rmse']:.2f} | {t['median']:.2f} | {math.degrees(h['rmse']):.1f} |")
-    nis = trained.get("measurement_nis", {})
+    if ratio is not None:
+        lines += [
+            "",
+            f"Fused online ATE RMSE over the better input alone (min of the regressor alone and odometry "
+            f"alone): **{ratio:.2f}**. Kidnaps declared on this kidnap-free session: "
+            f"{summary.get('kidnaps_declared', 0)} (retracted: {summary.get('kidnaps_retracted', 0)}).",
+        ]
+    nis = summary.get("measurement_nis", {})
     if nis:
         lines += [
             "",
             f"Mean NIS of the measurements (χ²₃: 3): {nis['mean']:.2f}; median {nis['median']:.2f}.",
         ]
+    model_link = f"[model]({link_prefix}model.pt) · " if summary.get("source") == "trained" else ""
     lines += [
         "",
-        f"[model]({link_prefix}model.pt) · [measurements]({link_prefix}measurements.csv) · "
+        f"{model_link}[measurements]({link_prefix}measurements.csv) · "
         f"[replay report]({link_prefix}replay/report.md)",
     ]
     return lines
@@ -662,7 +748,8 @@ def steps_for(config: DemoConfig) -> tuple[str, ...]:
     steps: tuple[str, ...] = ("synthesize", "read")
     steps += ("predict",) if config.model is not None else ()
     steps += ("replay", "report", "kidnap", "prior sweep")
-    steps += ("train", "regressor") if config.model is None and config.train else ()
+    if config.model is None and config.learned:
+        steps += ("regressor",) if config.regressor_model else ("train", "regressor")
     return (*steps, "extras")
 
 
@@ -706,13 +793,18 @@ def run(cfg: DemoConfig) -> Path:
     clock.done("kidnap")
     sweep_rows = prior_sweep(cfg, root, measurements)
     clock.done("prior sweep")
-    trained = None
-    if cfg.model is None and cfg.train:
-        model = train(cfg)
-        clock.done("train")
-        trained = regressor(cfg, session, model)
+    front = None
+    if cfg.model is None and cfg.learned:
+        trained = None
+        if cfg.regressor_model:
+            model = checkpoint_path(cfg)
+        else:
+            trained = train(cfg)
+            clock.done("train")
+            model = trained.model
+        front = regressor(cfg, model, trained)
         clock.done("regressor")
-    extras(cfg, report_md, kidnap_rows, sweep_rows, trained)
+    extras(cfg, report_md, kidnap_rows, sweep_rows, front)
     clock.done("extras")
     return out
 
@@ -728,7 +820,9 @@ def parse_args(argv: Sequence[str] | None) -> DemoConfig:
     )
     p.add_argument("--strategy", help=f"back-end strategy preset (default {d.strategy})")
     p.add_argument("--model", help="regressor checkpoint: predict the measurements")
-    p.add_argument("--no-train", action="store_true", help="leave out training and replaying the regressor")
+    p.add_argument(
+        "--no-train", action="store_true", help="leave out the learned front end (the regressor steps)"
+    )
     p.add_argument("--config", action="append", default=[], metavar="FILE", help="TOML config file(s)")
     p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE")
     p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
@@ -743,7 +837,7 @@ def parse_args(argv: Sequence[str] | None) -> DemoConfig:
         if v is not None
     }  # fmt: skip
     if a.no_train:
-        flags["train"] = False
+        flags["learned"] = False
     config = resolve(DemoConfig, files=a.config, overrides=a.overrides)
     return from_dict(DemoConfig, flags, base=config)
 

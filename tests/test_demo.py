@@ -85,23 +85,29 @@ def test_demo_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
 
 
 def _check_regressor(folder: Path, text: str) -> None:
-    """The trained model, its measurements on every demo frame, the replay, and the table showing them."""
+    """The shipped checkpoint's measurements (with their modes) on every frame of an unseen session, the
+    replay, and the table showing them: fused online at most 0.7 × the better input alone."""
     from relocalize.io.csvfiles import read_measurements
     from relocalize.io.nclt import read_session
 
     summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
-    assert (folder / "model.pt").is_file() and summary["epochs"] >= 1 and summary["train_frames"] > 500
-    frames = read_session(folder.parent / "synthetic", "2012-01-08").images[5]
+    assert summary["source"] == "shipped" and summary["session"] == "2012-10-28"
+    frames = read_session(folder / "session", "2012-10-28").images[5]
     measured = read_measurements(folder / "measurements.csv").measurements
     assert np.array_equal(measured.utime, frames.utime)  # one prediction per rendered frame
     assert np.all(np.linalg.eigvalsh(measured.covariance) > 0)  # a usable covariance on every frame
+    assert measured.modes is not None and summary["multimodal"]
     metrics = json.loads((folder / "replay" / "metrics.json").read_text(encoding="utf-8"))
     ate = {k: v["ate"]["translation_m"]["rmse"] for k, v in metrics["trajectories"].items()}
-    # fusing the regressor with odometry beats the regressor alone, whatever the regressor's accuracy
-    assert ate["online"] < ate["measurements"]
+    # the PoseNet++ result: fused beats both the regressor alone and odometry alone, by 0.7 at least
+    best_input = min(ate["measurements"], ate["odometry"])
+    assert ate["online"] <= 0.7 * best_input and ate["smoothed"] <= 0.7 * best_input
+    assert summary["online_over_best_input"] == pytest.approx(ate["online"] / best_input)
+    assert metrics["counts"]["kidnaps_declared"] == 0  # a kidnap-free session
     extras = text[text.index("## Demo extras") : text.index("## Configuration")]
     row = _row(extras, "regressor alone")
     assert float(row[1]) == pytest.approx(ate["measurements"], abs=0.006)
+    assert float(_row(extras, "fused, online")[1]) == pytest.approx(ate["online"], abs=0.006)
     assert "[replay report](regressor/replay/report.md)" in extras
 
 
@@ -186,12 +192,13 @@ def test_the_chain_of_steps(tmp_path: Path) -> None:
         "report",
         "kidnap",
         "prior sweep",
-        "train",
         "regressor",
         "extras",
     ]
-    no_train = list(demo.steps_for(demo.DemoConfig(train=False)))
-    assert no_train == [n for n in plain if n not in ("train", "regressor")]
+    no_train = list(demo.steps_for(demo.DemoConfig(learned=False)))
+    assert no_train == [n for n in plain if n != "regressor"]
+    trained_here = list(demo.steps_for(demo.DemoConfig(regressor_model="")))
+    assert trained_here == [*plain[:-2], "train", "regressor", "extras"]
     with_model = list(demo.steps_for(demo.DemoConfig(model="m.pt")))
     assert with_model == [
         "synthesize",
@@ -205,7 +212,7 @@ def test_the_chain_of_steps(tmp_path: Path) -> None:
     ]
     config = demo.parse_args(["--out", "x", "--duration-s", "12", "--model", "m.pt", "-q"])
     assert (config.out, config.duration_s, config.model) == ("x", 12.0, "m.pt")
-    assert demo.parse_args(["--no-train"]).train is False and demo.parse_args([]).train is True
+    assert demo.parse_args(["--no-train"]).learned is False and demo.parse_args([]).learned is True
     # --config and --set reach every key; the flags win over both
     toml = tmp_path / "demo.toml"
     toml.write_text('seed = 4\nsweep_workers = 1\nkidnap_strategies = ["detect"]\n', encoding="utf-8")
