@@ -19,7 +19,9 @@ Test, at every frame with a measurement:
    (:class:`FrameModes`) disagrees only when **no mode** agrees: each mode's NIS against the prediction
    exceeds the χ² quantile ``mode_agree_probability`` (the back end's gate) with the mode's dimension.
    A look-alike run whose frames also carry the true place as a mode never starts a run; the run of a
-   multimodal measurement is fitted on its most probable mode;
+   multimodal measurement is fitted on its most probable mode. A multimodal measurement whose modes all
+   disagree but whose most probable mode weighs less than ``min_evidence_weight`` *abstains*: the image
+   fits no one place with confidence, so it neither starts nor extends a run;
 2. once the run holds ``window`` disagreeing measurements (extended backwards, for position-only ones,
    until the odometry spans ``min_travel_m``: their heading is unobservable without motion), the odometry
    chain across the run is fitted to them by a weighted SE(2) transform world_T_odo — the fit of
@@ -118,7 +120,9 @@ class KidnapConfig:
             the image fits no one place with confidence (the rest of its probability is spread over
             other places or left to the null component) and the frame abstains: it neither starts
             nor extends a run (a mode that agrees with the track still ends one). 0 turns it off;
-            single-Gaussian measurements are unaffected.
+            single-Gaussian measurements are unaffected. The default (0.5) is the smallest weight
+            with no declaration on the trained ``mixture`` head's calibration sessions; larger ones
+            only slow teleport recovery (docs/kidnap.md, docs/results.md).
     """
 
     window: int = 5

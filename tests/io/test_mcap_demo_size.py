@@ -43,7 +43,7 @@ TOPICS = {
 @pytest.mark.slow
 def test_demo_replay_mcap_is_a_third_and_overlays(tmp_path: Path) -> None:
     demo = load_pipeline("demo")
-    config = demo.DemoConfig(out=str(tmp_path), train=False)
+    config = demo.DemoConfig(out=str(tmp_path), learned=False)
     session = demo.read(config, demo.synthesize(config))
     demo.fuse(config, session, demo.simulated(session))
     path = tmp_path / "replay.mcap"
