@@ -61,14 +61,16 @@ demo: venv
 # The demo's learned front end, data/demo/mixture.pt: the `mixture` head of docs/results.md's 900 s
 # study (twelve training sessions, three calibration sessions, the demo's regressor session 2012-10-28
 # held out), trained and evaluated by pipelines/uncertainty.py (about 12 minutes on 2 cores).
-# `make demo-model-train DEMO_MODEL_OUT=DIR` makes it under DIR; `make demo-model` also copies the
-# checkpoint and its metrics into data/demo/ (tests/test_demo_model.py checks they are reproduced).
+# `make demo-model-train DEMO_MODEL_OUT=DIR` makes it under DIR (DEMO_MODEL_WORLD=K: the same recipe
+# on the world of seed K); `make demo-model` also copies the checkpoint and its metrics into data/demo/
+# (tests/test_demo_model.py checks they are reproduced).
 DEMO_MODEL_OUT ?= out/demo-model
+DEMO_MODEL_WORLD ?= 0
 DEMO_MODEL_TRAIN := 2012-01-08,2012-01-22,2012-02-18,2012-03-17,2012-04-29,2012-05-11,2012-05-26,2012-06-15,2012-08-04,2012-09-28,2012-11-04,2012-12-01
 DEMO_MODEL_VAL := 2012-02-04,2012-03-31,2012-08-20
 DEMO_MODEL_TEST := 2012-10-28
 demo-model-train: venv
-	$(BIN)/relocalize synth $(DEMO_MODEL_OUT)/synthetic --seed 0 --duration-s 900 \
+	$(BIN)/relocalize synth $(DEMO_MODEL_OUT)/synthetic --seed $(DEMO_MODEL_WORLD) --duration-s 900 \
 		--dates $(DEMO_MODEL_TRAIN),$(DEMO_MODEL_VAL),$(DEMO_MODEL_TEST) --no-progress
 	$(BIN)/python pipelines/uncertainty.py --root $(DEMO_MODEL_OUT)/synthetic --out $(DEMO_MODEL_OUT) \
 		--train $(DEMO_MODEL_TRAIN) --val $(DEMO_MODEL_VAL) --test $(DEMO_MODEL_TEST) --frame-stride 3 \
