@@ -650,11 +650,14 @@ def regressor(c: DemoConfig, model: Path, trained: Trained | None) -> dict[str, 
         if key in metrics["trajectories"]
     }
     rmse = {key: float(v["translation_m"]["rmse"]) for key, v in ate.items()}
-    shipped = model.with_suffix(".json")
     summary = {
         "model": str(model),
         "source": "trained" if trained is not None else "shipped",
-        "training": asdict(trained) if trained is not None else _shipped_about(shipped),
+        "training": (
+            {**asdict(trained), "model": str(trained.model)}
+            if trained is not None
+            else _shipped_about(model.with_suffix(".json"))
+        ),
         "session": c.regressor_date,
         "frames": len(measurements),
         "max_modes": c.regressor_max_modes,
@@ -665,7 +668,7 @@ def regressor(c: DemoConfig, model: Path, trained: Trained | None) -> dict[str, 
         "kidnaps_retracted": metrics["counts"]["kidnaps_retracted"],
         "measurement_nis": metrics["consistency"].get("nis", {}).get("full_pose", {}),
     }
-    write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
+    write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
     logger.info("regressor on %s:\n%s", c.regressor_date, "\n".join(regressor_markdown(summary, c, "")))
     return summary
 

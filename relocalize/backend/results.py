@@ -50,7 +50,6 @@ class BackendCounts:
     priors_refuted: int = 0
     multimodal_measurements: int = 0
     secondary_mode_chosen: int = 0
-    kidnap_abstentions: int = 0
 
     def as_dict(self) -> dict[str, int | None]:
         return dict(self.__dict__)

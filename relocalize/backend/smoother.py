@@ -204,6 +204,10 @@ class Backend:
         """The whole-session graph and the initial values of the final smoothing (copies)."""
         return self._session.copy()
 
+    def _kidnap_abstentions(self) -> int:
+        """The detector's count of multimodal measurements too unsure to be kidnap evidence (0: none)."""
+        return 0 if self._detector is None else self._detector.abstentions
+
     def result(self, smoothed: FloatArray | None = None) -> BackendResult:
         """All per-frame results so far; ``smoothed`` from :meth:`smooth` (NaN when not given)."""
         n = self.counts.frames
@@ -216,7 +220,7 @@ class Backend:
             nis=np.asarray(f.nis, dtype=np.float64),
             nis_dimension=np.asarray(f.dimension, dtype=np.int64),
             smoothed_pose=np.full((n, 3), np.nan) if smoothed is None else smoothed,
-            counts=self.counts.as_dict(),
+            counts={**self.counts.as_dict(), "kidnap_abstentions": self._kidnap_abstentions()},
             mode=np.asarray(f.mode, dtype=np.int64),
         )
 
@@ -288,7 +292,6 @@ class Backend:
             declared = self._detector.observe(
                 k, delta, delta_cov, m, m_cov, nis_k, dim_k, pred, pred_world, modes=modes
             )
-            self.counts.kidnap_abstentions = self._detector.abstentions
             if declared is not None and declared.revert and self._abandoned is not None and self._retract(k):
                 return
             if declared is not None:

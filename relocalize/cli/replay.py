@@ -50,7 +50,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="a regressor checkpoint, run on the session's images (cached in CKPT.cache/) (default: none)",
     )  # fmt: skip
     parser.add_argument(
-        "--max-modes", type=int, default=4, metavar="K",
+        "--max-modes", type=int, default=None, metavar="K",
         help="with --model: a mixture model's modes per frame, fused by the max-mixture factor (0 … 8; "
         "0: the single Gaussian only) (default 4)",
     )  # fmt: skip
@@ -124,9 +124,11 @@ def load_measurements(args: argparse.Namespace, session: Session, config: Replay
             logger.info("%s", note)
         return found.measurements
     if args.model is not None:
+        from relocalize.regressor.heads import MIXTURE_MAX_MODES
         from relocalize.regressor.predict import cached_predict_session, predict_session
 
-        max_modes = int(getattr(args, "max_modes", 4))
+        given = getattr(args, "max_modes", None)
+        max_modes = MIXTURE_MAX_MODES if given is None else int(given)
         if not 0 <= max_modes <= 8:
             from relocalize.errors import ConfigError
 
